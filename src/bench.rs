@@ -1,0 +1,102 @@
+//! `hwcpipe bench ...`: throughput and latency figures, never asserted by tests.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use serde_json::json;
+
+/// Wall time of `hwcpipe run` on a fully cached pipeline of `stages` command stages
+/// (layers of five, each stage needing the whole layer above), as a user sees it:
+/// a fresh process each time, including start-up, hashing, verification and the lock.
+pub fn engine_cached(stages: usize, repeat: usize, json_out: bool) -> Result<i32> {
+    let dir = tempfile::tempdir()?;
+    let root = dir.path();
+    std::fs::create_dir_all(root.join("pipelines"))?;
+    std::fs::create_dir_all(root.join("data"))?;
+    std::fs::write(root.join("data/input.txt"), "bench input\n")?;
+    let mut toml = String::from("[pipeline]\nname = \"bench\"\nseed = 1\n");
+    for i in 0..stages {
+        let layer = i / 5;
+        toml.push_str(&format!("\n[stages.s{i:03}]\nkind = \"command\"\n"));
+        toml.push_str(&format!(
+            "run = \"cat $HWCPIPE_IN_DATA > out.txt; echo {i} >> out.txt; echo '{{\\\"value\\\": {i}}}' > metrics.json\"\n"
+        ));
+        toml.push_str("inputs = { data = \"data/input.txt\" }\n");
+        if layer > 0 {
+            let needs: Vec<String> = ((layer - 1) * 5..layer * 5)
+                .filter(|j| *j < stages)
+                .map(|j| format!("\"s{j:03}\""))
+                .collect();
+            toml.push_str(&format!("needs = [{}]\n", needs.join(", ")));
+        }
+    }
+    let pipeline = root.join("pipelines/bench.toml");
+    std::fs::write(&pipeline, toml)?;
+    let exe = std::env::current_exe()?;
+    let run_once = || -> Result<f64> {
+        let t = Instant::now();
+        let out = Command::new(&exe)
+            .args(["--root"])
+            .arg(root)
+            .arg("run")
+            .arg(&pipeline)
+            .output()
+            .context("cannot run hwcpipe")?;
+        let secs = t.elapsed().as_secs_f64();
+        if !out.status.success() {
+            bail!(
+                "bench pipeline failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        Ok(secs)
+    };
+    let cold = run_once()?;
+    check_all_cached(&exe, root, &pipeline)?;
+    let mut times: Vec<f64> = (0..repeat.max(1))
+        .map(|_| run_once())
+        .collect::<Result<_>>()?;
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    let mean = times.iter().sum::<f64>() / times.len() as f64;
+    if json_out {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({
+                "bench": "engine-cached-run", "stages": stages, "repeat": times.len(),
+                "cold_run_s": cold, "cached_min_s": times[0], "cached_median_s": median,
+                "cached_mean_s": mean, "cached_max_s": times[times.len() - 1],
+            }))?
+        );
+    } else {
+        println!(
+            "fully cached `hwcpipe run`, {stages} stages, {} runs:",
+            times.len()
+        );
+        println!(
+            "  min {:.1} ms   median {:.1} ms   mean {:.1} ms   max {:.1} ms   (first, uncached run: {:.0} ms)",
+            times[0] * 1e3,
+            median * 1e3,
+            mean * 1e3,
+            times[times.len() - 1] * 1e3,
+            cold * 1e3
+        );
+    }
+    Ok(0)
+}
+
+fn check_all_cached(exe: &Path, root: &Path, pipeline: &Path) -> Result<()> {
+    let out = Command::new(exe)
+        .arg("--root")
+        .arg(root)
+        .arg("run")
+        .arg(pipeline)
+        .output()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() || text.lines().any(|l| !l.starts_with("cached")) {
+        bail!("the second run was not fully cached:\n{text}");
+    }
+    Ok(())
+}

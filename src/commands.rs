@@ -1,0 +1,468 @@
+//! The bodies of the CLI commands: load, plan, run, print. `main.rs` only parses flags.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use serde_json::json;
+
+use crate::pipeline::config::{self, Pipeline, display_path};
+use crate::pipeline::diag::Diagnostics;
+use crate::pipeline::graph::Dag;
+use crate::pipeline::hash::short;
+use crate::pipeline::lock::{self, LockFile};
+use crate::pipeline::plan::{Planner, StageStatus, statuses};
+use crate::pipeline::run::{self, RunOptions, StageReport};
+use crate::pipeline::store::{Store, WorkspaceLock, remove_dir_all_forced};
+
+/// Exit codes: 0 ok, 1 a stage or check failed, 2 bad configuration or usage, 130 interrupted.
+pub const EXIT_FAILED: i32 = 1;
+pub const EXIT_CONFIG: i32 = 2;
+pub const EXIT_INTERRUPTED: i32 = 130;
+
+/// A configuration error already printed in full; carries the exit code.
+#[derive(Debug)]
+pub struct ConfigError(pub Diagnostics);
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+pub struct Workspace {
+    pub root: PathBuf,
+    pub store_dir: PathBuf,
+}
+
+impl Workspace {
+    pub fn new(root: Option<PathBuf>, store: Option<PathBuf>) -> Result<Workspace> {
+        let root = match root {
+            Some(r) => std::path::absolute(&r)?,
+            None => std::env::current_dir()?,
+        };
+        if !root.is_dir() {
+            bail!("--root {}: not a directory", root.display());
+        }
+        let store_dir = match store {
+            Some(s) => std::path::absolute(s)?,
+            None => root.join(".hwcpipe"),
+        };
+        Ok(Workspace { root, store_dir })
+    }
+
+    /// A pipeline argument: as given (relative to the current directory), else under the root.
+    pub fn pipeline_path(&self, arg: Option<&Path>) -> PathBuf {
+        let arg = arg.map_or_else(
+            || PathBuf::from("pipelines/quickstart.toml"),
+            Path::to_path_buf,
+        );
+        if arg.is_absolute() || arg.exists() {
+            arg
+        } else {
+            self.root.join(arg)
+        }
+    }
+
+    pub fn load(&self, pipeline: Option<&Path>, sets: &[String]) -> Result<(Pipeline, Dag)> {
+        let file = self.pipeline_path(pipeline);
+        let p = config::load(
+            &file,
+            &config::LoadOptions {
+                root: &self.root,
+                sets,
+            },
+        )
+        .map_err(ConfigError)?;
+        let dag = Dag::build(&p).map_err(ConfigError)?;
+        Ok((p, dag))
+    }
+}
+
+fn print_json(v: &impl serde::Serialize) -> Result<()> {
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(())
+}
+
+pub struct RunArgs<'a> {
+    pub pipeline: Option<&'a Path>,
+    pub sets: &'a [String],
+    pub only: Vec<String>,
+    pub force: Vec<String>,
+    pub jobs: usize,
+    pub dry_run: bool,
+    pub wait: bool,
+    pub json: bool,
+    pub grace: Duration,
+}
+
+pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32> {
+    let (p, dag) = ws.load(args.pipeline, args.sets)?;
+    let store = Store::open(ws.store_dir.clone())?;
+    let _guard = if args.dry_run {
+        None
+    } else {
+        let guard = WorkspaceLock::acquire(&store, args.wait)?;
+        if let Some(pid) = guard.took_over_from {
+            tracing::info!(
+                "took over the store lock left by pid {pid}, which is no longer running"
+            );
+        }
+        store.clean_tmp()?;
+        Some(guard)
+    };
+    let width = p.stages.keys().map(String::len).max().unwrap_or(0);
+    let json_out = args.json;
+    let opts = RunOptions {
+        jobs: args.jobs,
+        only: args.only,
+        force: args.force,
+        dry_run: args.dry_run,
+        grace: args.grace,
+    };
+    let report = run::run(&p, &dag, &store, &opts, cancel, |r: &StageReport, mp| {
+        if json_out {
+            return;
+        }
+        mp.suspend(|| {
+            let key = r.key.as_deref().map(short).unwrap_or("-");
+            let secs = r
+                .seconds
+                .map(|s| format!("  ({s:.1} s)"))
+                .unwrap_or_default();
+            println!("{:<12} {:<width$}  {key}{secs}", r.status, r.stage);
+            if let Some(e) = &r.error {
+                eprintln!("error: stage `{}`: {e}", r.stage);
+            }
+        });
+    })?;
+    if json_out {
+        print_json(&report)?;
+    }
+    let shown = display_path(&ws.root, &p.file);
+    if !report.interrupted.is_empty() {
+        eprintln!(
+            "interrupted: {} did not finish; their checkpoints are kept in {}.\nRun `hwcpipe run {shown}` again to resume.",
+            report.interrupted.join(", "),
+            display_path(&ws.root, &store.dir.join("work"))
+        );
+        return Ok(EXIT_INTERRUPTED);
+    }
+    if !report.failed.is_empty() {
+        eprintln!("failed: {}", report.failed.join(", "));
+        return Ok(EXIT_FAILED);
+    }
+    Ok(0)
+}
+
+pub fn status(ws: &Workspace, pipeline: Option<&Path>, sets: &[String], json: bool) -> Result<i32> {
+    let (p, dag) = ws.load(pipeline, sets)?;
+    let store = Store::existing(ws.store_dir.clone());
+    let lock = LockFile::read_if_exists(&lock::lock_path(&p.file))?;
+    let planner = Planner::new(&p);
+    let all = statuses(&planner, &dag, &store, lock.as_ref());
+    if json {
+        let v: Vec<_> = all
+            .iter()
+            .map(|(id, s)| match s {
+                StageStatus::UpToDate { key, entry } => {
+                    json!({"stage": id, "status": "up-to-date", "key": key, "output": entry.output})
+                }
+                StageStatus::NeverRun => json!({"stage": id, "status": "never run"}),
+                StageStatus::Stale { key, reasons } => {
+                    json!({"stage": id, "status": "stale", "key": key, "reasons": reasons})
+                }
+            })
+            .collect();
+        print_json(&v)?;
+        return Ok(0);
+    }
+    let width = all.iter().map(|(id, _)| id.len()).max().unwrap_or(0);
+    for (id, s) in &all {
+        match s {
+            StageStatus::UpToDate { key, .. } => {
+                println!("{id:<width$}  up-to-date  {}", short(key))
+            }
+            StageStatus::NeverRun => println!("{id:<width$}  never run"),
+            StageStatus::Stale { reasons, .. } => {
+                println!("{id:<width$}  stale");
+                for r in reasons {
+                    println!("{:<width$}    - {r}", "");
+                }
+            }
+        }
+    }
+    Ok(0)
+}
+
+pub fn dag(
+    ws: &Workspace,
+    pipeline: Option<&Path>,
+    sets: &[String],
+    dot: bool,
+    json: bool,
+) -> Result<i32> {
+    let (p, dag) = ws.load(pipeline, sets)?;
+    if dot {
+        print!("{}", dag.to_dot(&p.name));
+    } else if json {
+        let stages: Vec<_> = dag
+            .order
+            .iter()
+            .map(|id| json!({"stage": id, "kind": p.stages[id].kind, "needs": dag.parents(id)}))
+            .collect();
+        print_json(&json!({"pipeline": p.name, "stages": stages}))?;
+    } else {
+        let width = dag.order.iter().map(String::len).max().unwrap_or(0);
+        for id in &dag.order {
+            let parents = dag.parents(id);
+            let kind = &p.stages[id].kind;
+            if parents.is_empty() {
+                println!("{id:<width$}  [{kind}]");
+            } else {
+                println!("{id:<width$}  [{kind}] <- {}", parents.join(", "));
+            }
+        }
+    }
+    Ok(0)
+}
+
+pub fn diff(a: &Path, b: &Path, exit_code: bool, json: bool) -> Result<i32> {
+    let la = LockFile::read(a)?;
+    let lb = LockFile::read(b)?;
+    let d = lock::diff(&la, &lb);
+    if json {
+        print_json(&d)?;
+    } else if d.is_empty() {
+        println!("no differences");
+    } else {
+        for s in &d.added {
+            println!("+ {s}  (stage added)");
+        }
+        for s in &d.removed {
+            println!("- {s}  (stage removed)");
+        }
+        for c in &d.changed {
+            let what = if c.output_old != c.output_new {
+                format!(
+                    "output {} -> {}",
+                    short(&c.output_old),
+                    short(&c.output_new)
+                )
+            } else {
+                "output unchanged".to_string()
+            };
+            let key = if c.key_changed { "key changed, " } else { "" };
+            println!("~ {}  ({key}{what})", c.stage);
+            for f in &c.files_added {
+                println!("    + {f}");
+            }
+            for f in &c.files_removed {
+                println!("    - {f}");
+            }
+            for f in &c.files_changed {
+                println!("    ~ {f}");
+            }
+            for m in &c.metrics {
+                let fmt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x}"));
+                let delta = m.delta.map(|x| format!("  ({x:+})")).unwrap_or_default();
+                println!("    {}: {} -> {}{delta}", m.name, fmt(m.old), fmt(m.new));
+            }
+        }
+    }
+    Ok(if exit_code && !d.is_empty() {
+        EXIT_FAILED
+    } else {
+        0
+    })
+}
+
+pub fn show(
+    ws: &Workspace,
+    pipeline: Option<&Path>,
+    sets: &[String],
+    id: &str,
+    json: bool,
+) -> Result<i32> {
+    let (p, dag) = ws.load(pipeline, sets)?;
+    run::check_ids(&p, &[id.to_string()], "show")?;
+    let store = Store::existing(ws.store_dir.clone());
+    let planner = Planner::new(&p);
+    let all = statuses(&planner, &dag, &store, None);
+    let Some((_, st)) = all.into_iter().find(|(s, _)| s == id) else {
+        bail!("no stage named `{id}`");
+    };
+    let StageStatus::UpToDate { key, entry } = st else {
+        bail!(
+            "stage `{id}` has no up-to-date output; run `hwcpipe run {}` first",
+            display_path(&ws.root, &p.file)
+        );
+    };
+    let dir = store.object_dir(&entry.output);
+    if json {
+        print_json(&json!({
+            "stage": id, "kind": p.stages[id].kind, "key": key, "output": entry.output,
+            "path": dir, "files": entry.files, "metrics": entry.metrics,
+            "log": store.log_path(id, &key),
+        }))?;
+        return Ok(0);
+    }
+    println!("stage    {id} ({})", p.stages[id].kind);
+    println!("key      {key}");
+    println!("output   {}", entry.output);
+    println!("path     {}", dir.display());
+    let log = store.log_path(id, &key);
+    if log.exists() {
+        println!("log      {}", log.display());
+    }
+    println!("files:");
+    for (f, e) in &entry.files {
+        println!("  {:>10}  {}  {f}", e.size, short(&e.hash));
+    }
+    if !entry.metrics.is_empty() {
+        println!("metrics:");
+        for (k, v) in &entry.metrics {
+            println!("  {k} = {v}");
+        }
+    }
+    Ok(0)
+}
+
+pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
+    let store = Store::existing(ws.store_dir.clone());
+    if !store.dir.is_dir() {
+        bail!("no store at {}", store.dir.display());
+    }
+    let mut corrupted = Vec::new();
+    let entries = store.index_entries();
+    let mut checked = 0usize;
+    // Each object is checked against an index entry that names it (same output, same files).
+    let mut by_output = std::collections::BTreeMap::new();
+    for e in &entries {
+        by_output.entry(e.output.clone()).or_insert(e);
+    }
+    for obj in store.objects()? {
+        checked += 1;
+        let ok = match by_output.get(&obj) {
+            Some(e) => store.verify_object(e),
+            None => crate::pipeline::hash::list_tree(&store.object_dir(&obj), false)
+                .map(|f| crate::pipeline::hash::tree_hash(&f) == obj)
+                .unwrap_or(false),
+        };
+        if !ok {
+            corrupted.push(obj);
+        }
+    }
+    let missing: Vec<String> = entries
+        .iter()
+        .filter(|e| !store.object_dir(&e.output).is_dir())
+        .map(|e| e.output.clone())
+        .collect();
+    if json {
+        print_json(&json!({"checked": checked, "corrupted": corrupted, "missing": missing}))?;
+    } else {
+        for c in &corrupted {
+            eprintln!("corrupted object: {}", store.object_dir(c).display());
+        }
+        for m in &missing {
+            eprintln!("missing object (listed in the index): {m}");
+        }
+        if corrupted.is_empty() && missing.is_empty() {
+            println!("verified {checked} objects: all intact");
+        } else {
+            println!(
+                "verified {checked} objects: {} corrupted, {} missing; `hwcpipe run` recomputes them",
+                corrupted.len(),
+                missing.len()
+            );
+        }
+    }
+    Ok(if corrupted.is_empty() && missing.is_empty() {
+        0
+    } else {
+        EXIT_FAILED
+    })
+}
+
+pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> Result<i32> {
+    if pipelines.is_empty() {
+        bail!("gc needs the pipelines whose outputs to keep, e.g. `hwcpipe gc pipelines/*.toml`");
+    }
+    let store = Store::open(ws.store_dir.clone())?;
+    let _guard = WorkspaceLock::acquire(&store, false)?;
+    let mut keep_keys = std::collections::BTreeSet::new();
+    let mut keep_outputs = std::collections::BTreeSet::new();
+    for pl in pipelines {
+        let path = ws.pipeline_path(Some(pl));
+        let lock_file = if path.extension().is_some_and(|e| e == "lock") {
+            path.clone()
+        } else {
+            lock::lock_path(&path)
+        };
+        let l = LockFile::read(&lock_file).with_context(|| {
+            format!(
+                "gc keeps what lock files reference; {} has none",
+                path.display()
+            )
+        })?;
+        for s in l.stages.values() {
+            keep_keys.insert(s.key.clone());
+            keep_outputs.insert(s.output.clone());
+        }
+    }
+    let mut removed = Vec::new();
+    let mut freed = 0u64;
+    for obj in store.objects()? {
+        if keep_outputs.contains(&obj) {
+            continue;
+        }
+        let dir = store.object_dir(&obj);
+        freed += crate::pipeline::hash::list_tree(&dir, false)
+            .map(|f| f.values().map(|e| e.size).sum::<u64>())
+            .unwrap_or(0);
+        if !dry_run {
+            remove_dir_all_forced(&dir)?;
+        }
+        removed.push(obj);
+    }
+    let mut dropped_keys = 0usize;
+    for e in store.index_entries() {
+        if !keep_keys.contains(&e.key) && !keep_outputs.contains(&e.output) {
+            dropped_keys += 1;
+            if !dry_run {
+                store.remove_index(&e.key)?;
+            }
+        }
+    }
+    if json {
+        print_json(
+            &json!({"removed": removed, "freed_bytes": freed, "index_entries_removed": dropped_keys, "dry_run": dry_run}),
+        )?;
+    } else {
+        let verb = if dry_run { "would remove" } else { "removed" };
+        println!(
+            "{verb} {} objects ({freed} bytes) and {dropped_keys} index entries",
+            removed.len()
+        );
+    }
+    Ok(0)
+}
+
+pub fn kinds(json: bool) -> Result<i32> {
+    let reg = crate::pipeline::stage::registry();
+    if json {
+        let v: Vec<_> = reg
+            .iter()
+            .map(|k| json!({"kind": k.name(), "version": k.version(), "summary": k.summary()}))
+            .collect();
+        print_json(&v)?;
+    } else {
+        for k in reg {
+            println!("{:<16} v{}  {}", k.name(), k.version(), k.summary());
+        }
+    }
+    Ok(0)
+}

@@ -1,0 +1,10 @@
+//! hwcpipe: declarative, cached, resumable pipelines for training robust humanoid
+//! locomotion controllers (HWC-LoCo, NFPO).
+//!
+//! The layout follows the data: [`pipeline`] (config, DAG, store, scheduler) runs
+//! [`stages`], which call the science modules and write artifacts.
+
+pub mod bench;
+pub mod commands;
+pub mod pipeline;
+pub mod stages;

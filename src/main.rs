@@ -1,0 +1,259 @@
+//! `hwcpipe`: the command line. Flags are parsed here; the work is in `hwcpipe::commands`.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
+
+use clap::{Parser, Subcommand};
+
+use hwcpipe::commands::{
+    self, ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, RunArgs, Workspace,
+};
+
+#[derive(Parser)]
+#[command(
+    name = "hwcpipe",
+    version,
+    about = "Declarative, cached, resumable pipelines for robust humanoid locomotion"
+)]
+struct Cli {
+    /// Workspace root: relative paths in pipelines resolve against it.
+    #[arg(long, global = true, value_name = "DIR")]
+    root: Option<PathBuf>,
+    /// Artifact store (default: <root>/.hwcpipe).
+    #[arg(long, global = true, value_name = "DIR", env = "HWCPIPE_STORE")]
+    store: Option<PathBuf>,
+    /// More log output (-v info, -vv debug); RUST_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a pipeline: reuse cached stages, run what changed, write the lock file.
+    Run {
+        /// Pipeline file (default: pipelines/quickstart.toml).
+        pipeline: Option<PathBuf>,
+        /// Run only these stages (and what they need).
+        #[arg(long, value_name = "ID")]
+        only: Vec<String>,
+        /// Run these stages even when cached.
+        #[arg(long, value_name = "ID")]
+        force: Vec<String>,
+        /// Stages run in parallel at most (default: number of cores).
+        #[arg(long, short = 'j', value_name = "N")]
+        jobs: Option<usize>,
+        /// Override a value: --set stages.ID.key=VALUE (TOML syntax).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Show what would run without running it.
+        #[arg(long)]
+        dry_run: bool,
+        /// Wait for another run on the same store instead of refusing.
+        #[arg(long)]
+        wait: bool,
+        /// Seconds a stage may take to checkpoint after Ctrl-C before it is killed.
+        #[arg(long, default_value_t = 30.0, value_name = "SECONDS")]
+        grace: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Per stage: up-to-date, never run, or stale and why.
+    Status {
+        pipeline: Option<PathBuf>,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The stage graph (text, Graphviz with --dot, or JSON).
+    Dag {
+        pipeline: Option<PathBuf>,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        #[arg(long)]
+        dot: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Compare two lock files: stages, output hashes, files, metric deltas.
+    Diff {
+        a: PathBuf,
+        b: PathBuf,
+        /// Exit with status 1 when they differ.
+        #[arg(long)]
+        exit_code: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Where a stage's outputs are, their files and metrics.
+    Show {
+        pipeline: PathBuf,
+        stage: String,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Re-hash every stored object; fail naming any that is corrupted.
+    Verify {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Delete objects that no given pipeline's lock file references.
+    Gc {
+        #[arg(required = true)]
+        pipelines: Vec<PathBuf>,
+        #[arg(long)]
+        dry_run: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The stage kinds this build knows.
+    Kinds {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Benchmarks (figures only; nothing is asserted).
+    Bench {
+        #[command(subcommand)]
+        what: BenchCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Wall time of a fully cached `hwcpipe run`.
+    Engine {
+        #[arg(long, default_value_t = 50)]
+        stages: usize,
+        #[arg(long, default_value_t = 20)]
+        repeat: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+static CANCEL: AtomicBool = AtomicBool::new(false);
+static SIGNALS: AtomicUsize = AtomicUsize::new(0);
+
+fn main() {
+    let cli = Cli::parse();
+    init_tracing(cli.verbose);
+    let code = match dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            if let Some(c) = e.downcast_ref::<ConfigError>() {
+                eprintln!("{c}");
+                EXIT_CONFIG
+            } else {
+                eprintln!("error: {e:#}");
+                EXIT_FAILED
+            }
+        }
+    };
+    std::process::exit(code);
+}
+
+fn init_tracing(verbose: u8) {
+    let default = match verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+fn dispatch(cli: Cli) -> anyhow::Result<i32> {
+    let ws = || Workspace::new(cli.root.clone(), cli.store.clone());
+    match cli.command {
+        Cmd::Run {
+            ref pipeline,
+            ref only,
+            ref force,
+            jobs,
+            ref sets,
+            dry_run,
+            wait,
+            grace,
+            json,
+        } => {
+            // First Ctrl-C / SIGTERM: let running stages checkpoint. Second: leave now.
+            let _ = ctrlc::set_handler(|| {
+                if SIGNALS.fetch_add(1, Ordering::SeqCst) == 0 {
+                    CANCEL.store(true, Ordering::SeqCst);
+                    eprintln!(
+                        "\ninterrupt: stopping running stages so they can checkpoint (again to abort)"
+                    );
+                } else {
+                    std::process::exit(EXIT_INTERRUPTED);
+                }
+            });
+            let jobs =
+                jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            if !grace.is_finite() || grace < 0.0 {
+                anyhow::bail!("--grace must be a non-negative number of seconds");
+            }
+            commands::run(
+                &ws()?,
+                RunArgs {
+                    pipeline: pipeline.as_deref(),
+                    sets,
+                    only: only.clone(),
+                    force: force.clone(),
+                    jobs,
+                    dry_run,
+                    wait,
+                    json,
+                    grace: Duration::from_secs_f64(grace),
+                },
+                &CANCEL,
+            )
+        }
+        Cmd::Status {
+            ref pipeline,
+            ref sets,
+            json,
+        } => commands::status(&ws()?, pipeline.as_deref(), sets, json),
+        Cmd::Dag {
+            ref pipeline,
+            ref sets,
+            dot,
+            json,
+        } => commands::dag(&ws()?, pipeline.as_deref(), sets, dot, json),
+        Cmd::Diff {
+            ref a,
+            ref b,
+            exit_code,
+            json,
+        } => commands::diff(a, b, exit_code, json),
+        Cmd::Show {
+            ref pipeline,
+            ref stage,
+            ref sets,
+            json,
+        } => commands::show(&ws()?, Some(pipeline), sets, stage, json),
+        Cmd::Verify { json } => commands::verify(&ws()?, json),
+        Cmd::Gc {
+            ref pipelines,
+            dry_run,
+            json,
+        } => commands::gc(&ws()?, pipelines, dry_run, json),
+        Cmd::Kinds { json } => commands::kinds(json),
+        Cmd::Bench { what } => match what {
+            BenchCmd::Engine {
+                stages,
+                repeat,
+                json,
+            } => hwcpipe::bench::engine_cached(stages, repeat, json),
+        },
+    }
+}

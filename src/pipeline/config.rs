@@ -1,0 +1,493 @@
+//! Loading a pipeline: parse the file, follow `extends`, apply `--set`, check the schema,
+//! let each stage kind check its own parameters, and resolve every input.
+//!
+//! Every problem found is reported with file, line, column and key path; loading never
+//! panics and collects as many errors as it can in one pass.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use super::diag::{Diagnostic, Diagnostics, Origin, Sources};
+use super::stage::{InputDecl, InputKind, Params, Stage, find_kind, registry};
+use super::value::{Node, SVal, Seg, parse_document, path_string};
+
+/// A pipeline ready to plan: validated stages with resolved inputs.
+pub struct Pipeline {
+    pub name: String,
+    pub seed: u64,
+    /// The pipeline file, absolute.
+    pub file: PathBuf,
+    /// Workspace root that relative paths resolve against.
+    pub root: PathBuf,
+    pub stages: BTreeMap<String, StageDef>,
+    pub sources: Sources,
+}
+
+pub struct StageDef {
+    pub id: String,
+    pub kind: String,
+    pub version: u32,
+    /// Explicit `needs`, with where each was written.
+    pub needs: Vec<(String, Origin)>,
+    /// The stage table without `kind` and `needs`: what the cache key hashes.
+    pub params: toml::Value,
+    pub inputs: Vec<ResolvedInput>,
+    pub stage: Box<dyn Stage>,
+}
+
+#[derive(Clone, Debug)]
+pub struct ResolvedInput {
+    pub name: String,
+    pub spec: String,
+    pub origin: Origin,
+    pub source: InputSource,
+}
+
+#[derive(Clone, Debug)]
+pub enum InputSource {
+    /// `@stage` (whole output) or `@stage/sub/path`.
+    Upstream { stage: String, sub: Option<String> },
+    /// A project file or directory (absolute path; `display` is as the user knows it).
+    Project { path: PathBuf, display: String },
+}
+
+impl StageDef {
+    /// Every stage this one depends on, with where the dependency was written.
+    pub fn deps(&self) -> Vec<(String, Origin)> {
+        let mut out = self.needs.clone();
+        for input in &self.inputs {
+            if let InputSource::Upstream { stage, .. } = &input.source {
+                out.push((stage.clone(), input.origin.clone()));
+            }
+        }
+        out
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PipelineHeader {
+    name: Option<String>,
+    #[serde(default)]
+    seed: u64,
+    #[serde(default)]
+    description: Option<String>,
+}
+
+pub struct LoadOptions<'a> {
+    pub root: &'a Path,
+    pub sets: &'a [String],
+}
+
+pub fn load(file: &Path, opts: &LoadOptions<'_>) -> Result<Pipeline, Diagnostics> {
+    let mut sources = Sources::default();
+    let file = absolute(file);
+    let mut doc = load_with_extends(&file, opts.root, &mut sources, &mut Vec::new())?;
+    for (i, set) in opts.sets.iter().enumerate() {
+        doc.merge(parse_set(set, i, &mut sources)?);
+    }
+    build(doc, file, opts.root, sources)
+}
+
+fn absolute(p: &Path) -> PathBuf {
+    std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// How a path is shown to the user: relative to the root when it lies below it.
+pub fn display_path(root: &Path, path: &Path) -> String {
+    let root = absolute(root);
+    let path = absolute(path);
+    match path.strip_prefix(&root) {
+        Ok(rel) if !rel.as_os_str().is_empty() => rel.display().to_string(),
+        _ => path.display().to_string(),
+    }
+}
+
+fn load_with_extends(
+    file: &Path,
+    root: &Path,
+    sources: &mut Sources,
+    chain: &mut Vec<PathBuf>,
+) -> Result<SVal, Diagnostics> {
+    let shown = display_path(root, file);
+    let text = std::fs::read_to_string(file)
+        .map_err(|e| Diagnostic::new(format!("cannot read pipeline {shown}: {e}")))?;
+    let id = sources.add(shown, text.clone());
+    let mut doc = parse_document(sources, id, &text)?;
+    chain.push(canonical(file));
+
+    let extends = doc
+        .as_table_mut()
+        .and_then(|t| t.get_mut("pipeline"))
+        .and_then(|p| p.value.as_table_mut())
+        .and_then(|p| p.remove("extends"));
+    let Some(extends) = extends else {
+        return Ok(doc);
+    };
+    let Some(base_name) = extends.value.as_str() else {
+        return Err(Diagnostic::at(
+            sources,
+            &extends.value.origin,
+            "pipeline.extends",
+            format!(
+                "expected a file name (string), found {}",
+                extends.value.type_name()
+            ),
+        )
+        .into());
+    };
+    // `extends` is relative to the file that says it, like an include.
+    let base_path = file.parent().unwrap_or(Path::new(".")).join(base_name);
+    if !base_path.is_file() {
+        return Err(Diagnostic::at(
+            sources,
+            &extends.value.origin,
+            "pipeline.extends",
+            format!("file not found: {}", display_path(root, &base_path)),
+        )
+        .into());
+    }
+    if chain.contains(&canonical(&base_path)) {
+        let names: Vec<String> = chain
+            .iter()
+            .chain(std::iter::once(&canonical(&base_path)))
+            .map(|p| display_path(root, p))
+            .collect();
+        return Err(Diagnostic::at(
+            sources,
+            &extends.value.origin,
+            "pipeline.extends",
+            format!("extends cycle: {}", names.join(" -> ")),
+        )
+        .into());
+    }
+    let mut base = load_with_extends(&base_path, root, sources, chain)?;
+    base.merge(doc);
+    Ok(base)
+}
+
+fn canonical(p: &Path) -> PathBuf {
+    std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// `--set stages.ID.key=value`: the value uses TOML syntax, so it is parsed as the
+/// one-line document `stages.ID.key = value` (dotted and quoted keys work as in TOML).
+fn parse_set(set: &str, index: usize, sources: &mut Sources) -> Result<SVal, Diagnostics> {
+    let Some((key, value)) = set.split_once('=') else {
+        return Err(Diagnostic::new(format!(
+            "--set {set:?}: expected KEY=VALUE, e.g. --set stages.train.lr=0.001"
+        ))
+        .into());
+    };
+    let text = format!("{} = {}", key.trim(), value.trim());
+    let id = sources.add(format!("--set #{}", index + 1), text.clone());
+    parse_document(sources, id, &text).map_err(|d| {
+        d.note("values use TOML syntax: quote strings, e.g. --set 'stages.a.msg=\"hi\"'")
+            .into()
+    })
+}
+
+fn build(doc: SVal, file: PathBuf, root: &Path, sources: Sources) -> Result<Pipeline, Diagnostics> {
+    let mut errors = Vec::new();
+    let table = doc.as_table().cloned().unwrap_or_default();
+    for (key, entry) in &table {
+        if key != "pipeline" && key != "stages" {
+            errors.push(Diagnostic::at(
+                &sources,
+                &entry.key_origin,
+                key,
+                "unknown key (a pipeline has [pipeline] and [stages.<id>] tables)",
+            ));
+        }
+    }
+
+    let header = match table.get("pipeline") {
+        Some(e) => match e
+            .value
+            .decode::<PipelineHeader>(&sources, &[Seg::Key("pipeline".into())])
+        {
+            Ok(h) => Some(h),
+            Err(mut d) => {
+                errors.append(&mut d);
+                None
+            }
+        },
+        None => Some(PipelineHeader {
+            name: None,
+            seed: 0,
+            description: None,
+        }),
+    };
+
+    let mut stages = BTreeMap::new();
+    match table.get("stages") {
+        None => errors.push(Diagnostic::new(format!(
+            "{}: the pipeline has no [stages.<id>] tables",
+            display_path(root, &file)
+        ))),
+        Some(entry) => match entry.value.as_table() {
+            None => errors.push(Diagnostic::at(
+                &sources,
+                &entry.value.origin,
+                "stages",
+                "expected a table of stages",
+            )),
+            Some(st) => {
+                for (id, e) in st {
+                    match build_stage(id, e, root, &sources) {
+                        Ok(def) => {
+                            stages.insert(id.clone(), def);
+                        }
+                        Err(mut d) => errors.append(&mut d),
+                    }
+                }
+            }
+        },
+    }
+
+    // References to stages that do not exist.
+    for def in stages.values() {
+        for (dep, origin) in def.deps() {
+            if !table_has_stage(&table, &dep) {
+                let known: Vec<&str> = stages.keys().map(String::as_str).collect();
+                errors.push(
+                    Diagnostic::at(
+                        &sources,
+                        &origin,
+                        &format!("stages.{}", def.id),
+                        format!("no stage named `{dep}`"),
+                    )
+                    .note(format!("stages in this pipeline: {}", known.join(", "))),
+                );
+            }
+        }
+    }
+
+    if !errors.is_empty() {
+        return Err(Diagnostics(errors));
+    }
+    let header = header.unwrap_or(PipelineHeader {
+        name: None,
+        seed: 0,
+        description: None,
+    });
+    let _ = header.description;
+    let name = header.name.unwrap_or_else(|| {
+        file.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "pipeline".into())
+    });
+    Ok(Pipeline {
+        name,
+        seed: header.seed,
+        file,
+        root: absolute(root),
+        stages,
+        sources,
+    })
+}
+
+fn table_has_stage(table: &BTreeMap<String, super::value::Entry>, id: &str) -> bool {
+    table.get("stages").and_then(|s| s.value.get(id)).is_some()
+}
+
+fn valid_id(id: &str) -> bool {
+    !id.is_empty()
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
+fn build_stage(
+    id: &str,
+    entry: &super::value::Entry,
+    root: &Path,
+    sources: &Sources,
+) -> Result<StageDef, Vec<Diagnostic>> {
+    let key = format!("stages.{}", path_string(&[Seg::Key(id.into())]));
+    if !valid_id(id) {
+        return Err(vec![Diagnostic::at(
+            sources,
+            &entry.key_origin,
+            &key,
+            "stage ids may use letters, digits, `_` and `-` only",
+        )]);
+    }
+    let Node::Table(table) = &entry.value.node else {
+        return Err(vec![Diagnostic::at(
+            sources,
+            &entry.value.origin,
+            &key,
+            format!("expected a table, found {}", entry.value.type_name()),
+        )]);
+    };
+    let known = || {
+        registry()
+            .iter()
+            .map(|k| k.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let kind_entry = table.get("kind").ok_or_else(|| {
+        vec![
+            Diagnostic::at(sources, &entry.key_origin, &key, "missing key `kind`")
+                .note(format!("known stage kinds: {}", known())),
+        ]
+    })?;
+    let kind_name = kind_entry.value.as_str().ok_or_else(|| {
+        vec![Diagnostic::at(
+            sources,
+            &kind_entry.value.origin,
+            &format!("{key}.kind"),
+            format!("expected a string, found {}", kind_entry.value.type_name()),
+        )]
+    })?;
+    let kind = find_kind(kind_name).ok_or_else(|| {
+        vec![Diagnostic::at(
+            sources,
+            &kind_entry.value.origin,
+            &format!("{key}.kind"),
+            format!(
+                "unknown stage kind `{kind_name}` (known kinds: {})",
+                known()
+            ),
+        )]
+    })?;
+
+    let mut errors = Vec::new();
+    let mut needs = Vec::new();
+    if let Some(n) = table.get("needs") {
+        match &n.value.node {
+            Node::Array(items) => {
+                for (i, item) in items.iter().enumerate() {
+                    match item.as_str() {
+                        Some(s) => needs.push((s.to_string(), item.origin.clone())),
+                        None => errors.push(Diagnostic::at(
+                            sources,
+                            &item.origin,
+                            &format!("{key}.needs[{i}]"),
+                            format!("expected a stage id (string), found {}", item.type_name()),
+                        )),
+                    }
+                }
+            }
+            _ => errors.push(Diagnostic::at(
+                sources,
+                &n.value.origin,
+                &format!("{key}.needs"),
+                format!(
+                    "expected an array of stage ids, found {}",
+                    n.value.type_name()
+                ),
+            )),
+        }
+    }
+
+    let mut rest = entry.value.clone();
+    if let Some(t) = rest.as_table_mut() {
+        t.remove("kind");
+        t.remove("needs");
+    }
+    let params = Params {
+        value: &rest,
+        sources,
+        prefix: vec![Seg::Key("stages".into()), Seg::Key(id.into())],
+    };
+    let stage = match kind.prepare(&params) {
+        Ok(s) => s,
+        Err(mut d) => {
+            errors.append(&mut d);
+            return Err(errors);
+        }
+    };
+    let mut inputs = Vec::new();
+    for decl in stage.inputs() {
+        match resolve_input(&decl, &params, root) {
+            Ok(r) => inputs.push(r),
+            Err(d) => errors.push(d),
+        }
+    }
+    if !errors.is_empty() {
+        return Err(errors);
+    }
+    Ok(StageDef {
+        id: id.to_string(),
+        kind: kind.name().to_string(),
+        version: kind.version(),
+        needs,
+        params: rest.to_toml(),
+        inputs,
+        stage,
+    })
+}
+
+fn resolve_input(
+    decl: &InputDecl,
+    params: &Params<'_>,
+    root: &Path,
+) -> Result<ResolvedInput, Diagnostic> {
+    let origin = params.value.origin_of(&decl.key, false).clone();
+    let source = if let Some(reference) = decl.spec.strip_prefix('@') {
+        let (stage, sub) = match reference.split_once('/') {
+            Some((s, p)) if !p.is_empty() => (s, Some(p.to_string())),
+            Some((s, _)) => (s, None),
+            None => (reference, None),
+        };
+        if stage.is_empty() {
+            return Err(params.error(
+                &decl.key,
+                "`@` must be followed by a stage id, e.g. `@train/actor.safetensors`",
+            ));
+        }
+        if let Some(sub) = &sub
+            && (sub.split('/').any(|c| c == ".." || c == ".") || sub.starts_with('/'))
+        {
+            return Err(params.error(
+                &decl.key,
+                format!("`{sub}` must be a plain path inside the stage's output"),
+            ));
+        }
+        InputSource::Upstream {
+            stage: stage.to_string(),
+            sub,
+        }
+    } else {
+        let (path, what) = named_path(root, &decl.spec, decl.kind);
+        if !path.exists() {
+            return Err(params.error(
+                &decl.key,
+                format!("{what} not found: {}", display_path(root, &path)),
+            ));
+        }
+        InputSource::Project {
+            display: display_path(root, &path),
+            path,
+        }
+    };
+    Ok(ResolvedInput {
+        name: decl.name.clone(),
+        spec: decl.spec.clone(),
+        origin,
+        source,
+    })
+}
+
+/// Resolves a project input: names (`h1`) map into the conventional folders, anything
+/// with a `/` or an extension is a path relative to the workspace root.
+fn named_path(root: &Path, spec: &str, kind: InputKind) -> (PathBuf, &'static str) {
+    let is_name = !spec.contains('/') && !spec.contains('.') && !spec.is_empty();
+    match kind {
+        InputKind::Robot if is_name => (root.join("robots").join(spec), "robot"),
+        InputKind::Terrain if is_name => (
+            root.join("terrains").join(format!("{spec}.toml")),
+            "terrain",
+        ),
+        InputKind::MotionSet if is_name => (
+            root.join("motions").join(format!("{spec}.toml")),
+            "motion set",
+        ),
+        _ => (root.join(spec), "file"),
+    }
+}

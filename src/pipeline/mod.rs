@@ -1,0 +1,12 @@
+//! The pipeline engine: config -> DAG -> keys -> scheduler -> store and lock files.
+
+pub mod config;
+pub mod diag;
+pub mod graph;
+pub mod hash;
+pub mod lock;
+pub mod plan;
+pub mod run;
+pub mod stage;
+pub mod store;
+pub mod value;

@@ -1,0 +1,141 @@
+//! The contract between the engine and a stage kind.
+//!
+//! A kind turns its TOML parameters into a prepared [`Stage`] that declares its inputs
+//! (so the engine can hash them and draw the DAG) and later runs inside a [`StageCtx`].
+//! Stages know nothing about caching, locks or the store.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use indicatif::ProgressBar;
+
+use super::diag::{Diagnostic, Sources};
+use super::value::{SVal, Seg};
+
+/// How the engine resolves an input's plain (non-`@`) value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputKind {
+    /// A file or directory relative to the workspace root.
+    Path,
+    /// A robot name (`robots/<name>/`, the whole directory) or a path.
+    Robot,
+    /// A terrain name (`terrains/<name>.toml`) or a path.
+    Terrain,
+    /// A motion-set name (`motions/<name>.toml`) or a path.
+    MotionSet,
+}
+
+/// One input a stage reads: `@stage`, `@stage/path` or a project path.
+#[derive(Clone, Debug)]
+pub struct InputDecl {
+    /// Name the stage uses to look the resolved path up (also `HWCPIPE_IN_<NAME>`).
+    pub name: String,
+    /// The value as written.
+    pub spec: String,
+    /// Where it was written, relative to the stage table (for error messages).
+    pub key: Vec<Seg>,
+    pub kind: InputKind,
+}
+
+/// The parameters of one stage, with what is needed to report errors precisely.
+pub struct Params<'a> {
+    pub value: &'a SVal,
+    pub sources: &'a Sources,
+    pub prefix: Vec<Seg>,
+}
+
+impl Params<'_> {
+    /// Deserializes the stage table (minus `kind` and `needs`) into the kind's own type.
+    pub fn decode<T: serde::de::DeserializeOwned>(&self) -> Result<T, Vec<Diagnostic>> {
+        self.value.decode(self.sources, &self.prefix)
+    }
+
+    /// An error located at `key` (a path inside the stage table).
+    pub fn error(&self, key: &[Seg], message: impl Into<String>) -> Diagnostic {
+        let mut full = self.prefix.clone();
+        full.extend_from_slice(key);
+        Diagnostic::at(
+            self.sources,
+            self.value.origin_of(key, false),
+            &super::value::path_string(&full),
+            message,
+        )
+    }
+}
+
+pub trait StageKind: Send + Sync {
+    fn name(&self) -> &'static str;
+    /// Bump when the kind's outputs change for the same inputs: it invalidates the cache.
+    fn version(&self) -> u32;
+    fn summary(&self) -> &'static str;
+    fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>>;
+}
+
+pub trait Stage: Send + Sync {
+    fn inputs(&self) -> Vec<InputDecl>;
+    /// Writes the outputs into `ctx.out_dir`; a `metrics.json` there becomes the stage's
+    /// metrics. Returns [`Interrupted`] (via anyhow) when it stopped on `ctx.cancelled()`.
+    fn run(&self, ctx: &StageCtx<'_>) -> anyhow::Result<()>;
+}
+
+/// Returned by a stage that stopped early because the run was interrupted; its checkpoint
+/// directory is kept for the next run.
+#[derive(Debug)]
+pub struct Interrupted;
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "interrupted")
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// What a running stage gets from the engine.
+pub struct StageCtx<'a> {
+    pub id: &'a str,
+    /// Fresh, empty output directory; becomes the stage's object on success.
+    pub out_dir: PathBuf,
+    /// Survives crashes and interrupts; handed back to the next run with the same key.
+    pub checkpoint_dir: PathBuf,
+    /// True when the checkpoint directory held something from an earlier attempt.
+    pub resumed: bool,
+    /// Absolute paths of the declared inputs, by name.
+    pub inputs: BTreeMap<String, PathBuf>,
+    pub seed: u64,
+    /// Where the stage's full log goes.
+    pub log_path: PathBuf,
+    pub grace: std::time::Duration,
+    pub cancel: &'a AtomicBool,
+    pub progress: ProgressBar,
+}
+
+impl StageCtx<'_> {
+    pub fn cancelled(&self) -> bool {
+        self.cancel.load(Ordering::SeqCst)
+    }
+
+    pub fn input(&self, name: &str) -> anyhow::Result<&Path> {
+        self.inputs
+            .get(name)
+            .map(PathBuf::as_path)
+            .ok_or_else(|| anyhow::anyhow!("stage {} has no input named {name}", self.id))
+    }
+
+    /// Reports progress (`done` of `total`) to the progress bar of this stage.
+    pub fn set_progress(&self, done: u64, total: u64, message: &str) {
+        self.progress.set_length(total);
+        self.progress.set_position(done);
+        self.progress.set_message(format!("{} {message}", self.id));
+    }
+}
+
+/// Every stage kind this build knows.
+pub fn registry() -> Vec<Box<dyn StageKind>> {
+    vec![Box::new(crate::stages::command::CommandKind)]
+}
+
+pub fn find_kind(name: &str) -> Option<Box<dyn StageKind>> {
+    registry().into_iter().find(|k| k.name() == name)
+}

@@ -1,0 +1,225 @@
+//! `kind = "command"`: a user's own program as a stage, like a DVC stage.
+//!
+//! ```toml
+//! [stages.plot]
+//! kind = "command"
+//! run = "python3 $HWCPIPE_IN_SCRIPT $HWCPIPE_IN_METRICS > curve.svg"
+//! inputs = { metrics = "@evaluate/metrics.json", script = "scripts/plot.py" }
+//! params = { smoothing = 0.9 }
+//! ```
+//! The command runs under `bash -c` in the fresh output directory. On an interrupt it gets
+//! SIGTERM and `grace` to save its checkpoint, then SIGKILL.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+
+use crate::pipeline::diag::Diagnostic;
+use crate::pipeline::stage::{
+    InputDecl, InputKind, Interrupted, Params, Stage, StageCtx, StageKind,
+};
+use crate::pipeline::value::Seg;
+
+pub struct CommandKind;
+
+#[derive(Deserialize)]
+struct CommandParams {
+    run: String,
+    #[serde(default)]
+    inputs: BTreeMap<String, String>,
+    #[serde(default)]
+    params: BTreeMap<String, toml::Value>,
+}
+
+struct CommandStage {
+    run: String,
+    inputs: BTreeMap<String, String>,
+    params: BTreeMap<String, String>,
+}
+
+/// Names become environment variables, so they must be identifier-like.
+fn valid_env_name(name: &str) -> bool {
+    let mut chars = name.chars();
+    matches!(chars.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+/// A parameter as the command sees it: strings verbatim, everything else in TOML syntax.
+fn env_value(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+impl StageKind for CommandKind {
+    fn name(&self) -> &'static str {
+        "command"
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn summary(&self) -> &'static str {
+        "runs a shell command (bash -c) in the output directory"
+    }
+
+    fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
+        let p: CommandParams = params.decode()?;
+        let mut errors = Vec::new();
+        if p.run.trim().is_empty() {
+            errors.push(params.error(&[Seg::Key("run".into())], "the command is empty"));
+        }
+        for (table, names) in [
+            ("inputs", p.inputs.keys().collect::<Vec<_>>()),
+            ("params", p.params.keys().collect()),
+        ] {
+            for name in names {
+                if !valid_env_name(name) {
+                    errors.push(params.error(
+                        &[Seg::Key(table.into()), Seg::Key(name.clone())],
+                        "names must be letters, digits and `_` (they become environment variables)",
+                    ));
+                }
+            }
+        }
+        if !errors.is_empty() {
+            return Err(errors);
+        }
+        Ok(Box::new(CommandStage {
+            run: p.run,
+            inputs: p.inputs,
+            params: p
+                .params
+                .iter()
+                .map(|(k, v)| (k.clone(), env_value(v)))
+                .collect(),
+        }))
+    }
+}
+
+impl Stage for CommandStage {
+    fn inputs(&self) -> Vec<InputDecl> {
+        self.inputs
+            .iter()
+            .map(|(name, spec)| InputDecl {
+                name: name.clone(),
+                spec: spec.clone(),
+                key: vec![Seg::Key("inputs".into()), Seg::Key(name.clone())],
+                kind: InputKind::Path,
+            })
+            .collect()
+    }
+
+    fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
+        let log = std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(&ctx.log_path)
+            .with_context(|| format!("cannot open {}", ctx.log_path.display()))?;
+        let mut cmd = Command::new("bash");
+        cmd.arg("-c")
+            .arg(&self.run)
+            .current_dir(&ctx.out_dir)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(log.try_clone()?))
+            .stderr(Stdio::piped())
+            .env("HWCPIPE_OUT", &ctx.out_dir)
+            .env("HWCPIPE_CHECKPOINT", &ctx.checkpoint_dir)
+            .env("HWCPIPE_SEED", ctx.seed.to_string())
+            .env("HWCPIPE_STAGE", ctx.id)
+            .env("HWCPIPE_RESUMED", if ctx.resumed { "1" } else { "0" });
+        for (name, path) in &ctx.inputs {
+            cmd.env(format!("HWCPIPE_IN_{}", name.to_uppercase()), path);
+        }
+        for (name, value) in &self.params {
+            cmd.env(format!("HWCPIPE_PARAM_{}", name.to_uppercase()), value);
+        }
+        let mut child = cmd
+            .spawn()
+            .context("cannot start bash (is it installed?)")?;
+        let pid = child.id() as libc::pid_t;
+
+        // stderr goes to the log and a short tail is kept for the error message.
+        let tail = Arc::new(Mutex::new(VecDeque::<String>::new()));
+        let stderr = child.stderr.take();
+        let tail_writer = Arc::clone(&tail);
+        let mut log_err = log;
+        let reader = std::thread::spawn(move || {
+            let Some(stderr) = stderr else { return };
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = writeln!(log_err, "{line}");
+                if let Ok(mut t) = tail_writer.lock() {
+                    t.push_back(line);
+                    if t.len() > 20 {
+                        t.pop_front();
+                    }
+                }
+            }
+        });
+
+        // Wait in a helper thread so this one can watch for interrupts without polling
+        // delays on the common path.
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = tx.send(child.wait());
+        });
+        let mut signalled: Option<Instant> = None;
+        let status = loop {
+            match rx.recv_timeout(Duration::from_millis(50)) {
+                Ok(status) => break status.context("cannot wait for the command")?,
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    if ctx.cancelled() {
+                        match signalled {
+                            None => {
+                                // SAFETY: kill(2) on our own child's pid has no memory effects.
+                                unsafe { libc::kill(pid, libc::SIGTERM) };
+                                signalled = Some(Instant::now());
+                            }
+                            Some(t) if t.elapsed() > ctx.grace => {
+                                // SAFETY: as above.
+                                unsafe { libc::kill(pid, libc::SIGKILL) };
+                            }
+                            Some(_) => {}
+                        }
+                    }
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => bail!("lost track of the command"),
+            }
+        };
+        let _ = reader.join();
+        if status.success() {
+            return Ok(());
+        }
+        if ctx.cancelled() {
+            return Err(Interrupted.into());
+        }
+        let tail = tail
+            .lock()
+            .map(|t| t.iter().cloned().collect::<Vec<_>>().join("\n"))
+            .unwrap_or_default();
+        let how = match status.code() {
+            Some(code) => format!("exited with status {code}"),
+            None => {
+                use std::os::unix::process::ExitStatusExt;
+                format!("was killed by signal {}", status.signal().unwrap_or(0))
+            }
+        };
+        let shown_tail = if tail.is_empty() {
+            String::from("(no output on stderr)")
+        } else {
+            tail
+        };
+        bail!(
+            "the command {how}\n--- last lines of stderr ---\n{shown_tail}\n--- full log: {} ---",
+            ctx.log_path.display()
+        )
+    }
+}

@@ -1,0 +1,4 @@
+//! Stage kinds. Each file translates a kind's parameters into calls of the science
+//! modules (or, for `command`, of the user's own program) and writes the outputs.
+
+pub mod command;
