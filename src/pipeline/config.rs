@@ -30,7 +30,7 @@ pub struct StageDef {
     pub kind: String,
     pub version: u32,
     /// Explicit `needs`, with where each was written.
-    pub needs: Vec<(String, Origin)>,
+    pub needs: Vec<Dep>,
     /// The stage table without `kind` and `needs`: what the cache key hashes.
     pub params: toml::Value,
     pub inputs: Vec<ResolvedInput>,
@@ -40,6 +40,8 @@ pub struct StageDef {
 #[derive(Clone, Debug)]
 pub struct ResolvedInput {
     pub name: String,
+    /// Full key path, e.g. `stages.plot.inputs.metrics`.
+    pub key: String,
     pub spec: String,
     pub origin: Origin,
     pub source: InputSource,
@@ -53,16 +55,36 @@ pub enum InputSource {
     Project { path: PathBuf, display: String },
 }
 
+/// A dependency on another stage, and where it was written.
+#[derive(Clone, Debug)]
+pub struct Dep {
+    pub stage: String,
+    pub origin: Origin,
+    pub key: String,
+}
+
 impl StageDef {
-    /// Every stage this one depends on, with where the dependency was written.
-    pub fn deps(&self) -> Vec<(String, Origin)> {
+    /// Every stage this one depends on (`needs` and `@` inputs).
+    pub fn deps(&self) -> Vec<Dep> {
         let mut out = self.needs.clone();
         for input in &self.inputs {
             if let InputSource::Upstream { stage, .. } = &input.source {
-                out.push((stage.clone(), input.origin.clone()));
+                out.push(Dep {
+                    stage: stage.clone(),
+                    origin: input.origin.clone(),
+                    key: input.key.clone(),
+                });
             }
         }
         out
+    }
+
+    /// The ids of the stages this one depends on, sorted and unique.
+    pub fn dep_ids(&self) -> Vec<String> {
+        let mut v: Vec<String> = self.deps().into_iter().map(|d| d.stage).collect();
+        v.sort();
+        v.dedup();
+        v
     }
 }
 
@@ -249,15 +271,15 @@ fn build(doc: SVal, file: PathBuf, root: &Path, sources: Sources) -> Result<Pipe
 
     // References to stages that do not exist.
     for def in stages.values() {
-        for (dep, origin) in def.deps() {
-            if !table_has_stage(&table, &dep) {
+        for dep in def.deps() {
+            if !table_has_stage(&table, &dep.stage) {
                 let known: Vec<&str> = stages.keys().map(String::as_str).collect();
                 errors.push(
                     Diagnostic::at(
                         &sources,
-                        &origin,
-                        &format!("stages.{}", def.id),
-                        format!("no stage named `{dep}`"),
+                        &dep.origin,
+                        &dep.key,
+                        format!("no stage named `{}`", dep.stage),
                     )
                     .note(format!("stages in this pipeline: {}", known.join(", "))),
                 );
@@ -363,7 +385,11 @@ fn build_stage(
             Node::Array(items) => {
                 for (i, item) in items.iter().enumerate() {
                     match item.as_str() {
-                        Some(s) => needs.push((s.to_string(), item.origin.clone())),
+                        Some(s) => needs.push(Dep {
+                            stage: s.to_string(),
+                            origin: item.origin.clone(),
+                            key: format!("{key}.needs[{i}]"),
+                        }),
                         None => errors.push(Diagnostic::at(
                             sources,
                             &item.origin,
@@ -466,8 +492,11 @@ fn resolve_input(
             path,
         }
     };
+    let mut full = params.prefix.clone();
+    full.extend_from_slice(&decl.key);
     Ok(ResolvedInput {
         name: decl.name.clone(),
+        key: path_string(&full),
         spec: decl.spec.clone(),
         origin,
         source,

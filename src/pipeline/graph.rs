@@ -9,7 +9,7 @@ use super::config::Pipeline;
 use super::diag::{Diagnostic, Diagnostics, Origin};
 
 pub struct Dag {
-    graph: DiGraph<String, Origin>,
+    graph: DiGraph<String, (Origin, String)>,
     nodes: BTreeMap<String, NodeIndex>,
     /// Stage ids in a deterministic topological order (ties broken by id).
     pub order: Vec<String>,
@@ -24,11 +24,11 @@ impl Dag {
         }
         for def in p.stages.values() {
             let mut seen = BTreeSet::new();
-            for (dep, origin) in def.deps() {
-                if let (Some(&from), Some(&to)) = (nodes.get(&dep), nodes.get(&def.id))
-                    && seen.insert(dep.clone())
+            for dep in def.deps() {
+                if let (Some(&from), Some(&to)) = (nodes.get(&dep.stage), nodes.get(&def.id))
+                    && seen.insert(dep.stage.clone())
                 {
-                    graph.add_edge(from, to, origin);
+                    graph.add_edge(from, to, (dep.origin, dep.key));
                 }
             }
         }
@@ -95,7 +95,7 @@ impl Dag {
 
 /// Kahn's algorithm with a sorted ready set, so the order never depends on hash maps.
 fn stable_topo(
-    graph: &DiGraph<String, Origin>,
+    graph: &DiGraph<String, (Origin, String)>,
     nodes: &BTreeMap<String, NodeIndex>,
 ) -> Vec<String> {
     let mut indeg: BTreeMap<&str, usize> = nodes
@@ -130,7 +130,7 @@ fn stable_topo(
     order
 }
 
-fn cycle_errors(graph: &DiGraph<String, Origin>, p: &Pipeline) -> Vec<Diagnostic> {
+fn cycle_errors(graph: &DiGraph<String, (Origin, String)>, p: &Pipeline) -> Vec<Diagnostic> {
     let mut errors = Vec::new();
     for scc in tarjan_scc(graph) {
         let self_loop = scc.len() == 1 && graph.contains_edge(scc[0], scc[0]);
@@ -147,17 +147,20 @@ fn cycle_errors(graph: &DiGraph<String, Origin>, p: &Pipeline) -> Vec<Diagnostic
         let names: Vec<&str> = path.iter().map(|n| graph[*n].as_str()).collect();
         // Point at the reference that closes the cycle.
         let (last, first) = (path[path.len() - 2], path[path.len() - 1]);
-        let origin = graph
+        let (origin, key) = graph
             .find_edge(last, first)
             .map(|e| graph[e].clone())
-            .unwrap_or(Origin {
-                source: 0,
-                span: 0..0,
-            });
+            .unwrap_or((
+                Origin {
+                    source: 0,
+                    span: 0..0,
+                },
+                format!("stages.{}", graph[first]),
+            ));
         errors.push(Diagnostic::at(
             &p.sources,
             &origin,
-            &format!("stages.{}", graph[first]),
+            &key,
             format!("dependency cycle: {}", names.join(" -> ")),
         ));
     }
@@ -166,12 +169,12 @@ fn cycle_errors(graph: &DiGraph<String, Origin>, p: &Pipeline) -> Vec<Diagnostic
 
 /// A path start -> ... -> start through `members` (depth-first, smallest ids first).
 fn cycle_path(
-    graph: &DiGraph<String, Origin>,
+    graph: &DiGraph<String, (Origin, String)>,
     start: NodeIndex,
     members: &BTreeSet<NodeIndex>,
 ) -> Vec<NodeIndex> {
     fn dfs(
-        graph: &DiGraph<String, Origin>,
+        graph: &DiGraph<String, (Origin, String)>,
         at: NodeIndex,
         start: NodeIndex,
         members: &BTreeSet<NodeIndex>,

@@ -93,7 +93,7 @@ impl<'a> Planner<'a> {
             input_paths.insert(input.name.clone(), path);
         }
         let mut ups = serde_json::Map::new();
-        for (dep, _) in def.deps() {
+        for dep in def.dep_ids() {
             if let Some(e) = upstream.get(&dep) {
                 ups.insert(dep, J::String(e.output.clone()));
             }
@@ -144,21 +144,17 @@ pub fn statuses(
         let def = &p.stages[id];
         let locked = lock.and_then(|l| l.stages.get(id));
         let blocked: Vec<String> = def
-            .deps()
+            .dep_ids()
             .into_iter()
-            .map(|(d, _)| d)
             .filter(|d| !done.contains_key(d))
             .collect();
         let status = if !blocked.is_empty() {
-            let mut b = blocked.clone();
-            b.sort();
-            b.dedup();
             if locked.is_none() {
                 StageStatus::NeverRun
             } else {
                 StageStatus::Stale {
                     key: None,
-                    reasons: b
+                    reasons: blocked
                         .iter()
                         .map(|d| format!("upstream `{d}` is not up to date"))
                         .collect(),

@@ -120,7 +120,7 @@ pub fn run(
                         continue;
                     }
                     let def = &p.stages[id];
-                    let deps: Vec<String> = def.deps().into_iter().map(|(d, _)| d).collect();
+                    let deps = def.dep_ids();
                     let dep_states: Vec<&St> = deps.iter().filter_map(|d| state.get(d)).collect();
                     if dep_states.iter().any(|s| matches!(s, St::Broken)) {
                         state.insert(id.clone(), St::Broken);

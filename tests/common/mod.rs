@@ -1,0 +1,141 @@
+//! A temporary workspace driven through the real `hwcpipe` binary.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub struct Ws {
+    pub dir: tempfile::TempDir,
+}
+
+pub struct Run {
+    pub code: i32,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+impl Run {
+    /// (status, stage) of each `hwcpipe run` line.
+    pub fn lines(&self) -> Vec<(String, String)> {
+        self.stdout
+            .lines()
+            .filter_map(|l| {
+                let mut it = l.split_whitespace();
+                Some((it.next()?.to_string(), it.next()?.to_string()))
+            })
+            .collect()
+    }
+
+    pub fn status_of(&self, stage: &str) -> Option<String> {
+        self.lines()
+            .into_iter()
+            .find(|(_, s)| s == stage)
+            .map(|(st, _)| st)
+    }
+
+    /// Stages with the given status, sorted.
+    pub fn with_status(&self, status: &str) -> Vec<String> {
+        let mut v: Vec<String> = self
+            .lines()
+            .into_iter()
+            .filter(|(st, _)| st == status)
+            .map(|(_, s)| s)
+            .collect();
+        v.sort();
+        v
+    }
+}
+
+pub fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_hwcpipe")
+}
+
+impl Ws {
+    pub fn new() -> Ws {
+        let dir = tempfile::tempdir().expect("tempdir");
+        std::fs::create_dir_all(dir.path().join("pipelines")).expect("mkdir");
+        Ws { dir }
+    }
+
+    pub fn root(&self) -> &Path {
+        self.dir.path()
+    }
+
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.root().join(rel)
+    }
+
+    pub fn write(&self, rel: &str, text: &str) {
+        let p = self.path(rel);
+        if let Some(parent) = p.parent() {
+            std::fs::create_dir_all(parent).expect("mkdir");
+        }
+        std::fs::write(p, text).expect("write");
+    }
+
+    pub fn read(&self, rel: &str) -> String {
+        std::fs::read_to_string(self.path(rel)).unwrap_or_default()
+    }
+
+    pub fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(bin());
+        c.current_dir(self.root())
+            .args(args)
+            .env_remove("HWCPIPE_STORE");
+        c
+    }
+
+    pub fn hw(&self, args: &[&str]) -> Run {
+        let out: Output = self.cmd(args).output().expect("run hwcpipe");
+        Run {
+            code: out.status.code().unwrap_or(-1),
+            stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        }
+    }
+
+    /// `hwcpipe run`, asserting success.
+    pub fn run_ok(&self, args: &[&str]) -> Run {
+        let mut full = vec!["run"];
+        full.extend_from_slice(args);
+        let r = self.hw(&full);
+        assert_eq!(r.code, 0, "hwcpipe run failed:\n{}\n{}", r.stdout, r.stderr);
+        r
+    }
+}
+
+/// The diamond a -> {b, c} -> d of `command` stages, reading one project file.
+pub const DIAMOND: &str = r#"
+[pipeline]
+name = "diamond"
+seed = 7
+
+[stages.a]
+kind = "command"
+run = "cat $HWCPIPE_IN_DATA > a.txt; echo $HWCPIPE_PARAM_SCALE >> a.txt"
+inputs = { data = "data/input.txt" }
+params = { scale = 2 }
+
+[stages.b]
+kind = "command"
+run = "cat $HWCPIPE_IN_A > b.txt; echo '{\"loss\": 0.25, \"eval\": {\"ok\": true}}' > metrics.json"
+inputs = { a = "@a/a.txt" }
+
+[stages.c]
+kind = "command"
+run = "wc -c < $HWCPIPE_IN_A/a.txt > c.txt; echo $HWCPIPE_PARAM_LABEL >> c.txt; echo $HWCPIPE_SEED > seed.txt"
+inputs = { a = "@a" }
+params = { label = "c" }
+
+[stages.d]
+kind = "command"
+run = "cat $HWCPIPE_IN_B $HWCPIPE_IN_C > d.txt"
+inputs = { b = "@b/b.txt", c = "@c/c.txt" }
+"#;
+
+pub fn diamond() -> Ws {
+    let ws = Ws::new();
+    ws.write("data/input.txt", "input v1\n");
+    ws.write("pipelines/diamond.toml", DIAMOND);
+    ws
+}
