@@ -16,7 +16,7 @@ fn diamond_runs_then_is_fully_cached() {
         "{}",
         first.stdout
     );
-    assert_eq!(ws.read("pipelines/diamond.lock").is_empty(), false);
+    assert!(!ws.read("pipelines/diamond.lock").is_empty());
 
     let second = ws.run_ok(&[P]);
     assert_eq!(

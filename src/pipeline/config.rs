@@ -89,7 +89,6 @@ impl StageDef {
 }
 
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
 struct PipelineHeader {
     name: Option<String>,
     #[serde(default)]

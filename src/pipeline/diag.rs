@@ -89,7 +89,7 @@ fn clamp_to_char(text: &str, mut i: usize) -> usize {
 pub struct Diagnostic {
     pub message: String,
     pub key: Option<String>,
-    pub location: Option<Location>,
+    pub location: Option<Box<Location>>,
     pub notes: Vec<String>,
 }
 
@@ -107,7 +107,7 @@ impl Diagnostic {
         Diagnostic {
             message: message.into(),
             key: (!key.is_empty()).then(|| key.to_string()),
-            location: Some(sources.locate(origin)),
+            location: Some(Box::new(sources.locate(origin))),
             notes: Vec::new(),
         }
     }
@@ -120,9 +120,8 @@ impl Diagnostic {
 
 impl fmt::Display for Diagnostic {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match &self.location {
-            Some(loc) => write!(f, "{}:{}:{}: ", loc.file, loc.line, loc.column)?,
-            None => {}
+        if let Some(loc) = &self.location {
+            write!(f, "{}:{}:{}: ", loc.file, loc.line, loc.column)?;
         }
         if let Some(key) = &self.key {
             write!(f, "{key}: ")?;

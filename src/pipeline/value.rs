@@ -74,7 +74,7 @@ pub fn parse_document(sources: &Sources, source: usize, text: &str) -> Result<SV
         )
     })?;
     let span = table.span();
-    Ok(convert_table(table.into_inner(), source, span, sources)?)
+    convert_table(table.into_inner(), source, span, sources)
 }
 
 fn convert_table(
