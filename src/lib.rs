@@ -6,5 +6,6 @@
 
 pub mod bench;
 pub mod commands;
+pub mod motion;
 pub mod pipeline;
 pub mod stages;

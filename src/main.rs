@@ -116,10 +116,31 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Human motion files.
+    Motion {
+        #[command(subcommand)]
+        what: MotionCmd,
+    },
     /// Benchmarks (figures only; nothing is asserted).
     Bench {
         #[command(subcommand)]
         what: BenchCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum MotionCmd {
+    /// Frames, rate, duration, bones and root speed of an AMC clip.
+    Inspect {
+        amc: PathBuf,
+        /// The subject's skeleton (default: NN.asf beside NN_MM.amc).
+        #[arg(long)]
+        asf: Option<PathBuf>,
+        /// Frame rate of the capture (CMU: 120).
+        #[arg(long, default_value_t = 120.0)]
+        rate: f64,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -248,6 +269,14 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             json,
         } => commands::gc(&ws()?, pipelines, dry_run, json),
         Cmd::Kinds { json } => commands::kinds(json),
+        Cmd::Motion { what } => match what {
+            MotionCmd::Inspect {
+                amc,
+                asf,
+                rate,
+                json,
+            } => commands::motion_inspect(&amc, asf.as_deref(), rate, json),
+        },
         Cmd::Bench { what } => match what {
             BenchCmd::Engine {
                 stages,

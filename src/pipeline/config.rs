@@ -31,7 +31,8 @@ pub struct StageDef {
     pub version: u32,
     /// Explicit `needs`, with where each was written.
     pub needs: Vec<Dep>,
-    /// The stage table without `kind` and `needs`: what the cache key hashes.
+    /// The stage table without `kind`, `needs` and the kind's key-exempt parameters:
+    /// what the cache key hashes.
     pub params: toml::Value,
     pub inputs: Vec<ResolvedInput>,
     pub stage: Box<dyn Stage>,
@@ -419,6 +420,7 @@ fn build_stage(
         value: &rest,
         sources,
         prefix: vec![Seg::Key("stages".into()), Seg::Key(id.into())],
+        root,
     };
     let stage = match kind.prepare(&params) {
         Ok(s) => s,
@@ -437,12 +439,18 @@ fn build_stage(
     if !errors.is_empty() {
         return Err(errors);
     }
+    let mut keyed = rest.to_toml();
+    if let Some(t) = keyed.as_table_mut() {
+        for k in kind.key_exempt() {
+            t.remove(*k);
+        }
+    }
     Ok(StageDef {
         id: id.to_string(),
         kind: kind.name().to_string(),
         version: kind.version(),
         needs,
-        params: rest.to_toml(),
+        params: keyed,
         inputs,
         stage,
     })

@@ -43,6 +43,8 @@ pub struct Params<'a> {
     pub value: &'a SVal,
     pub sources: &'a Sources,
     pub prefix: Vec<Seg>,
+    /// Workspace root, for parameters that name local places rather than inputs.
+    pub root: &'a Path,
 }
 
 impl Params<'_> {
@@ -69,6 +71,11 @@ pub trait StageKind: Send + Sync {
     /// Bump when the kind's outputs change for the same inputs: it invalidates the cache.
     fn version(&self) -> u32;
     fn summary(&self) -> &'static str;
+    /// Parameters that say where or how, not what (a mirror location, a retry count):
+    /// left out of the cache key, since the outputs do not depend on them.
+    fn key_exempt(&self) -> &'static [&'static str] {
+        &[]
+    }
     fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>>;
 }
 
@@ -133,7 +140,10 @@ impl StageCtx<'_> {
 
 /// Every stage kind this build knows.
 pub fn registry() -> Vec<Box<dyn StageKind>> {
-    vec![Box::new(crate::stages::command::CommandKind)]
+    vec![
+        Box::new(crate::stages::command::CommandKind),
+        Box::new(crate::stages::fetch_motions::FetchMotionsKind),
+    ]
 }
 
 pub fn find_kind(name: &str) -> Option<Box<dyn StageKind>> {

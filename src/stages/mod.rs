@@ -2,3 +2,4 @@
 //! modules (or, for `command`, of the user's own program) and writes the outputs.
 
 pub mod command;
+pub mod fetch_motions;
