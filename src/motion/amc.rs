@@ -19,6 +19,9 @@ impl Amc {
     }
 }
 
+/// A frame being read: the line it started on, the root values, each bone's values.
+type PartialFrame = (usize, Option<Vec<f64>>, Vec<Option<Vec<f64>>>);
+
 pub fn parse(file: &str, text: &str, asf: &Asf) -> Result<Amc, ParseError> {
     let err = |line: usize, message: String| ParseError {
         file: file.to_string(),
@@ -31,13 +34,10 @@ pub fn parse(file: &str, text: &str, asf: &Asf) -> Result<Amc, ParseError> {
         root: Vec::new(),
         values: Vec::new(),
     };
-    let mut current: Option<(usize, Option<Vec<f64>>, Vec<Option<Vec<f64>>>)> = None;
+    let mut current: Option<PartialFrame> = None;
     let mut last_line = 0;
 
-    let finish = |frame: (usize, Option<Vec<f64>>, Vec<Option<Vec<f64>>>),
-                  amc: &mut Amc,
-                  at_line: usize|
-     -> Result<(), ParseError> {
+    let finish = |frame: PartialFrame, amc: &mut Amc, at_line: usize| -> Result<(), ParseError> {
         let (start, root, bones) = frame;
         let root = root.ok_or_else(|| {
             err(

@@ -323,7 +323,7 @@ pub fn parse(file: &str, text: &str) -> Result<Asf, ParseError> {
                     let rest = if key == "limits" { &line[6..] } else { line };
                     let cleaned = rest.replace(['(', ')'], " ");
                     let vals: Vec<&str> = cleaned.split_whitespace().collect();
-                    if vals.len() % 2 != 0 || vals.is_empty() {
+                    if !vals.len().is_multiple_of(2) || vals.is_empty() {
                         return Err(cur.err(ln, "limits: expected (min max) pairs"));
                     }
                     for pair in vals.chunks(2) {
