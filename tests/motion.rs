@@ -171,3 +171,43 @@ fn lf_and_crlf_files_parse_the_same() {
     assert_eq!(a.bones.len(), b.bones.len());
     assert_eq!(a.bones[3].axis, b.bones[3].axis);
 }
+
+/// A cheap, deterministic stand-in for the fuzz target (fuzz/): thousands of random
+/// byte edits of real files must give errors, never panics.
+#[test]
+fn mutated_real_files_never_panic() {
+    let dir = mirror().join("subjects/35");
+    let asf_text = std::fs::read(dir.join("35.asf")).expect("asf");
+    let amc_text = std::fs::read(dir.join("35_01.amc")).expect("amc");
+    let amc_head = &amc_text[..6000];
+    let skel = asf::parse("35.asf", &String::from_utf8_lossy(&asf_text)).expect("asf");
+    let mut state = 0x9e3779b97f4a7c15u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let alphabet = b" \n\r0123456789.-e(),:#abcXYZrxyz";
+    for _ in 0..1500 {
+        for (src, is_asf) in [(&asf_text[..], true), (amc_head, false)] {
+            let mut b = src.to_vec();
+            for _ in 0..(1 + next() % 4) {
+                let i = (next() as usize) % b.len();
+                match next() % 3 {
+                    0 => b[i] = alphabet[(next() as usize) % alphabet.len()],
+                    1 => {
+                        b.remove(i);
+                    }
+                    _ => b.truncate(i.max(1)),
+                }
+            }
+            let text = String::from_utf8_lossy(&b);
+            if is_asf {
+                let _ = asf::parse("m.asf", &text);
+            } else {
+                let _ = amc::parse("m.amc", &text, &skel);
+            }
+        }
+    }
+}

@@ -123,7 +123,8 @@ impl Stage for FetchMotions {
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
         let manifest_path = ctx.input("manifest")?;
-        let set = manifest::load(manifest_path, &self.manifest).map_err(|d| anyhow!("{d}"))?;
+        let set = manifest::load(manifest_path, &manifest_path.display().to_string())
+            .map_err(|d| anyhow!("{d}"))?;
         let source = self.source();
         tracing::info!(
             "fetching {} clips from {}",
