@@ -79,6 +79,12 @@ fn http_get(
     sha256: &str,
 ) -> Result<Vec<u8>> {
     let url = format!("{}/{rel}", base.trim_end_matches('/'));
+    if !url.starts_with("http://") {
+        // Built without TLS (no C toolchain dependencies); CMU serves plain HTTP.
+        bail!(
+            "{rel}: `{base}` is not an http:// URL; this build downloads over plain HTTP (as CMU serves it). For other sources, copy the files and set {MIRROR_ENV}."
+        );
+    }
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .timeout_global(Some(timeout))
         .build()
