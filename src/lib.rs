@@ -8,4 +8,5 @@ pub mod bench;
 pub mod commands;
 pub mod motion;
 pub mod pipeline;
+pub mod robot;
 pub mod stages;

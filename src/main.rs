@@ -116,6 +116,11 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Robot descriptions.
+    Robot {
+        #[command(subcommand)]
+        what: RobotCmd,
+    },
     /// Human motion files.
     Motion {
         #[command(subcommand)]
@@ -125,6 +130,17 @@ enum Cmd {
     Bench {
         #[command(subcommand)]
         what: BenchCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum RobotCmd {
+    /// DoF, joints with limits and gains, total mass, feet, keypoints.
+    Show {
+        /// A name under robots/, a robot.toml, or a URDF.
+        robot: String,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -161,6 +177,9 @@ static CANCEL: AtomicBool = AtomicBool::new(false);
 static SIGNALS: AtomicUsize = AtomicUsize::new(0);
 
 fn main() {
+    // Die quietly on a closed pipe (`hwcpipe dag X | head`), like other Unix tools.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
     init_tracing(cli.verbose);
     let code = match dispatch(cli) {
@@ -168,6 +187,9 @@ fn main() {
         Err(e) => {
             if let Some(c) = e.downcast_ref::<ConfigError>() {
                 eprintln!("{c}");
+                EXIT_CONFIG
+            } else if let Some(d) = e.downcast_ref::<hwcpipe::pipeline::diag::Diagnostics>() {
+                eprintln!("{d}");
                 EXIT_CONFIG
             } else {
                 eprintln!("error: {e:#}");
@@ -269,6 +291,9 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             json,
         } => commands::gc(&ws()?, pipelines, dry_run, json),
         Cmd::Kinds { json } => commands::kinds(json),
+        Cmd::Robot { what } => match what {
+            RobotCmd::Show { robot, json } => commands::robot_show(&ws()?, &robot, json),
+        },
         Cmd::Motion { what } => match what {
             MotionCmd::Inspect {
                 amc,

@@ -52,8 +52,13 @@ pub struct ResolvedInput {
 pub enum InputSource {
     /// `@stage` (whole output) or `@stage/sub/path`.
     Upstream { stage: String, sub: Option<String> },
-    /// A project file or directory (absolute path; `display` is as the user knows it).
-    Project { path: PathBuf, display: String },
+    /// A project file or directory (absolute path; `display` is as the user knows it),
+    /// plus companion files whose content counts too (a robot's URDF kept elsewhere).
+    Project {
+        path: PathBuf,
+        display: String,
+        companions: Vec<PathBuf>,
+    },
 }
 
 /// A dependency on another stage, and where it was written.
@@ -494,9 +499,15 @@ fn resolve_input(
                 format!("{what} not found: {}", display_path(root, &path)),
             ));
         }
+        let companions = if decl.kind == InputKind::Robot {
+            robot_companions(&path)
+        } else {
+            Vec::new()
+        };
         InputSource::Project {
             display: display_path(root, &path),
             path,
+            companions,
         }
     };
     let mut full = params.prefix.clone();
@@ -525,5 +536,30 @@ fn named_path(root: &Path, spec: &str, kind: InputKind) -> (PathBuf, &'static st
             "motion set",
         ),
         _ => (root.join(spec), "file"),
+    }
+}
+
+/// The URDF a robot directory's robot.toml names, when it lies outside that directory
+/// (e.g. `h1_lower` reusing `../h1/h1.urdf`): editing it must invalidate the robot too.
+pub fn robot_companions(robot: &Path) -> Vec<PathBuf> {
+    let (dir, toml_path) = if robot.is_dir() {
+        (robot.to_path_buf(), robot.join("robot.toml"))
+    } else {
+        (
+            robot.parent().unwrap_or(Path::new(".")).to_path_buf(),
+            robot.to_path_buf(),
+        )
+    };
+    let urdf = std::fs::read_to_string(&toml_path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("robot")?.get("urdf")?.as_str().map(|u| dir.join(u)));
+    match urdf {
+        Some(u)
+            if u.exists() && !(robot.is_dir() && canonical(&u).starts_with(canonical(&dir))) =>
+        {
+            vec![u]
+        }
+        _ => Vec::new(),
     }
 }

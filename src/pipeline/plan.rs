@@ -62,7 +62,15 @@ impl<'a> Planner<'a> {
         let mut input_paths = BTreeMap::new();
         for input in &def.inputs {
             let (hash, path) = match &input.source {
-                InputSource::Project { path, .. } => (self.project_hash(path)?, path.clone()),
+                InputSource::Project {
+                    path, companions, ..
+                } => {
+                    let mut h = self.project_hash(path)?;
+                    for c in companions {
+                        h = format!("{h}+{}", self.project_hash(c)?);
+                    }
+                    (h, path.clone())
+                }
                 InputSource::Upstream { stage, sub } => {
                     let entry = upstream
                         .get(stage)

@@ -1,0 +1,321 @@
+//! The kinematic tree of a robot, built from a URDF: links with mass properties and
+//! collision primitives, joints with origins, axes and limits, forward kinematics and
+//! the whole-body centre of mass.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JointKind {
+    Revolute,
+    Continuous,
+    Prismatic,
+    Fixed,
+}
+
+#[derive(Clone, Debug)]
+pub enum Shape {
+    Box {
+        size: Vector3<f64>,
+    },
+    Cylinder {
+        radius: f64,
+        length: f64,
+    },
+    Capsule {
+        radius: f64,
+        length: f64,
+    },
+    Sphere {
+        radius: f64,
+    },
+    /// Meshes are kept by name only: the simulator uses primitives.
+    Mesh {
+        filename: String,
+    },
+}
+
+#[derive(Clone, Debug)]
+pub struct Collision {
+    pub origin: Isometry3<f64>,
+    pub shape: Shape,
+}
+
+#[derive(Clone, Debug)]
+pub struct Link {
+    pub name: String,
+    pub mass: f64,
+    /// Centre of mass in the link frame.
+    pub com: Vector3<f64>,
+    /// Inertia about the centre of mass, in the inertial frame rotated into the link frame.
+    pub inertia: Matrix3<f64>,
+    pub collisions: Vec<Collision>,
+    /// The joint that connects this link to its parent (none for the root).
+    pub parent_joint: Option<usize>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Joint {
+    pub name: String,
+    pub kind: JointKind,
+    pub parent: usize,
+    pub child: usize,
+    pub origin: Isometry3<f64>,
+    pub axis: Unit<Vector3<f64>>,
+    pub lower: f64,
+    pub upper: f64,
+    pub effort: f64,
+    pub velocity: f64,
+    /// Index into the generalized coordinates, for movable joints.
+    pub dof: Option<usize>,
+}
+
+#[derive(Clone, Debug)]
+pub struct KinematicModel {
+    pub name: String,
+    pub links: Vec<Link>,
+    pub joints: Vec<Joint>,
+    pub root: usize,
+    /// Movable joints in URDF order: `dofs[i]` is the joint of coordinate i.
+    pub dofs: Vec<usize>,
+    /// Links with parents before children.
+    pub order: Vec<usize>,
+    link_index: BTreeMap<String, usize>,
+    joint_index: BTreeMap<String, usize>,
+}
+
+fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
+    let [x, y, z] = p.xyz.0;
+    let [r, pi, ya] = p.rpy.0;
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(r, pi, ya),
+    )
+}
+
+impl KinematicModel {
+    pub fn from_urdf_file(path: &Path) -> Result<KinematicModel> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        Self::from_urdf_str(&text).with_context(|| format!("{}: invalid URDF", path.display()))
+    }
+
+    pub fn from_urdf_str(text: &str) -> Result<KinematicModel> {
+        let robot = urdf_rs::read_from_string(text).map_err(|e| anyhow::anyhow!("{e}"))?;
+        Self::from_urdf(&robot, &[])
+    }
+
+    /// Builds the tree; joints named in `lock` become fixed (e.g. the upper body of
+    /// `h1_lower`), at their zero position.
+    pub fn from_urdf(robot: &urdf_rs::Robot, lock: &[String]) -> Result<KinematicModel> {
+        let mut link_index = BTreeMap::new();
+        let mut links = Vec::new();
+        for l in &robot.links {
+            if link_index.insert(l.name.clone(), links.len()).is_some() {
+                bail!("link `{}` is defined twice", l.name);
+            }
+            let i = &l.inertial;
+            let rot = pose(&i.origin).rotation.to_rotation_matrix();
+            let t = &i.inertia;
+            let local = Matrix3::new(
+                t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
+            );
+            let collisions = l
+                .collision
+                .iter()
+                .map(|c| Collision {
+                    origin: pose(&c.origin),
+                    shape: match &c.geometry {
+                        urdf_rs::Geometry::Box { size } => Shape::Box {
+                            size: Vector3::from(size.0),
+                        },
+                        urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
+                            radius: *radius,
+                            length: *length,
+                        },
+                        urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
+                            radius: *radius,
+                            length: *length,
+                        },
+                        urdf_rs::Geometry::Sphere { radius } => Shape::Sphere { radius: *radius },
+                        urdf_rs::Geometry::Mesh { filename, .. } => Shape::Mesh {
+                            filename: filename.clone(),
+                        },
+                    },
+                })
+                .collect();
+            if !(i.mass.value >= 0.0 && i.mass.value.is_finite()) {
+                bail!("link `{}`: mass must be a non-negative number", l.name);
+            }
+            links.push(Link {
+                name: l.name.clone(),
+                mass: i.mass.value,
+                com: Vector3::from(i.origin.xyz.0),
+                inertia: rot.matrix() * local * rot.matrix().transpose(),
+                collisions,
+                parent_joint: None,
+            });
+        }
+        for name in lock {
+            if !robot.joints.iter().any(|j| &j.name == name) {
+                bail!("joint `{name}` to lock is not in the URDF");
+            }
+        }
+        let mut joints = Vec::new();
+        let mut joint_index = BTreeMap::new();
+        let mut dofs = Vec::new();
+        for j in &robot.joints {
+            let parent = *link_index.get(&j.parent.link).with_context(|| {
+                format!(
+                    "joint `{}`: unknown parent link `{}`",
+                    j.name, j.parent.link
+                )
+            })?;
+            let child = *link_index.get(&j.child.link).with_context(|| {
+                format!("joint `{}`: unknown child link `{}`", j.name, j.child.link)
+            })?;
+            let kind = match j.joint_type {
+                _ if lock.contains(&j.name) => JointKind::Fixed,
+                urdf_rs::JointType::Revolute => JointKind::Revolute,
+                urdf_rs::JointType::Continuous => JointKind::Continuous,
+                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+                urdf_rs::JointType::Fixed => JointKind::Fixed,
+                ref other => bail!("joint `{}`: type {other:?} is not supported", j.name),
+            };
+            let axis_v = Vector3::from(j.axis.xyz.0);
+            if kind != JointKind::Fixed && axis_v.norm() < 1e-9 {
+                bail!("joint `{}`: zero axis", j.name);
+            }
+            let axis = Unit::try_new(axis_v, 1e-12).unwrap_or(Vector3::x_axis());
+            if links[child].parent_joint.is_some() {
+                bail!("link `{}` has two parent joints", j.child.link);
+            }
+            let index = joints.len();
+            links[child].parent_joint = Some(index);
+            let dof = (kind != JointKind::Fixed).then(|| {
+                dofs.push(index);
+                dofs.len() - 1
+            });
+            let (lower, upper) = match kind {
+                JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
+                _ => (j.limit.lower, j.limit.upper),
+            };
+            joint_index.insert(j.name.clone(), index);
+            joints.push(Joint {
+                name: j.name.clone(),
+                kind,
+                parent,
+                child,
+                origin: pose(&j.origin),
+                axis,
+                lower,
+                upper,
+                effort: j.limit.effort,
+                velocity: j.limit.velocity,
+                dof,
+            });
+        }
+        let roots: Vec<usize> = (0..links.len())
+            .filter(|&i| links[i].parent_joint.is_none())
+            .collect();
+        let [root] = roots[..] else {
+            let names: Vec<&str> = roots.iter().map(|&i| links[i].name.as_str()).collect();
+            bail!(
+                "a URDF tree needs exactly one root link, found {}: {}",
+                names.len(),
+                names.join(", ")
+            );
+        };
+        let mut children: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
+        for j in &joints {
+            children[j.parent].push(j.child);
+        }
+        let mut order = Vec::with_capacity(links.len());
+        let mut stack = vec![root];
+        while let Some(l) = stack.pop() {
+            if order.len() > links.len() {
+                bail!("the joint graph has a cycle");
+            }
+            order.push(l);
+            stack.extend(children[l].iter().rev());
+        }
+        if order.len() != links.len() {
+            bail!("the joint graph is not a tree");
+        }
+        Ok(KinematicModel {
+            name: robot.name.clone(),
+            links,
+            joints,
+            root,
+            dofs,
+            order,
+            link_index,
+            joint_index,
+        })
+    }
+
+    pub fn dof_count(&self) -> usize {
+        self.dofs.len()
+    }
+
+    pub fn link(&self, name: &str) -> Option<usize> {
+        self.link_index.get(name).copied()
+    }
+
+    pub fn joint(&self, name: &str) -> Option<usize> {
+        self.joint_index.get(name).copied()
+    }
+
+    /// Name of each generalized coordinate, in order.
+    pub fn dof_names(&self) -> Vec<&str> {
+        self.dofs
+            .iter()
+            .map(|&j| self.joints[j].name.as_str())
+            .collect()
+    }
+
+    pub fn total_mass(&self) -> f64 {
+        self.links.iter().map(|l| l.mass).sum()
+    }
+
+    /// World pose of every link for joint positions `q` (one per dof) and the root pose.
+    pub fn forward(&self, q: &[f64], base: &Isometry3<f64>) -> Vec<Isometry3<f64>> {
+        let mut out = vec![Isometry3::identity(); self.links.len()];
+        for &l in &self.order {
+            out[l] = match self.links[l].parent_joint {
+                None => *base,
+                Some(j) => {
+                    let joint = &self.joints[j];
+                    let qj = joint.dof.and_then(|d| q.get(d)).copied().unwrap_or(0.0);
+                    let motion = match joint.kind {
+                        JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
+                            Translation3::identity(),
+                            UnitQuaternion::from_axis_angle(&joint.axis, qj),
+                        ),
+                        JointKind::Prismatic => Isometry3::from_parts(
+                            Translation3::from(joint.axis.into_inner() * qj),
+                            UnitQuaternion::identity(),
+                        ),
+                        JointKind::Fixed => Isometry3::identity(),
+                    };
+                    out[joint.parent] * joint.origin * motion
+                }
+            };
+        }
+        out
+    }
+
+    /// Whole-body centre of mass for link poses from [`forward`](Self::forward).
+    pub fn com(&self, poses: &[Isometry3<f64>]) -> Point3<f64> {
+        let mut acc = Vector3::zeros();
+        let mut m = 0.0;
+        for (l, p) in self.links.iter().zip(poses) {
+            acc += (p * Point3::from(l.com)).coords * l.mass;
+            m += l.mass;
+        }
+        Point3::from(if m > 0.0 { acc / m } else { acc })
+    }
+}

@@ -1,0 +1,364 @@
+//! `robots/<name>/robot.toml`: the URDF plus what control needs — PD gains and torque
+//! limits, standing pose, rates, feet and sole geometry, keypoints, termination contacts.
+//!
+//! A robot argument is a name (`h1` -> `robots/h1/robot.toml`), a path to a robot.toml,
+//! or a bare URDF (kinematics only, no control settings).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow};
+use serde::Deserialize;
+
+use super::model::KinematicModel;
+use crate::pipeline::diag::{Diagnostic, Diagnostics, Sources};
+use crate::pipeline::value::{SVal, Seg, parse_document, path_string};
+
+#[derive(Deserialize)]
+struct RawSpec {
+    robot: RawHeader,
+    #[serde(default)]
+    default_angles: BTreeMap<String, f64>,
+    #[serde(default)]
+    pd: Vec<RawPd>,
+    feet: RawFeet,
+    #[serde(default)]
+    keypoints: Vec<RawKeypoint>,
+    #[serde(default)]
+    termination: RawTermination,
+}
+
+#[derive(Deserialize, Default)]
+struct RawTermination {
+    #[serde(default)]
+    contacts: Vec<String>,
+}
+
+#[derive(Deserialize)]
+struct RawHeader {
+    name: String,
+    urdf: String,
+    #[serde(default)]
+    description: Option<String>,
+    nominal_base_height: f64,
+    control_hz: f64,
+    physics_hz: f64,
+    action_scale: f64,
+    /// Joints held fixed at zero (e.g. the upper body of a lower-body-only task).
+    #[serde(default)]
+    lock_joints: Vec<String>,
+}
+
+#[derive(Deserialize)]
+struct RawPd {
+    /// Substring of the joint name; the first rule that matches wins (as in legged_gym).
+    #[serde(rename = "match")]
+    pattern: String,
+    stiffness: f64,
+    damping: f64,
+    torque_limit: Option<f64>,
+}
+
+#[derive(Deserialize)]
+struct RawFeet {
+    links: Vec<String>,
+    sole: Sole,
+}
+
+/// The sole as a rectangle in the foot link frame: centre (x, y) offset, depth below
+/// the link origin, length along x, width along y.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+pub struct Sole {
+    pub length: f64,
+    pub width: f64,
+    #[serde(default)]
+    pub x_offset: f64,
+    pub z_offset: f64,
+}
+
+#[derive(Deserialize)]
+struct RawKeypoint {
+    name: String,
+    link: String,
+    #[serde(default)]
+    offset: [f64; 3],
+}
+
+#[derive(Clone, Debug)]
+pub struct Keypoint {
+    pub name: String,
+    pub link: usize,
+    pub offset: [f64; 3],
+}
+
+#[derive(Clone, Debug)]
+pub struct Control {
+    pub default_q: Vec<f64>,
+    pub stiffness: Vec<f64>,
+    pub damping: Vec<f64>,
+    pub torque_limit: Vec<f64>,
+    pub action_scale: f64,
+    pub control_hz: f64,
+    pub physics_hz: f64,
+    pub nominal_base_height: f64,
+    pub feet: Vec<usize>,
+    pub sole: Sole,
+    pub keypoints: Vec<Keypoint>,
+    pub termination_contacts: Vec<usize>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Robot {
+    pub name: String,
+    pub description: Option<String>,
+    pub urdf: PathBuf,
+    pub model: KinematicModel,
+    /// None for a bare URDF.
+    pub control: Option<Control>,
+}
+
+/// Where a robot argument points: `(robot.toml or None, urdf)`.
+pub fn resolve(root: &Path, arg: &str) -> Result<PathBuf> {
+    let is_name = !arg.contains('/') && !arg.contains('.');
+    let p = if is_name {
+        root.join("robots").join(arg).join("robot.toml")
+    } else {
+        let p = PathBuf::from(arg);
+        if p.is_absolute() || p.exists() {
+            p
+        } else {
+            root.join(arg)
+        }
+    };
+    let p = if p.is_dir() { p.join("robot.toml") } else { p };
+    if !p.exists() {
+        let known = list(root).join(", ");
+        return Err(anyhow!(
+            "robot `{arg}` not found ({}); robots under {}: {}",
+            p.display(),
+            root.join("robots").display(),
+            if known.is_empty() {
+                "none".into()
+            } else {
+                known
+            }
+        ));
+    }
+    Ok(p)
+}
+
+/// Robot names under `<root>/robots/`.
+pub fn list(root: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(root.join("robots"))
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.path().join("robot.toml").is_file())
+                .filter_map(|e| e.file_name().to_str().map(str::to_string))
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+pub fn load(root: &Path, arg: &str) -> Result<Robot> {
+    let path = resolve(root, arg)?;
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
+    {
+        let model = KinematicModel::from_urdf_file(&path)?;
+        return Ok(Robot {
+            name: model.name.clone(),
+            description: None,
+            urdf: path,
+            model,
+            control: None,
+        });
+    }
+    load_spec(&path)
+}
+
+pub fn load_spec(path: &Path) -> Result<Robot> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut sources = Sources::default();
+    let id = sources.add(path.display().to_string(), text.clone());
+    let doc = parse_document(&sources, id, &text).map_err(Diagnostics::from)?;
+    let raw: RawSpec = doc.decode(&sources, &[]).map_err(Diagnostics)?;
+    Ok(build(path, &doc, &sources, raw).map_err(Diagnostics)?)
+}
+
+fn build(
+    path: &Path,
+    doc: &SVal,
+    sources: &Sources,
+    raw: RawSpec,
+) -> Result<Robot, Vec<Diagnostic>> {
+    let at = |p: &[Seg], msg: String| {
+        Diagnostic::at(sources, doc.origin_of(p, false), &path_string(p), msg)
+    };
+    let key = |parts: &[&str]| {
+        parts
+            .iter()
+            .map(|s| Seg::Key(s.to_string()))
+            .collect::<Vec<_>>()
+    };
+    let urdf = path
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(&raw.robot.urdf);
+    let urdf_text = std::fs::read_to_string(&urdf).map_err(|e| {
+        vec![at(
+            &key(&["robot", "urdf"]),
+            format!("cannot read {}: {e}", urdf.display()),
+        )]
+    })?;
+    let parsed = urdf_rs::read_from_string(&urdf_text).map_err(|e| {
+        vec![at(
+            &key(&["robot", "urdf"]),
+            format!("{}: invalid URDF: {e}", urdf.display()),
+        )]
+    })?;
+    let model = KinematicModel::from_urdf(&parsed, &raw.robot.lock_joints)
+        .map_err(|e| vec![at(&key(&["robot"]), format!("{}: {e:#}", urdf.display()))])?;
+
+    let mut errors = Vec::new();
+    let h = &raw.robot;
+    for (name, v) in [
+        ("control_hz", h.control_hz),
+        ("physics_hz", h.physics_hz),
+        ("action_scale", h.action_scale),
+        ("nominal_base_height", h.nominal_base_height),
+    ] {
+        if !(v > 0.0 && v.is_finite()) {
+            errors.push(at(
+                &key(&["robot", name]),
+                "must be a positive number".into(),
+            ));
+        }
+    }
+    if h.physics_hz > 0.0
+        && h.control_hz > 0.0
+        && (h.physics_hz / h.control_hz).fract().abs() > 1e-9
+    {
+        errors.push(at(
+            &key(&["robot", "physics_hz"]),
+            format!("must be a whole multiple of control_hz ({})", h.control_hz),
+        ));
+    }
+    let n = model.dof_count();
+    let mut default_q = vec![0.0; n];
+    for (joint, v) in &raw.default_angles {
+        match model.joint(joint).and_then(|j| model.joints[j].dof) {
+            Some(d) => default_q[d] = *v,
+            None => errors.push(at(
+                &key(&["default_angles", joint]),
+                format!("`{joint}` is not a movable joint of {}", urdf.display()),
+            )),
+        }
+    }
+    let (mut kp, mut kd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    for (d, &j) in model.dofs.iter().enumerate() {
+        let joint = &model.joints[j];
+        match raw.pd.iter().find(|r| joint.name.contains(&r.pattern)) {
+            Some(r) => {
+                kp[d] = r.stiffness;
+                kd[d] = r.damping;
+                tau[d] = r.torque_limit.unwrap_or(joint.effort);
+            }
+            None => errors.push(at(
+                &key(&["pd"]),
+                format!("no [[pd]] rule matches joint `{}`", joint.name),
+            )),
+        }
+    }
+    let link = |p: Vec<Seg>, name: &str, errors: &mut Vec<Diagnostic>| -> Option<usize> {
+        let l = model.link(name);
+        if l.is_none() {
+            errors.push(at(
+                &p,
+                format!("`{name}` is not a link of {}", urdf.display()),
+            ));
+        }
+        l
+    };
+    let feet: Vec<usize> = raw
+        .feet
+        .links
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| {
+            link(
+                vec![
+                    Seg::Key("feet".into()),
+                    Seg::Key("links".into()),
+                    Seg::Index(i),
+                ],
+                f,
+                &mut errors,
+            )
+        })
+        .collect();
+    let keypoints: Vec<Keypoint> = raw
+        .keypoints
+        .iter()
+        .enumerate()
+        .filter_map(|(i, k)| {
+            let l = link(
+                vec![
+                    Seg::Key("keypoints".into()),
+                    Seg::Index(i),
+                    Seg::Key("link".into()),
+                ],
+                &k.link,
+                &mut errors,
+            )?;
+            Some(Keypoint {
+                name: k.name.clone(),
+                link: l,
+                offset: k.offset,
+            })
+        })
+        .collect();
+    let termination_contacts: Vec<usize> = raw
+        .termination
+        .contacts
+        .iter()
+        .enumerate()
+        .filter_map(|(i, t)| {
+            link(
+                vec![
+                    Seg::Key("termination".into()),
+                    Seg::Key("contacts".into()),
+                    Seg::Index(i),
+                ],
+                t,
+                &mut errors,
+            )
+        })
+        .collect();
+    if !errors.is_empty() {
+        return Err(errors);
+    }
+    Ok(Robot {
+        name: raw.robot.name.clone(),
+        description: raw.robot.description.clone(),
+        urdf,
+        model,
+        control: Some(Control {
+            default_q,
+            stiffness: kp,
+            damping: kd,
+            torque_limit: tau,
+            action_scale: h.action_scale,
+            control_hz: h.control_hz,
+            physics_hz: h.physics_hz,
+            nominal_base_height: h.nominal_base_height,
+            feet,
+            sole: raw.feet.sole,
+            keypoints,
+            termination_contacts,
+        }),
+    })
+}

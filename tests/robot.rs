@@ -1,0 +1,212 @@
+//! Robot descriptions: our own H1 models and the real Unitree URDFs load with the DoF
+//! counts and total masses published for them; kinematics and robot.toml checks.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use hwcpipe::robot::model::KinematicModel;
+use hwcpipe::robot::spec;
+use nalgebra::Isometry3;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn unitree(rel: &str) -> PathBuf {
+    root().join("../shared/data/unitree").join(rel)
+}
+
+#[test]
+fn real_unitree_urdfs_load_with_published_dof_and_mass() {
+    // (file, movable joints, total mass in kg) as listed in shared/data/unitree/README.md.
+    let cases = [
+        ("h1/unitree_ros/urdf/h1.urdf", 19, 59.338),
+        ("h1/unitree_rl_gym/urdf/h1.urdf", 10, 51.650),
+        ("g1/unitree_ros/g1_29dof_rev_1_0.urdf", 29, 33.341),
+        ("g1/unitree_ros/g1_23dof_rev_1_0.urdf", 23, 32.107),
+        ("g1/unitree_rl_gym/g1_12dof.urdf", 12, 32.107),
+        ("g1/unitree_rl_gym/g1_23dof.urdf", 23, 34.134),
+        ("g1/unitree_rl_gym/g1_29dof.urdf", 29, 35.115),
+    ];
+    for (file, dof, mass) in cases {
+        let m = KinematicModel::from_urdf_file(&unitree(file))
+            .unwrap_or_else(|e| panic!("{file}: {e:#}"));
+        assert_eq!(m.dof_count(), dof, "{file}");
+        assert!(
+            (m.total_mass() - mass).abs() < 1.5e-3,
+            "{file}: {} kg",
+            m.total_mass()
+        );
+    }
+}
+
+#[test]
+fn our_h1_matches_the_published_figures() {
+    let ours = spec::load(&root(), "h1").expect("robots/h1");
+    let theirs = KinematicModel::from_urdf_file(&unitree("h1/unitree_ros/urdf/h1.urdf"))
+        .expect("unitree h1");
+    assert_eq!(ours.model.dof_names(), theirs.dof_names());
+    assert!((ours.model.total_mass() - 59.338).abs() < 1e-6);
+    // Same kinematics: every shared link at the same place in a bent pose.
+    let q: Vec<f64> = (0..19).map(|i| 0.1 * ((i % 5) as f64 - 2.0)).collect();
+    let a = ours.model.forward(&q, &Isometry3::identity());
+    let b = theirs.forward(&q, &Isometry3::identity());
+    for (i, l) in ours.model.links.iter().enumerate() {
+        if let Some(j) = theirs.link(&l.name) {
+            let d = (a[i].translation.vector - b[j].translation.vector).norm();
+            assert!(d < 1e-6, "{}: {d} m apart", l.name);
+        }
+    }
+    let (ca, cb) = (ours.model.com(&a), theirs.com(&b));
+    assert!((ca - cb).norm() < 1e-6, "CoM {ca} vs {cb}");
+    // Only primitives: the simulator never needs a mesh.
+    for l in &ours.model.links {
+        for c in &l.collisions {
+            assert!(
+                !matches!(c.shape, hwcpipe::robot::model::Shape::Mesh { .. }),
+                "{}",
+                l.name
+            );
+        }
+    }
+    let ctl = ours.control.expect("control settings");
+    assert_eq!(ctl.keypoints.len(), 12);
+    assert_eq!(ctl.feet.len(), 2);
+    let knee = ours
+        .model
+        .dof_names()
+        .iter()
+        .position(|n| *n == "left_knee_joint")
+        .expect("knee");
+    assert_eq!(
+        (
+            ctl.stiffness[knee],
+            ctl.damping[knee],
+            ctl.torque_limit[knee]
+        ),
+        (300.0, 6.0, 255.0)
+    );
+    assert_eq!(ctl.default_q[knee], 0.3);
+    assert_eq!(ctl.control_hz, 100.0);
+}
+
+#[test]
+fn h1_lower_locks_the_upper_body() {
+    let r = spec::load(&root(), "h1_lower").expect("robots/h1_lower");
+    assert_eq!(r.model.dof_count(), 10);
+    assert!(
+        r.model
+            .dof_names()
+            .iter()
+            .all(|n| n.contains("hip") || n.contains("knee") || n.contains("ankle"))
+    );
+    assert!((r.model.total_mass() - 59.338).abs() < 1e-6);
+}
+
+#[test]
+fn robot_show_prints_text_and_json() {
+    let ws = common::Ws::new();
+    let out = std::process::Command::new(common::bin())
+        .current_dir(root())
+        .args(["robot", "show", "h1", "--json"])
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(v["dof"], 19);
+    assert_eq!(v["joints"][3]["stiffness"], 300.0);
+    assert_eq!(v["control"]["keypoints"].as_array().map(Vec::len), Some(12));
+    let standing = v["standing_height_m"].as_f64().expect("height");
+    let nominal = v["control"]["nominal_base_height"]
+        .as_f64()
+        .expect("nominal");
+    assert!((standing - nominal).abs() < 0.01, "{standing} vs {nominal}");
+    // A bare URDF and an unknown name.
+    let r = ws.hw(&[
+        "robot",
+        "show",
+        unitree("g1/unitree_ros/g1_23dof_rev_1_0.urdf")
+            .to_str()
+            .expect("utf8"),
+    ]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stdout.contains("dof       23"), "{}", r.stdout);
+    let r = ws.hw(&["robot", "show", "h7"]);
+    assert_ne!(r.code, 0);
+    assert!(r.stderr.contains("robot `h7` not found"), "{}", r.stderr);
+}
+
+fn write_robot(dir: &Path, toml: &str) {
+    std::fs::create_dir_all(dir.join("robots/x")).expect("mkdir");
+    std::fs::copy(
+        root().join("robots/h1/h1.urdf"),
+        dir.join("robots/x/h1.urdf"),
+    )
+    .expect("copy");
+    std::fs::write(dir.join("robots/x/robot.toml"), toml).expect("write");
+}
+
+#[test]
+fn bad_robot_toml_names_line_and_key() {
+    let base = std::fs::read_to_string(root().join("robots/h1/robot.toml")).expect("toml");
+    let ws = common::Ws::new();
+    let cases = [
+        (
+            base.replace("left_knee_joint = 0.3", "left_kne_joint = 0.3"),
+            "default_angles.left_kne_joint",
+            "not a movable joint",
+        ),
+        (
+            base.replace("match = \"elbow\"", "match = \"elbw\""),
+            "pd",
+            "no [[pd]] rule matches joint `left_elbow_joint`",
+        ),
+        (
+            base.replace("control_hz = 100", "control_hz = \"fast\""),
+            "robot.control_hz",
+            "invalid type",
+        ),
+        (
+            base.replace(
+                "link = \"right_elbow_link\"\noffset",
+                "link = \"right_elbo_link\"\noffset",
+            ),
+            "keypoints[11].link",
+            "not a link",
+        ),
+        (
+            base.replace("physics_hz = 500", "physics_hz = 450"),
+            "robot.physics_hz",
+            "whole multiple",
+        ),
+    ];
+    for (text, key, msg) in cases {
+        write_robot(ws.root(), &text);
+        let r = ws.hw(&["robot", "show", "x"]);
+        assert_eq!(r.code, 2, "{key}: {}", r.stderr);
+        assert!(
+            r.stderr.contains(&format!(": {key}: ")) && r.stderr.contains(msg),
+            "{key}:\n{}",
+            r.stderr
+        );
+        assert!(r.stderr.contains("robot.toml:"), "{}", r.stderr);
+    }
+}
+
+#[test]
+fn a_robot_reusing_another_urdf_hashes_that_urdf_too() {
+    // robots/h1_lower uses ../h1/h1.urdf: a robot input's key must cover that file, which
+    // lies outside the robot's own directory; h1's URDF is already inside robots/h1.
+    let companions = hwcpipe::pipeline::config::robot_companions(&root().join("robots/h1_lower"));
+    let names: Vec<String> = companions
+        .iter()
+        .filter_map(|c| c.file_name().map(|s| s.to_string_lossy().into_owned()))
+        .collect();
+    assert_eq!(names, ["h1.urdf"]);
+    assert!(hwcpipe::pipeline::config::robot_companions(&root().join("robots/h1")).is_empty());
+}
