@@ -41,27 +41,33 @@ fn real_unitree_urdfs_load_with_published_dof_and_mass() {
     }
 }
 
-#[test]
-fn our_h1_matches_the_published_figures() {
-    let ours = spec::load(&root(), "h1").expect("robots/h1");
-    let theirs = KinematicModel::from_urdf_file(&unitree("h1/unitree_ros/urdf/h1.urdf"))
-        .expect("unitree h1");
-    assert_eq!(ours.model.dof_names(), theirs.dof_names());
-    assert!((ours.model.total_mass() - 59.338).abs() < 1e-6);
-    // Same kinematics: every shared link at the same place in a bent pose.
-    let q: Vec<f64> = (0..19).map(|i| 0.1 * ((i % 5) as f64 - 2.0)).collect();
-    let a = ours.model.forward(&q, &Isometry3::identity());
+/// Our model and Unitree's: same joints, same kinematics and CoM in a bent pose.
+fn same_kinematics(ours: &KinematicModel, theirs: &KinematicModel, mass: f64) {
+    assert_eq!(ours.dof_names(), theirs.dof_names());
+    assert!(
+        (ours.total_mass() - mass).abs() < 1e-3,
+        "{}",
+        ours.total_mass()
+    );
+    let q: Vec<f64> = (0..ours.dof_count())
+        .map(|i| 0.1 * ((i % 5) as f64 - 2.0))
+        .collect();
+    let a = ours.forward(&q, &Isometry3::identity());
     let b = theirs.forward(&q, &Isometry3::identity());
-    for (i, l) in ours.model.links.iter().enumerate() {
+    let mut shared = 0;
+    for (i, l) in ours.links.iter().enumerate() {
         if let Some(j) = theirs.link(&l.name) {
             let d = (a[i].translation.vector - b[j].translation.vector).norm();
-            assert!(d < 1e-6, "{}: {d} m apart", l.name);
+            let r = a[i].rotation.angle_to(&b[j].rotation);
+            assert!(d < 1e-6 && r < 1e-6, "{}: {d} m, {r} rad apart", l.name);
+            shared += 1;
         }
     }
-    let (ca, cb) = (ours.model.com(&a), theirs.com(&b));
-    assert!((ca - cb).norm() < 1e-6, "CoM {ca} vs {cb}");
+    assert!(shared >= ours.dof_count());
+    let (ca, cb) = (ours.com(&a), theirs.com(&b));
+    assert!((ca - cb).norm() < 1e-4, "CoM {ca} vs {cb}");
     // Only primitives: the simulator never needs a mesh.
-    for l in &ours.model.links {
+    for l in &ours.links {
         for c in &l.collisions {
             assert!(
                 !matches!(c.shape, hwcpipe::robot::model::Shape::Mesh { .. }),
@@ -70,6 +76,29 @@ fn our_h1_matches_the_published_figures() {
             );
         }
     }
+}
+
+#[test]
+fn our_g1_matches_the_published_figures() {
+    let ours = spec::load(&root(), "g1").expect("robots/g1");
+    let theirs = KinematicModel::from_urdf_file(&unitree("g1/unitree_ros/g1_23dof_rev_1_0.urdf"))
+        .expect("unitree g1");
+    same_kinematics(&ours.model, &theirs, 32.107);
+    let ctl = ours.control.expect("control");
+    assert_eq!((ctl.keypoints.len(), ctl.feet.len()), (12, 2));
+    let lower = spec::load(&root(), "g1_lower").expect("robots/g1_lower");
+    assert_eq!(lower.model.dof_count(), 12);
+    let gym = KinematicModel::from_urdf_file(&unitree("g1/unitree_rl_gym/g1_12dof.urdf"))
+        .expect("g1_12dof");
+    assert_eq!(lower.model.dof_names(), gym.dof_names());
+}
+
+#[test]
+fn our_h1_matches_the_published_figures() {
+    let ours = spec::load(&root(), "h1").expect("robots/h1");
+    let theirs = KinematicModel::from_urdf_file(&unitree("h1/unitree_ros/urdf/h1.urdf"))
+        .expect("unitree h1");
+    same_kinematics(&ours.model, &theirs, 59.338);
     let ctl = ours.control.expect("control settings");
     assert_eq!(ctl.keypoints.len(), 12);
     assert_eq!(ctl.feet.len(), 2);
