@@ -97,6 +97,7 @@ pub struct RunArgs<'a> {
     pub wait: bool,
     pub json: bool,
     pub grace: Duration,
+    pub threads: usize,
 }
 
 pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32> {
@@ -122,6 +123,7 @@ pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32
         force: args.force,
         dry_run: args.dry_run,
         grace: args.grace,
+        threads: args.threads,
     };
     let report = run::run(&p, &dag, &store, &opts, cancel, |r: &StageReport, mp| {
         if json_out {

@@ -57,6 +57,9 @@ enum Cmd {
         /// Seconds a stage may take to checkpoint after Ctrl-C before it is killed.
         #[arg(long, default_value_t = 30.0, value_name = "SECONDS")]
         grace: f64,
+        /// Threads each stage may use (default: one per core); outputs do not depend on it.
+        #[arg(long, default_value_t = 0, value_name = "N")]
+        threads: usize,
         #[arg(long)]
         json: bool,
     },
@@ -227,6 +230,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             dry_run,
             wait,
             grace,
+            threads,
             json,
         } => {
             // First Ctrl-C / SIGTERM: let running stages checkpoint. Second: leave now.
@@ -257,6 +261,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                     wait,
                     json,
                     grace: Duration::from_secs_f64(grace),
+                    threads,
                 },
                 &CANCEL,
             )

@@ -5,6 +5,7 @@ pub mod amc;
 pub mod asf;
 pub mod fetch;
 pub mod manifest;
+pub mod retarget;
 pub mod skeleton;
 
 use std::fmt;

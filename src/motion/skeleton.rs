@@ -1,5 +1,5 @@
 //! Human forward kinematics for ASF/AMC: world positions and orientations of every bone,
-//! in metres, with z up.
+//! in metres, in the robot convention (x forward in the rest pose, y left, z up).
 //!
 //! Acclaim convention: bone i has a local frame C_i (its `axis`) and a rest offset
 //! d_i * length_i given in world coordinates. A motion rotation M_i acts in the local
@@ -11,9 +11,11 @@ use nalgebra::{Point3, Unit, UnitQuaternion, Vector3};
 use super::amc::Amc;
 use super::asf::{Asf, AxisOrder, Dof};
 
-/// CMU is y-up; this rotation (+90 degrees about x) makes it z-up: (x, y, z) -> (x, -z, y).
-pub fn y_up_to_z_up() -> UnitQuaternion<f64> {
-    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2)
+/// CMU is y-up with the rest pose facing +z and its left side at +x. This rotation gives
+/// the robot convention instead — x forward, y left, z up: (x, y, z) -> (z, x, y).
+pub fn cmu_to_robot_frame() -> UnitQuaternion<f64> {
+    // The cyclic permutation of the axes is a rotation of 120 degrees about (1, 1, 1).
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(0.5, 0.5, 0.5, 0.5))
 }
 
 fn axis_rotation(axis: usize, angle: f64) -> UnitQuaternion<f64> {
@@ -43,6 +45,11 @@ pub struct HumanPose {
     pub bone_start: Vec<Point3<f64>>,
     pub bone_end: Vec<Point3<f64>>,
     pub bone_frame: Vec<UnitQuaternion<f64>>,
+    /// Each bone's rotation relative to the rest pose, in world axes (G_i seen in the
+    /// robot frame): what retargeting applies to the robot's own rest directions.
+    pub bone_rotation: Vec<UnitQuaternion<f64>>,
+    /// The root's rotation relative to the rest pose, in world axes.
+    pub root_rotation: UnitQuaternion<f64>,
 }
 
 /// An ASF skeleton prepared for repeated forward kinematics.
@@ -130,13 +137,15 @@ impl<'a> Skeleton<'a> {
             start[i] = s;
             end[i] = s + g[i] * self.offsets[i];
         }
-        let w = y_up_to_z_up();
+        let w = cmu_to_robot_frame();
         HumanPose {
             root_position: w * root_point,
             root_orientation: w * g_root * self.root_c,
             bone_start: start.iter().map(|p| w * p).collect(),
             bone_end: end.iter().map(|p| w * p).collect(),
             bone_frame: g.iter().zip(&self.c).map(|(gi, ci)| w * gi * ci).collect(),
+            bone_rotation: g.iter().map(|gi| w * gi * w.inverse()).collect(),
+            root_rotation: w * g_root * w.inverse(),
         }
     }
 
@@ -200,8 +209,10 @@ mod tests {
     }
 
     #[test]
-    fn y_up_becomes_z_up() {
-        let v = y_up_to_z_up() * Vector3::y();
-        assert!((v - Vector3::z()).norm() < 1e-12);
+    fn cmu_axes_become_forward_left_up() {
+        let w = cmu_to_robot_frame();
+        assert!((w * Vector3::y() - Vector3::z()).norm() < 1e-12, "up");
+        assert!((w * Vector3::z() - Vector3::x()).norm() < 1e-12, "forward");
+        assert!((w * Vector3::x() - Vector3::y()).norm() < 1e-12, "left");
     }
 }

@@ -26,6 +26,8 @@ pub struct RunOptions {
     pub dry_run: bool,
     /// How long a stopping stage may take to checkpoint after an interrupt.
     pub grace: Duration,
+    /// Threads each stage may use (0: one per core).
+    pub threads: usize,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -227,11 +229,12 @@ pub fn run(
                     pb.set_message(id.clone());
                     pb.enable_steady_tick(Duration::from_millis(120));
                     let grace = opts.grace;
+                    let threads = opts.threads;
                     scope.spawn(move || {
                         let started = Instant::now();
                         let key = keyed.key.clone();
                         let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                            execute(def, &keyed, store, cancel, grace, pb.clone())
+                            execute(def, &keyed, store, cancel, (grace, threads), pb.clone())
                         }))
                         .unwrap_or_else(|panic| {
                             let msg = panic
@@ -328,7 +331,7 @@ fn execute(
     keyed: &Keyed,
     store: &Store,
     cancel: &AtomicBool,
-    grace: Duration,
+    (grace, threads): (Duration, usize),
     progress: ProgressBar,
 ) -> Result<(IndexEntry, bool)> {
     let work = store.work_dir(&keyed.key);
@@ -359,6 +362,7 @@ fn execute(
         seed: keyed.seed,
         log_path,
         grace,
+        threads,
         cancel,
         progress,
     };

@@ -114,6 +114,8 @@ pub struct StageCtx<'a> {
     /// Where the stage's full log goes.
     pub log_path: PathBuf,
     pub grace: std::time::Duration,
+    /// Worker threads a stage may use (0: one per core). Outputs must not depend on it.
+    pub threads: usize,
     pub cancel: &'a AtomicBool,
     pub progress: ProgressBar,
 }
@@ -121,6 +123,13 @@ pub struct StageCtx<'a> {
 impl StageCtx<'_> {
     pub fn cancelled(&self) -> bool {
         self.cancel.load(Ordering::SeqCst)
+    }
+
+    /// A thread pool of `threads` workers for the stage's data-parallel work.
+    pub fn pool(&self) -> anyhow::Result<rayon::ThreadPool> {
+        Ok(rayon::ThreadPoolBuilder::new()
+            .num_threads(self.threads)
+            .build()?)
     }
 
     pub fn input(&self, name: &str) -> anyhow::Result<&Path> {
@@ -143,6 +152,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
     vec![
         Box::new(crate::stages::command::CommandKind),
         Box::new(crate::stages::fetch_motions::FetchMotionsKind),
+        Box::new(crate::stages::retarget::RetargetKind),
     ]
 }
 

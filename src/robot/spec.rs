@@ -26,6 +26,114 @@ struct RawSpec {
     keypoints: Vec<RawKeypoint>,
     #[serde(default)]
     termination: RawTermination,
+    #[serde(default)]
+    retarget: Option<RawRetarget>,
+}
+
+/// How human motion maps onto this robot (used by the `retarget` stage).
+#[derive(Deserialize)]
+struct RawRetarget {
+    human_leg: Vec<String>,
+    robot_leg: Vec<String>,
+    /// The robot's and the human's hip centres are made to coincide (root alignment).
+    robot_hips: [String; 2],
+    human_hips: [String; 2],
+    /// Human point of each `[[keypoints]]` entry, in order: `bone:start` or `bone:end`.
+    keypoints: Vec<String>,
+    groups: Vec<RawGroup>,
+}
+
+#[derive(Deserialize)]
+struct RawGroup {
+    joints: Vec<String>,
+    targets: Vec<RawTarget>,
+}
+
+#[derive(Deserialize)]
+struct RawTarget {
+    /// A bone (its start to its end) or two points `[bone:start|end, bone:start|end]`.
+    human: HumanRef,
+    /// Two links; the direction between their origins (the second shifted by `robot_offset`).
+    robot: [String; 2],
+    #[serde(default)]
+    robot_offset: [f64; 3],
+    #[serde(default)]
+    mode: TargetMode,
+    #[serde(default = "one")]
+    weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum HumanRef {
+    Bone(String),
+    Points([String; 2]),
+}
+
+/// `direction`: the robot segment points where the human's does. `rotation`: the human
+/// bone's rotation from its rest pose is applied to the robot segment's own rest direction
+/// (for segments whose rest poses differ, like a foot whose bone points at the toes).
+/// `level`: the robot segment is kept horizontal (a sole level from side to side); the
+/// human reference is not used.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TargetMode {
+    #[default]
+    Direction,
+    Rotation,
+    Level,
+}
+
+/// A point on the human skeleton: the start or the end of a bone.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct HumanPoint {
+    pub bone: String,
+    pub end: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct RetargetTarget {
+    pub human: [HumanPoint; 2],
+    /// The bone whose rest-relative rotation drives a `rotation` target.
+    pub human_bone: String,
+    pub robot: [usize; 2],
+    pub robot_offset: [f64; 3],
+    pub mode: TargetMode,
+    pub weight: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct RetargetGroup {
+    /// Indices into the generalized coordinates, solved together.
+    pub dofs: Vec<usize>,
+    pub targets: Vec<RetargetTarget>,
+}
+
+#[derive(Clone, Debug)]
+pub struct RetargetSpec {
+    pub human_leg: Vec<String>,
+    pub robot_leg: Vec<usize>,
+    pub robot_hips: Vec<usize>,
+    pub human_hips: Vec<HumanPoint>,
+    pub keypoints: Vec<HumanPoint>,
+    pub groups: Vec<RetargetGroup>,
+}
+
+fn human_point(s: &str) -> Option<HumanPoint> {
+    let (bone, which) = s.split_once(':')?;
+    let end = match which {
+        "start" => false,
+        "end" => true,
+        _ => return None,
+    };
+    (!bone.is_empty()).then(|| HumanPoint {
+        bone: bone.to_string(),
+        end,
+    })
 }
 
 #[derive(Deserialize, Default)]
@@ -115,6 +223,7 @@ pub struct Robot {
     pub model: KinematicModel,
     /// None for a bare URDF.
     pub control: Option<Control>,
+    pub retarget: Option<RetargetSpec>,
 }
 
 /// Where a robot argument points: `(robot.toml or None, urdf)`.
@@ -174,6 +283,7 @@ pub fn load(root: &Path, arg: &str) -> Result<Robot> {
             urdf: path,
             model,
             control: None,
+            retarget: None,
         });
     }
     load_spec(&path)
@@ -338,10 +448,158 @@ fn build(
             )
         })
         .collect();
+    let retarget = raw.retarget.as_ref().map(|r| {
+        let seg = |parts: &[Seg]| {
+            let mut p = vec![Seg::Key("retarget".into())];
+            p.extend_from_slice(parts);
+            p
+        };
+        let point = |p: Vec<Seg>, s: &str, errors: &mut Vec<Diagnostic>| {
+            human_point(s).unwrap_or_else(|| {
+                errors.push(at(
+                    &p,
+                    format!("`{s}`: expected `bone:start` or `bone:end`"),
+                ));
+                HumanPoint {
+                    bone: String::new(),
+                    end: false,
+                }
+            })
+        };
+        let robot_leg = r
+            .robot_leg
+            .iter()
+            .enumerate()
+            .filter_map(|(i, l)| {
+                link(
+                    seg(&[Seg::Key("robot_leg".into()), Seg::Index(i)]),
+                    l,
+                    &mut errors,
+                )
+            })
+            .collect();
+        let robot_hips = r
+            .robot_hips
+            .iter()
+            .enumerate()
+            .filter_map(|(i, l)| {
+                link(
+                    seg(&[Seg::Key("robot_hips".into()), Seg::Index(i)]),
+                    l,
+                    &mut errors,
+                )
+            })
+            .collect();
+        let human_hips = r
+            .human_hips
+            .iter()
+            .enumerate()
+            .map(|(i, k)| {
+                point(
+                    seg(&[Seg::Key("human_hips".into()), Seg::Index(i)]),
+                    k,
+                    &mut errors,
+                )
+            })
+            .collect();
+        let kps: Vec<HumanPoint> = r
+            .keypoints
+            .iter()
+            .enumerate()
+            .map(|(i, k)| {
+                point(
+                    seg(&[Seg::Key("keypoints".into()), Seg::Index(i)]),
+                    k,
+                    &mut errors,
+                )
+            })
+            .collect();
+        if kps.len() != keypoints.len() {
+            errors.push(at(
+                &seg(&[Seg::Key("keypoints".into())]),
+                format!(
+                    "{} human points for {} [[keypoints]]",
+                    kps.len(),
+                    keypoints.len()
+                ),
+            ));
+        }
+        let mut groups = Vec::new();
+        for (gi, g) in r.groups.iter().enumerate() {
+            let gp = |rest: &[Seg]| {
+                let mut p = seg(&[Seg::Key("groups".into()), Seg::Index(gi)]);
+                p.extend_from_slice(rest);
+                p
+            };
+            let mut dofs = Vec::new();
+            for (ji, j) in g.joints.iter().enumerate() {
+                match model.joint(j).and_then(|x| model.joints[x].dof) {
+                    Some(d) => dofs.push(d),
+                    None => errors.push(at(
+                        &gp(&[Seg::Key("joints".into()), Seg::Index(ji)]),
+                        format!("`{j}` is not a movable joint of {}", urdf.display()),
+                    )),
+                }
+            }
+            let mut targets = Vec::new();
+            for (ti, t) in g.targets.iter().enumerate() {
+                let tp = |k: &str| {
+                    gp(&[
+                        Seg::Key("targets".into()),
+                        Seg::Index(ti),
+                        Seg::Key(k.into()),
+                    ])
+                };
+                let (human, human_bone) = match &t.human {
+                    HumanRef::Bone(b) => (
+                        [
+                            HumanPoint {
+                                bone: b.clone(),
+                                end: false,
+                            },
+                            HumanPoint {
+                                bone: b.clone(),
+                                end: true,
+                            },
+                        ],
+                        b.clone(),
+                    ),
+                    HumanRef::Points([a, b]) => {
+                        let pa = point(tp("human"), a, &mut errors);
+                        let pb = point(tp("human"), b, &mut errors);
+                        let bone = pb.bone.clone();
+                        ([pa, pb], bone)
+                    }
+                };
+                let from = link(tp("robot"), &t.robot[0], &mut errors);
+                let to = link(tp("robot"), &t.robot[1], &mut errors);
+                if let (Some(from), Some(to)) = (from, to) {
+                    targets.push(RetargetTarget {
+                        human,
+                        human_bone,
+                        robot: [from, to],
+                        robot_offset: t.robot_offset,
+                        mode: t.mode,
+                        weight: t.weight,
+                    });
+                }
+            }
+            groups.push(RetargetGroup { dofs, targets });
+        }
+        RetargetSpec {
+            human_leg: r.human_leg.clone(),
+            robot_leg,
+            robot_hips,
+            human_hips,
+            keypoints: kps,
+            groups,
+        }
+    });
     if !errors.is_empty() {
         return Err(errors);
     }
     Ok(Robot {
+        retarget,
         name: raw.robot.name.clone(),
         description: raw.robot.description.clone(),
         urdf,

@@ -3,3 +3,4 @@
 
 pub mod command;
 pub mod fetch_motions;
+pub mod retarget;

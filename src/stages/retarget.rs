@@ -1,0 +1,327 @@
+//! `kind = "retarget"`: the clips of a fetched motion set, retargeted to a robot, as the
+//! expert data of the motion prior (HWC-LoCo A.1, A.6).
+//!
+//! Outputs: `clips.safetensors` (per clip `<name>.<field>`, f32: root_pos [T,3],
+//! root_quat_xyzw [T,4], dof_pos [T,n], dof_vel [T,n], keypoints_base [T,12,3],
+//! base_lin_vel [T,3], base_ang_vel [T,3], roll [T], pitch [T]), `clips.json` (names,
+//! labels, rates, frame counts, joint and keypoint names) and `metrics.json` (quality per
+//! clip and overall).
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result, anyhow};
+use rayon::prelude::*;
+use serde::Deserialize;
+use serde_json::json;
+
+use crate::motion::retarget::{Quality, Retargeter, RobotClip};
+use crate::motion::{amc, asf};
+use crate::pipeline::diag::Diagnostic;
+use crate::pipeline::stage::{
+    InputDecl, InputKind, Interrupted, Params, Stage, StageCtx, StageKind,
+};
+use crate::pipeline::value::Seg;
+use crate::robot::spec;
+
+pub struct RetargetKind;
+
+#[derive(Deserialize)]
+struct RetargetParams {
+    robot: String,
+    motions: String,
+    /// Only clips with these labels (default: all).
+    #[serde(default)]
+    labels: Vec<String>,
+}
+
+struct RetargetStage {
+    robot: String,
+    motions: String,
+    labels: Vec<String>,
+}
+
+impl StageKind for RetargetKind {
+    fn name(&self) -> &'static str {
+        "retarget"
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn summary(&self) -> &'static str {
+        "retargets a fetched motion set to a robot: joint trajectories, keypoints, quality metrics"
+    }
+
+    fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
+        let p: RetargetParams = params.decode()?;
+        const KNOWN: [&str; 5] = ["walk", "jog", "run", "stand", "turn"];
+        let bad: Vec<Diagnostic> = p
+            .labels
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| !KNOWN.contains(&l.as_str()))
+            .map(|(i, l)| {
+                params.error(
+                    &[Seg::Key("labels".into()), Seg::Index(i)],
+                    format!("unknown label `{l}` (labels: {})", KNOWN.join(", ")),
+                )
+            })
+            .collect();
+        if !bad.is_empty() {
+            return Err(bad);
+        }
+        Ok(Box::new(RetargetStage {
+            robot: p.robot,
+            motions: p.motions,
+            labels: p.labels,
+        }))
+    }
+}
+
+#[derive(Deserialize)]
+struct MotionsJson {
+    frame_rate_hz: f64,
+    clips: Vec<ClipJson>,
+}
+
+#[derive(Deserialize)]
+struct ClipJson {
+    name: String,
+    subject: String,
+    label: String,
+    asf: String,
+    amc: String,
+    frames: [usize; 2],
+}
+
+impl Stage for RetargetStage {
+    fn inputs(&self) -> Vec<InputDecl> {
+        vec![
+            InputDecl {
+                name: "robot".into(),
+                spec: self.robot.clone(),
+                key: vec![Seg::Key("robot".into())],
+                kind: InputKind::Robot,
+            },
+            InputDecl {
+                name: "motions".into(),
+                spec: self.motions.clone(),
+                key: vec![Seg::Key("motions".into())],
+                kind: InputKind::Path,
+            },
+        ]
+    }
+
+    fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
+        let robot_path = ctx.input("robot")?;
+        let robot_toml = if robot_path.is_dir() {
+            robot_path.join("robot.toml")
+        } else {
+            robot_path.to_path_buf()
+        };
+        let robot = spec::load_spec(&robot_toml)?;
+        let rt = Retargeter::new(&robot).map_err(|e| anyhow!("{e}"))?;
+        let dir = ctx.input("motions")?;
+        let listing: MotionsJson = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("motions.json")).with_context(|| {
+                format!(
+                    "{} has no motions.json (is it a fetch_motions output?)",
+                    dir.display()
+                )
+            })?,
+        )
+        .context("motions.json")?;
+        let clips: Vec<&ClipJson> = listing
+            .clips
+            .iter()
+            .filter(|c| self.labels.is_empty() || self.labels.contains(&c.label))
+            .collect();
+        if clips.is_empty() {
+            return Err(anyhow!(
+                "no clip of the motion set has one of the labels {:?}",
+                self.labels
+            ));
+        }
+        let mut skeletons = BTreeMap::new();
+        for c in &clips {
+            if !skeletons.contains_key(&c.subject) {
+                let text =
+                    std::fs::read_to_string(dir.join(&c.asf)).with_context(|| c.asf.clone())?;
+                skeletons.insert(c.subject.clone(), asf::parse(&c.asf, &text)?);
+            }
+        }
+        // Clips are independent: retarget them in parallel, collect in manifest order.
+        let done = std::sync::atomic::AtomicU64::new(0);
+        let total = clips.len() as u64;
+        let results: Vec<Result<RobotClip>> = ctx.pool()?.install(|| {
+            clips
+                .par_iter()
+                .map(|c| {
+                    if ctx.cancelled() {
+                        return Err(Interrupted.into());
+                    }
+                    let skel = &skeletons[&c.subject];
+                    let text =
+                        std::fs::read_to_string(dir.join(&c.amc)).with_context(|| c.amc.clone())?;
+                    let motion = amc::parse(&c.amc, &text, skel)?;
+                    let out = rt
+                        .retarget(skel, &motion, c.frames, listing.frame_rate_hz)
+                        .map_err(|e| anyhow!("{}: {e}", c.name))?;
+                    let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+                    ctx.set_progress(n, total, &c.name);
+                    Ok(out)
+                })
+                .collect()
+        });
+        let results: Vec<RobotClip> = results.into_iter().collect::<Result<_>>()?;
+
+        write_safetensors(ctx, &clips, &results)?;
+        let dof_names = robot.model.dof_names();
+        let control = robot
+            .control
+            .as_ref()
+            .ok_or_else(|| anyhow!("robot has no control settings"))?;
+        let kp_names: Vec<&str> = control.keypoints.iter().map(|k| k.name.as_str()).collect();
+        let listing_json = json!({
+            "robot": robot.name, "rate_hz": control.control_hz, "dof_names": dof_names,
+            "keypoint_names": kp_names,
+            "clips": clips.iter().zip(&results).map(|(c, r)| json!({
+                "name": c.name, "label": c.label, "frames": r.dof_pos.len(),
+                "duration_s": r.dof_pos.len() as f64 / r.rate_hz, "source_frames": c.frames,
+            })).collect::<Vec<_>>(),
+        });
+        std::fs::write(
+            ctx.out_dir.join("clips.json"),
+            serde_json::to_string_pretty(&listing_json)?,
+        )?;
+        std::fs::write(
+            ctx.out_dir.join("metrics.json"),
+            serde_json::to_string_pretty(&metrics(&clips, &results))?,
+        )?;
+        Ok(())
+    }
+}
+
+fn write_safetensors(ctx: &StageCtx<'_>, clips: &[&ClipJson], results: &[RobotClip]) -> Result<()> {
+    use safetensors::Dtype;
+    use safetensors::tensor::TensorView;
+    let mut buffers: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    let mut add = |name: String, shape: Vec<usize>, values: Vec<f64>| {
+        let bytes: Vec<u8> = values
+            .iter()
+            .flat_map(|v| (*v as f32).to_le_bytes())
+            .collect();
+        buffers.push((name, shape, bytes));
+    };
+    for (c, r) in clips.iter().zip(results) {
+        let t = r.dof_pos.len();
+        let n = r.dof_pos.first().map_or(0, Vec::len);
+        let k = r.keypoints_base.first().map_or(0, Vec::len);
+        let flat3 = |v: &[[f64; 3]]| v.iter().flatten().copied().collect::<Vec<f64>>();
+        add(
+            format!("{}.root_pos", c.name),
+            vec![t, 3],
+            flat3(&r.root_pos),
+        );
+        add(
+            format!("{}.root_quat_xyzw", c.name),
+            vec![t, 4],
+            r.root_quat_xyzw.iter().flatten().copied().collect(),
+        );
+        add(
+            format!("{}.dof_pos", c.name),
+            vec![t, n],
+            r.dof_pos.iter().flatten().copied().collect(),
+        );
+        add(
+            format!("{}.dof_vel", c.name),
+            vec![t, n],
+            r.dof_vel.iter().flatten().copied().collect(),
+        );
+        add(
+            format!("{}.keypoints_base", c.name),
+            vec![t, k, 3],
+            r.keypoints_base
+                .iter()
+                .flatten()
+                .flatten()
+                .copied()
+                .collect(),
+        );
+        add(
+            format!("{}.base_lin_vel", c.name),
+            vec![t, 3],
+            flat3(&r.base_lin_vel),
+        );
+        add(
+            format!("{}.base_ang_vel", c.name),
+            vec![t, 3],
+            flat3(&r.base_ang_vel),
+        );
+        add(format!("{}.roll", c.name), vec![t], r.roll.clone());
+        add(format!("{}.pitch", c.name), vec![t], r.pitch.clone());
+    }
+    let views = buffers
+        .iter()
+        .map(|(name, shape, bytes)| {
+            Ok((
+                name.clone(),
+                TensorView::new(Dtype::F32, shape.clone(), bytes)?,
+            ))
+        })
+        .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
+        .map_err(|e| anyhow!("safetensors: {e}"))?;
+    // One metadata entry only: the header must serialize identically every time.
+    let meta =
+        std::collections::HashMap::from([("format".to_string(), "hwcpipe-clips/1".to_string())]);
+    let bytes = safetensors::tensor::serialize(views, Some(meta))
+        .map_err(|e| anyhow!("safetensors: {e}"))?;
+    std::fs::write(ctx.out_dir.join("clips.safetensors"), bytes)?;
+    Ok(())
+}
+
+/// Quality per clip, the mean over all clips, and the mean over walking clips (the
+/// figures the targets are stated for).
+fn metrics(clips: &[&ClipJson], results: &[RobotClip]) -> serde_json::Value {
+    let per_clip: serde_json::Map<String, serde_json::Value> = clips
+        .iter()
+        .zip(results)
+        .map(|(c, r)| {
+            (
+                c.name.clone(),
+                serde_json::to_value(&r.quality).unwrap_or_default(),
+            )
+        })
+        .collect();
+    // Means of every figure (maxima for the worst-case ones) over a subset of the clips.
+    let summary = |keep: &dyn Fn(&ClipJson) -> bool| -> serde_json::Value {
+        let chosen: Vec<&Quality> = clips
+            .iter()
+            .zip(results)
+            .filter(|(c, _)| keep(c))
+            .map(|(_, r)| &r.quality)
+            .collect();
+        if chosen.is_empty() {
+            return json!({});
+        }
+        let n = chosen.len() as f64;
+        let mean = |f: fn(&Quality) -> f64| chosen.iter().map(|q| f(q)).sum::<f64>() / n;
+        let max = |f: fn(&Quality) -> f64| chosen.iter().map(|q| f(q)).fold(0.0, f64::max);
+        json!({
+            "mean_keypoint_error_m": mean(|q| q.mean_keypoint_error_m),
+            "max_keypoint_error_m": max(|q| q.max_keypoint_error_m),
+            "frames_at_joint_limit": mean(|q| q.frames_at_joint_limit),
+            "stance_skating_mps": mean(|q| q.stance_skating_mps),
+            "max_penetration_m": max(|q| q.max_penetration_m),
+            "velocity_spike_frames": mean(|q| q.velocity_spike_frames),
+        })
+    };
+    json!({
+        "clips": results.len(),
+        "frames": results.iter().map(|r| r.dof_pos.len()).sum::<usize>(),
+        "overall": summary(&|_| true),
+        "walk": summary(&|c| c.label == "walk"),
+        "per_clip": per_clip,
+    })
+}
