@@ -474,6 +474,7 @@ pub fn motion_inspect(
     amc_path: &Path,
     asf_path: Option<&Path>,
     rate: f64,
+    record: Option<&Path>,
     json: bool,
 ) -> Result<i32> {
     use crate::motion::{amc, asf, skeleton};
@@ -522,6 +523,34 @@ pub fn motion_inspect(
         .collect();
     let frames = motion.frames();
     let duration = frames as f64 / rate;
+    if let Some(out) = record {
+        use crate::record::{Recorder, scene};
+        let mut rec = Recorder::create(out)?;
+        let ch = rec.channel("/human/scene", scene::SCENE_UPDATE, &scene::scene_schema())?;
+        for (f, p) in poses.iter().enumerate() {
+            let t = (f as f64 / rate * 1e9) as u64;
+            let arr = |q: &nalgebra::Point3<f64>| [q.x, q.y, q.z];
+            let segs: Vec<([f64; 3], [f64; 3])> = p
+                .bone_start
+                .iter()
+                .zip(&p.bone_end)
+                .map(|(a, b)| (arr(a), arr(b)))
+                .collect();
+            let joints: Vec<[f64; 3]> = p.bone_end.iter().map(arr).collect();
+            rec.write(
+                ch,
+                t,
+                &scene::update(vec![scene::skeleton(
+                    "human",
+                    t,
+                    &segs,
+                    &joints,
+                    (1.0, 0.5, 0.2),
+                )]),
+            )?;
+        }
+        rec.finish()?;
+    }
     if json {
         print_json(&json!({
             "amc": amc_path, "asf": asf_path, "frames": frames, "rate_hz": rate,

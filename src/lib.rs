@@ -8,5 +8,6 @@ pub mod bench;
 pub mod commands;
 pub mod motion;
 pub mod pipeline;
+pub mod record;
 pub mod robot;
 pub mod stages;

@@ -158,6 +158,9 @@ enum MotionCmd {
         /// Frame rate of the capture (CMU: 120).
         #[arg(long, default_value_t = 120.0)]
         rate: f64,
+        /// Write the skeleton's motion as MCAP for Foxglove.
+        #[arg(long, value_name = "OUT.mcap")]
+        record: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -304,8 +307,9 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 amc,
                 asf,
                 rate,
+                record,
                 json,
-            } => commands::motion_inspect(&amc, asf.as_deref(), rate, json),
+            } => commands::motion_inspect(&amc, asf.as_deref(), rate, record.as_deref(), json),
         },
         Cmd::Bench { what } => match what {
             BenchCmd::Engine {

@@ -211,3 +211,34 @@ fn mutated_real_files_never_panic() {
         }
     }
 }
+
+#[test]
+fn motion_inspect_reports_and_records_a_clip() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = dir.path().join("walk.mcap");
+    let amc_path = mirror().join("subjects/35/35_01.amc");
+    let r = std::process::Command::new(env!("CARGO_BIN_EXE_hwcpipe"))
+        .args(["motion", "inspect"])
+        .arg(&amc_path)
+        .arg("--record")
+        .arg(&out)
+        .arg("--json")
+        .output()
+        .expect("run");
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).expect("json");
+    assert_eq!(v["frames"], 358);
+    assert!((v["mean_root_speed_mps"].as_f64().unwrap_or(0.0) - 1.29).abs() < 0.05);
+    assert_eq!(v["bones"].as_array().map(Vec::len), Some(30));
+    let bytes = std::fs::read(&out).expect("mcap written");
+    let mut n = 0;
+    for m in mcap::MessageStream::new(&bytes).expect("mcap") {
+        let m = m.expect("message");
+        assert_eq!(
+            m.channel.schema.as_ref().map(|s| s.name.as_str()),
+            Some("foxglove.SceneUpdate")
+        );
+        n += 1;
+    }
+    assert_eq!(n, 358);
+}

@@ -15,6 +15,9 @@ use super::asf::Asf;
 use super::skeleton::{HumanPose, Skeleton};
 use crate::robot::spec::{Control, HumanPoint, RetargetSpec, Robot, TargetMode};
 
+/// A line segment from one point to another (for drawing skeletons).
+pub type Segment = ([f64; 3], [f64; 3]);
+
 /// A retargeted clip at the control rate, plus its quality figures.
 #[derive(Clone, Debug)]
 pub struct RobotClip {
@@ -31,6 +34,9 @@ pub struct RobotClip {
     pub roll: Vec<f64>,
     pub pitch: Vec<f64>,
     pub quality: Quality,
+    /// The scaled, aligned human as bone segments at the output rate, when a preview was
+    /// asked for (for recordings).
+    pub human_preview: Option<Vec<Vec<Segment>>>,
 }
 
 #[derive(Clone, Debug, Default, serde::Serialize)]
@@ -181,13 +187,15 @@ impl<'a> Retargeter<'a> {
         })
     }
 
-    /// Retargets frames `[first, end)` of a clip captured at `rate_hz`.
+    /// Retargets frames `[first, end)` of a clip captured at `rate_hz`; `preview` also
+    /// returns the aligned human for recordings.
     pub fn retarget(
         &self,
         asf: &Asf,
         amc: &Amc,
         range: [usize; 2],
         rate_hz: f64,
+        preview: bool,
     ) -> Result<RobotClip, String> {
         let hx = human_index(asf, self.spec)?;
         let skel = Skeleton::new(asf);
@@ -315,6 +323,7 @@ impl<'a> Retargeter<'a> {
         let mut prev_feet: Option<Vec<Point3<f64>>> = None;
         let mut stood = vec![0usize; nf];
         let mut shift = Vector3::zeros();
+        let mut shifts: Vec<Vector3<f64>> = Vec::with_capacity(roots.len());
         for i in 0..roots.len() {
             roots[i].translation.vector += shift;
             let lp = m.forward(&qs[i], &roots[i]);
@@ -347,6 +356,7 @@ impl<'a> Retargeter<'a> {
                     .map(|&f| self.sole_centre(&lp, f))
                     .collect(),
             );
+            shifts.push(shift);
         }
 
         // 4. Resample to the control rate.
@@ -425,7 +435,33 @@ impl<'a> Retargeter<'a> {
             roll: Vec::with_capacity(count),
             pitch: Vec::with_capacity(count),
             quality: Quality::default(),
+            human_preview: None,
         };
+        if preview {
+            // The human as the robot was fitted to it: scaled, aligned, grounded and
+            // shifted with the foot-locking correction, beside the robot (+1 m in y).
+            out.human_preview = Some(
+                (0..count)
+                    .map(|k| {
+                        let i =
+                            ((k as f64 / out_rate * rate_hz).round() as usize).min(poses.len() - 1);
+                        let place = |p: &Point3<f64>| {
+                            [
+                                scale * (p.x - origin_xy.x) + shifts[i].x,
+                                scale * (p.y - origin_xy.y) + shifts[i].y + 1.0,
+                                scale * p.z - floor[i],
+                            ]
+                        };
+                        poses[i]
+                            .bone_start
+                            .iter()
+                            .zip(&poses[i].bone_end)
+                            .map(|(a, b)| (place(a), place(b)))
+                            .collect()
+                    })
+                    .collect(),
+            );
+        }
         let mut skate_sum = 0.0;
         let mut skate_n = 0usize;
         let mut penetration: f64 = 0.0;

@@ -32,12 +32,20 @@ struct RetargetParams {
     /// Only clips with these labels (default: all).
     #[serde(default)]
     labels: Vec<String>,
+    /// How many clips (from the first) `preview.mcap` shows, human beside robot.
+    #[serde(default = "default_record")]
+    record: usize,
+}
+
+fn default_record() -> usize {
+    3
 }
 
 struct RetargetStage {
     robot: String,
     motions: String,
     labels: Vec<String>,
+    record: usize,
 }
 
 impl StageKind for RetargetKind {
@@ -75,6 +83,7 @@ impl StageKind for RetargetKind {
             robot: p.robot,
             motions: p.motions,
             labels: p.labels,
+            record: p.record,
         }))
     }
 }
@@ -157,7 +166,8 @@ impl Stage for RetargetStage {
         let results: Vec<Result<RobotClip>> = ctx.pool()?.install(|| {
             clips
                 .par_iter()
-                .map(|c| {
+                .enumerate()
+                .map(|(i, c)| {
                     if ctx.cancelled() {
                         return Err(Interrupted.into());
                     }
@@ -166,7 +176,13 @@ impl Stage for RetargetStage {
                         std::fs::read_to_string(dir.join(&c.amc)).with_context(|| c.amc.clone())?;
                     let motion = amc::parse(&c.amc, &text, skel)?;
                     let out = rt
-                        .retarget(skel, &motion, c.frames, listing.frame_rate_hz)
+                        .retarget(
+                            skel,
+                            &motion,
+                            c.frames,
+                            listing.frame_rate_hz,
+                            i < self.record,
+                        )
                         .map_err(|e| anyhow!("{}: {e}", c.name))?;
                     let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
                     ctx.set_progress(n, total, &c.name);
@@ -177,6 +193,9 @@ impl Stage for RetargetStage {
         let results: Vec<RobotClip> = results.into_iter().collect::<Result<_>>()?;
 
         write_safetensors(ctx, &clips, &results)?;
+        if self.record > 0 {
+            record_preview(&ctx.out_dir.join("preview.mcap"), &robot, &clips, &results)?;
+        }
         let dof_names = robot.model.dof_names();
         let control = robot
             .control
@@ -324,4 +343,74 @@ fn metrics(clips: &[&ClipJson], results: &[RobotClip]) -> serde_json::Value {
         "walk": summary(&|c| c.label == "walk"),
         "per_clip": per_clip,
     })
+}
+
+/// `preview.mcap`: the recorded clips one after another (1 s apart), the robot's links as
+/// a skeleton and its keypoints as spheres, the scaled human beside it, and the clip name.
+fn record_preview(
+    path: &std::path::Path,
+    robot: &spec::Robot,
+    clips: &[&ClipJson],
+    results: &[RobotClip],
+) -> Result<()> {
+    use crate::record::{Recorder, scene};
+    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+    let m = &robot.model;
+    let mut rec = Recorder::create(path)?;
+    let scene_ch = rec.channel(
+        "/retarget/scene",
+        scene::SCENE_UPDATE,
+        &scene::scene_schema(),
+    )?;
+    let clip_ch = rec.channel(
+        "/retarget/clip",
+        "hwcpipe.Clip",
+        &json!({"type": "object", "properties": {"name": {"type": "string"}, "label": {"type": "string"}, "frame": {"type": "integer"}}}),
+    )?;
+    let mut t0 = 0u64;
+    for (c, r) in clips.iter().zip(results) {
+        let Some(human) = &r.human_preview else {
+            continue;
+        };
+        let step_ns = (1e9 / r.rate_hz) as u64;
+        for (k, (q, hum)) in r.dof_pos.iter().zip(human).enumerate() {
+            let t = t0 + k as u64 * step_ns;
+            let [x, y, z] = r.root_pos[k];
+            let [qx, qy, qz, qw] = r.root_quat_xyzw[k];
+            let base = Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz)),
+            );
+            let lp = m.forward(q, &base);
+            let p3 = |p: Point3<f64>| [p.x, p.y, p.z];
+            let segments: Vec<([f64; 3], [f64; 3])> = m
+                .joints
+                .iter()
+                .map(|j| {
+                    (
+                        p3(lp[j.parent] * Point3::origin()),
+                        p3(lp[j.child] * Point3::origin()),
+                    )
+                })
+                .collect();
+            let kps: Vec<[f64; 3]> = robot
+                .control
+                .iter()
+                .flat_map(|ctl| &ctl.keypoints)
+                .map(|kp| p3(lp[kp.link] * Point3::from(kp.offset)))
+                .collect();
+            let ents = vec![
+                scene::skeleton("robot", t, &segments, &kps, (0.2, 0.5, 1.0)),
+                scene::skeleton("human", t, hum, &[], (1.0, 0.5, 0.2)),
+            ];
+            rec.write(scene_ch, t, &scene::update(ents))?;
+            rec.write(
+                clip_ch,
+                t,
+                &json!({"name": c.name, "label": c.label, "frame": k}),
+            )?;
+        }
+        t0 += r.dof_pos.len() as u64 * step_ns + 1_000_000_000;
+    }
+    rec.finish()
 }
