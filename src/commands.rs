@@ -569,7 +569,7 @@ pub fn motion_inspect(
 
 /// `hwcpipe robot show`: the loaded model as the simulator and retargeting will see it.
 pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
-    use nalgebra::{Isometry3, Point3};
+    use nalgebra::Isometry3;
     let robot = crate::robot::spec::load(&ws.root, arg)?;
     let m = &robot.model;
     let ctl = robot.control.as_ref();
@@ -581,18 +581,7 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
         Some(c) => c
             .feet
             .iter()
-            .flat_map(|&f| {
-                let s = &c.sole;
-                [-0.5, 0.5].into_iter().flat_map(move |dx| {
-                    [-0.5, 0.5].into_iter().map(move |dy| {
-                        (
-                            f,
-                            Point3::new(s.x_offset + dx * s.length, dy * s.width, s.z_offset),
-                        )
-                    })
-                })
-            })
-            .map(|(f, p)| (poses[f] * p).z)
+            .flat_map(|&f| c.sole_corners().map(|p| (poses[f] * p).z))
             .fold(f64::INFINITY, f64::min),
         None => poses
             .iter()

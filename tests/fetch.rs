@@ -108,12 +108,7 @@ fn run(ws: &Ws, mirror_env: Option<&PathBuf>) -> common::Run {
     if let Some(m) = mirror_env {
         c.env("HWCPIPE_MOCAP_MIRROR", m);
     }
-    let out = c.output().expect("run");
-    common::Run {
-        code: out.status.code().unwrap_or(-1),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
+    common::Run::from(c.output().expect("run"))
 }
 
 #[test]

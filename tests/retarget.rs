@@ -42,16 +42,12 @@ fn workspace(robot: &str, labels: &str) -> Ws {
 }
 
 fn run(ws: &Ws, threads: &str) -> common::Run {
-    let out = ws
-        .cmd(&["run", "pipelines/rt.toml", "--threads", threads])
-        .env("HWCPIPE_MOCAP_MIRROR", mirror())
-        .output()
-        .expect("run");
-    common::Run {
-        code: out.status.code().unwrap_or(-1),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
+    common::Run::from(
+        ws.cmd(&["run", "pipelines/rt.toml", "--threads", threads])
+            .env("HWCPIPE_MOCAP_MIRROR", mirror())
+            .output()
+            .expect("run"),
+    )
 }
 
 fn output_dir(ws: &Ws) -> PathBuf {

@@ -327,12 +327,7 @@ impl<'a> Retargeter<'a> {
         for i in 0..roots.len() {
             roots[i].translation.vector += shift;
             let lp = m.forward(&qs[i], &roots[i]);
-            let feet: Vec<Point3<f64>> = self
-                .control
-                .feet
-                .iter()
-                .map(|&f| self.sole_centre(&lp, f))
-                .collect();
+            let feet = self.sole_centres(&lp);
             let stance: Vec<bool> = feet.iter().map(|f| f.z < STANCE_HEIGHT).collect();
             if let Some(pf) = &prev_feet {
                 let locked = (0..nf)
@@ -349,13 +344,7 @@ impl<'a> Retargeter<'a> {
                 stood[k] = if stance[k] { stood[k] + 1 } else { 0 };
             }
             let lp = m.forward(&qs[i], &roots[i]);
-            prev_feet = Some(
-                self.control
-                    .feet
-                    .iter()
-                    .map(|&f| self.sole_centre(&lp, f))
-                    .collect(),
-            );
+            prev_feet = Some(self.sole_centres(&lp));
             shifts.push(shift);
         }
 
@@ -495,12 +484,7 @@ impl<'a> Retargeter<'a> {
             // A foot is in stance when its sole centre is within STANCE_HEIGHT of the ground
             // (flat on it, not just touching with the heel or toe); its skating is the
             // horizontal speed of the sole centre.
-            let feet: Vec<Point3<f64>> = self
-                .control
-                .feet
-                .iter()
-                .map(|&f| self.sole_centre(&lp, f))
-                .collect();
+            let feet = self.sole_centres(&lp);
             let lows: Vec<f64> = self
                 .control
                 .feet
@@ -552,22 +536,19 @@ impl<'a> Retargeter<'a> {
             .fold(f64::INFINITY, f64::min)
     }
 
-    fn sole_centre(&self, poses: &[Isometry3<f64>], foot: usize) -> Point3<f64> {
-        poses[foot] * Point3::new(self.control.sole.x_offset, 0.0, self.control.sole.z_offset)
+    /// Each foot's sole centre in the world.
+    fn sole_centres(&self, poses: &[Isometry3<f64>]) -> Vec<Point3<f64>> {
+        let c = self.control.sole_centre();
+        self.control.feet.iter().map(|&f| poses[f] * c).collect()
     }
 
     /// Height of the lowest corner of one foot's sole.
     fn sole_low(&self, poses: &[Isometry3<f64>], foot: usize) -> f64 {
-        let s = &self.control.sole;
-        let mut low = f64::INFINITY;
-        for dx in [-0.5, 0.5] {
-            for dy in [-0.5, 0.5] {
-                let p =
-                    poses[foot] * Point3::new(s.x_offset + dx * s.length, dy * s.width, s.z_offset);
-                low = low.min(p.z);
-            }
-        }
-        low
+        self.control
+            .sole_corners()
+            .iter()
+            .map(|c| (poses[foot] * c).z)
+            .fold(f64::INFINITY, f64::min)
     }
 }
 

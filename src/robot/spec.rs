@@ -215,6 +215,22 @@ pub struct Control {
     pub termination_contacts: Vec<usize>,
 }
 
+impl Control {
+    /// The sole's centre in the foot link frame.
+    pub fn sole_centre(&self) -> nalgebra::Point3<f64> {
+        nalgebra::Point3::new(self.sole.x_offset, 0.0, self.sole.z_offset)
+    }
+
+    /// The sole's four corners in the foot link frame.
+    pub fn sole_corners(&self) -> [nalgebra::Point3<f64>; 4] {
+        let s = &self.sole;
+        let c = |dx: f64, dy: f64| {
+            nalgebra::Point3::new(s.x_offset + dx * s.length, dy * s.width, s.z_offset)
+        };
+        [c(-0.5, -0.5), c(-0.5, 0.5), c(0.5, -0.5), c(0.5, 0.5)]
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Robot {
     pub name: String,

@@ -14,6 +14,16 @@ pub struct Run {
     pub stderr: String,
 }
 
+impl From<Output> for Run {
+    fn from(out: Output) -> Run {
+        Run {
+            code: out.status.code().unwrap_or(-1),
+            stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        }
+    }
+}
+
 impl Run {
     /// (status, stage) of each `hwcpipe run` line.
     pub fn lines(&self) -> Vec<(String, String)> {
@@ -86,12 +96,7 @@ impl Ws {
     }
 
     pub fn hw(&self, args: &[&str]) -> Run {
-        let out: Output = self.cmd(args).output().expect("run hwcpipe");
-        Run {
-            code: out.status.code().unwrap_or(-1),
-            stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-        }
+        Run::from(self.cmd(args).output().expect("run hwcpipe"))
     }
 
     /// `hwcpipe run`, asserting success.
