@@ -616,6 +616,10 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
         "name": robot.name, "description": robot.description, "urdf": robot.urdf,
         "dof": m.dof_count(), "links": m.links.len(), "total_mass_kg": m.total_mass(),
         "com_default_pose": [com.x, com.y, com.z], "standing_height_m": -lowest,
+        "sole_centres_default_pose": ctl.map(|c| c.feet.iter().map(|&f| {
+            let p = poses[f] * c.sole_centre();
+            [p.x, p.y, p.z]
+        }).collect::<Vec<_>>()),
         "joints": joints,
         "control": ctl.map(|c| json!({
             "control_hz": c.control_hz, "physics_hz": c.physics_hz, "action_scale": c.action_scale,
@@ -678,5 +682,39 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
             f("default")
         );
     }
+    Ok(0)
+}
+
+/// `hwcpipe rollout`: a scripted controller on many envs.
+pub fn rollout(
+    ws: &Workspace,
+    robot: &str,
+    controller: &str,
+    opts: &crate::sim::rollout::RolloutOptions,
+    json: bool,
+) -> Result<i32> {
+    let robot = crate::robot::spec::load(&ws.root, robot)?;
+    let controller: crate::sim::rollout::Controller = controller.parse()?;
+    let t = std::time::Instant::now();
+    let r = crate::sim::rollout::rollout(&robot, controller, opts)?;
+    let secs = t.elapsed().as_secs_f64();
+    if json {
+        print_json(&r)?;
+        return Ok(0);
+    }
+    println!(
+        "robot {} · {} envs · {} control steps ({} physics steps) in {secs:.1} s",
+        robot.name, r.envs, r.control_steps, r.physics_steps
+    );
+    println!("fell        {:.1} % of envs", 100.0 * r.fell_fraction);
+    println!(
+        "base height min {:.3}  mean {:.3}  max {:.3} m",
+        r.base_height_min, r.base_height_mean, r.base_height_max
+    );
+    println!("mean speed  {:.3} m/s", r.mean_speed_mps);
+    if r.nan_resets > 0 {
+        println!("NaN resets  {}", r.nan_resets);
+    }
+    println!("state hash  {}", r.state_hash);
     Ok(0)
 }

@@ -10,4 +10,5 @@ pub mod motion;
 pub mod pipeline;
 pub mod record;
 pub mod robot;
+pub mod sim;
 pub mod stages;

@@ -119,6 +119,31 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Roll out a scripted controller on many envs: falls, base height, state hash.
+    Rollout {
+        #[arg(long)]
+        robot: String,
+        /// stand (PD to the default pose) or zero (no joint torque).
+        #[arg(long, default_value = "stand")]
+        controller: String,
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 64)]
+        envs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Worker threads (default: one per core); results do not depend on it.
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Random horizontal force on the base, up to this many newtons, resampled at 1 Hz.
+        #[arg(long, default_value_t = 0.0, value_name = "FORCE_N")]
+        push: f64,
+        /// Solver iterations per physics step.
+        #[arg(long, default_value_t = 2)]
+        solver_iterations: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Robot descriptions.
     Robot {
         #[command(subcommand)]
@@ -299,6 +324,30 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             json,
         } => commands::gc(&ws()?, pipelines, dry_run, json),
         Cmd::Kinds { json } => commands::kinds(json),
+        Cmd::Rollout {
+            robot,
+            controller,
+            seconds,
+            envs,
+            seed,
+            threads,
+            push,
+            solver_iterations,
+            json,
+        } => {
+            let opts = hwcpipe::sim::rollout::RolloutOptions {
+                envs,
+                seconds,
+                seed,
+                threads,
+                push_n: push,
+                sim: hwcpipe::sim::world::SimOptions {
+                    solver_iterations,
+                    ..Default::default()
+                },
+            };
+            commands::rollout(&ws()?, &robot, &controller, &opts, json)
+        }
         Cmd::Robot { what } => match what {
             RobotCmd::Show { robot, json } => commands::robot_show(&ws()?, &robot, json),
         },

@@ -28,6 +28,15 @@ struct RawSpec {
     termination: RawTermination,
     #[serde(default)]
     retarget: Option<RawRetarget>,
+    /// Gains of the scripted `stand` controller, which holds the default pose by PD
+    /// alone and needs stiffer joints than a policy does.
+    #[serde(default)]
+    stand: Option<RawStand>,
+}
+
+#[derive(Deserialize)]
+struct RawStand {
+    pd: Vec<RawPd>,
 }
 
 /// How human motion maps onto this robot (used by the `retarget` stage).
@@ -205,6 +214,8 @@ pub struct Control {
     pub stiffness: Vec<f64>,
     pub damping: Vec<f64>,
     pub torque_limit: Vec<f64>,
+    /// (stiffness, damping, torque limit) per dof for the scripted stand controller.
+    pub stand_gains: Option<(Vec<f64>, Vec<f64>, Vec<f64>)>,
     pub action_scale: f64,
     pub control_hz: f64,
     pub physics_hz: f64,
@@ -384,21 +395,33 @@ fn build(
             )),
         }
     }
-    let (mut kp, mut kd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    for (d, &j) in model.dofs.iter().enumerate() {
-        let joint = &model.joints[j];
-        match raw.pd.iter().find(|r| joint.name.contains(&r.pattern)) {
-            Some(r) => {
-                kp[d] = r.stiffness;
-                kd[d] = r.damping;
-                tau[d] = r.torque_limit.unwrap_or(joint.effort);
+    // PD rules: the first whose `match` is a substring of the joint name wins.
+    let gains = |rules: &[RawPd], table: &str, errors: &mut Vec<Diagnostic>| {
+        let (mut kp, mut kd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for (d, &j) in model.dofs.iter().enumerate() {
+            let joint = &model.joints[j];
+            match rules.iter().find(|r| joint.name.contains(&r.pattern)) {
+                Some(r) => {
+                    kp[d] = r.stiffness;
+                    kd[d] = r.damping;
+                    tau[d] = r.torque_limit.unwrap_or(joint.effort);
+                }
+                None => {
+                    let path: Vec<Seg> = table.split('.').map(|k| Seg::Key(k.into())).collect();
+                    errors.push(at(
+                        &path,
+                        format!("no [[{table}]] rule matches joint `{}`", joint.name),
+                    ))
+                }
             }
-            None => errors.push(at(
-                &key(&["pd"]),
-                format!("no [[pd]] rule matches joint `{}`", joint.name),
-            )),
         }
-    }
+        (kp, kd, tau)
+    };
+    let (kp, kd, tau) = gains(&raw.pd, "pd", &mut errors);
+    let stand_gains = raw
+        .stand
+        .as_ref()
+        .map(|s| gains(&s.pd, "stand.pd", &mut errors));
     let link = |p: Vec<Seg>, name: &str, errors: &mut Vec<Diagnostic>| -> Option<usize> {
         let l = model.link(name);
         if l.is_none() {
@@ -625,6 +648,7 @@ fn build(
             stiffness: kp,
             damping: kd,
             torque_limit: tau,
+            stand_gains,
             action_scale: h.action_scale,
             control_hz: h.control_hz,
             physics_hz: h.physics_hz,

@@ -1,0 +1,440 @@
+//! One robot on the ground in its own rapier world.
+//!
+//! Links joined by fixed (or locked) joints are merged into one rigid body (mass and
+//! colliders included), so the multibody only has the movable joints. Joint-space PD runs
+//! inside the solver as rapier's force-based position motors (kp in N·m/rad, kd in
+//! N·m·s/rad), capped at the torque limit, at every physics step. Only the robot's
+//! colliders and the ground meet (no self-collision).
+
+use anyhow::{Result, anyhow, bail};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rapier3d::math::{Pose, Rotation, Vector};
+use rapier3d::prelude::*;
+
+use crate::robot::model::{JointKind, Shape};
+use crate::robot::spec::Robot;
+
+/// Physics settings that are not the robot's.
+#[derive(Clone, Debug)]
+pub struct SimOptions {
+    /// Solver iterations per physics step (cost grows linearly; H1 needs 2 to stand).
+    pub solver_iterations: usize,
+    pub friction: f32,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions {
+            solver_iterations: 2,
+            friction: 1.0,
+        }
+    }
+}
+
+/// What drives the joints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Drive {
+    /// PD to the given targets.
+    Pd,
+    /// No joint torque at all: the robot collapses.
+    Limp,
+}
+
+fn to_pose(iso: &Isometry3<f64>) -> Pose {
+    let t = iso.translation.vector;
+    let q = iso.rotation.quaternion();
+    Pose::from_parts(
+        Vector::new(t.x as f32, t.y as f32, t.z as f32),
+        Rotation::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32).normalize(),
+    )
+}
+
+fn from_pose(p: &Pose) -> Isometry3<f64> {
+    let t = p.translation;
+    let r = p.rotation;
+    Isometry3::from_parts(
+        Translation3::new(t.x as f64, t.y as f64, t.z as f64),
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            r.w as f64, r.x as f64, r.y as f64, r.z as f64,
+        )),
+    )
+}
+
+pub struct RobotWorld {
+    bodies: RigidBodySet,
+    colliders: ColliderSet,
+    impulse_joints: ImpulseJointSet,
+    multibody_joints: MultibodyJointSet,
+    soft_bodies: SoftBodySet,
+    pipeline: PhysicsPipeline,
+    islands: IslandManager,
+    broad_phase: BroadPhaseBvh,
+    narrow_phase: NarrowPhase,
+    ccd: CCDSolver,
+    params: IntegrationParameters,
+    gravity: Vector,
+    root: RigidBodyHandle,
+    /// Per dof: the multibody joint that moves it.
+    dof_joints: Vec<MultibodyJointHandle>,
+    kp: Vec<f32>,
+    kd: Vec<f32>,
+    tau: Vec<f32>,
+    substeps: usize,
+    drive: Drive,
+    pub steps: u64,
+}
+
+impl RobotWorld {
+    /// The robot standing on flat ground in its default pose, root at `base_height`.
+    pub fn new(
+        robot: &Robot,
+        base_height: f64,
+        initial_q: &[f64],
+        opts: &SimOptions,
+    ) -> Result<RobotWorld> {
+        let m = &robot.model;
+        let ctl = robot
+            .control
+            .as_ref()
+            .ok_or_else(|| anyhow!("robot {} has no control settings", robot.name))?;
+        if initial_q.len() != m.dof_count() {
+            bail!(
+                "{} joint positions for {} DoF",
+                initial_q.len(),
+                m.dof_count()
+            );
+        }
+        let params = IntegrationParameters {
+            dt: (1.0 / ctl.physics_hz) as f32,
+            num_solver_iterations: opts.solver_iterations.max(1),
+            ..Default::default()
+        };
+        let substeps = (ctl.physics_hz / ctl.control_hz).round().max(1.0) as usize;
+
+        let mut bodies = RigidBodySet::new();
+        let mut colliders = ColliderSet::new();
+        let robot_groups =
+            InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And);
+        let ground_groups =
+            InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And);
+        let ground = bodies.insert(RigidBodyBuilder::fixed().build());
+        colliders.insert_with_parent(
+            ColliderBuilder::cuboid(100.0, 100.0, 1.0)
+                .position(Pose::from_translation(Vector::new(0.0, 0.0, -1.0)))
+                .friction(opts.friction)
+                .collision_groups(ground_groups)
+                .build(),
+            ground,
+            &mut bodies,
+        );
+
+        // Each link belongs to the body of its nearest ancestor across a movable joint.
+        let movable = |j: usize| m.joints[j].kind != JointKind::Fixed;
+        let mut owner = vec![usize::MAX; m.links.len()];
+        for &l in &m.order {
+            owner[l] = match m.links[l].parent_joint {
+                Some(j) if !movable(j) => owner[m.joints[j].parent],
+                _ => l,
+            };
+        }
+        let base = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, base_height),
+            UnitQuaternion::identity(),
+        );
+        let zero = vec![0.0; m.dof_count()];
+        let world = m.forward(&zero, &base);
+        let mut handles = vec![None; m.links.len()];
+        for &l in &m.order {
+            if owner[l] != l {
+                continue;
+            }
+            // Mass of every link merged into this body, in this body's frame.
+            let mut mp = MassProperties::default();
+            for (k, link) in m.links.iter().enumerate() {
+                if owner[k] != l || link.mass <= 0.0 {
+                    continue;
+                }
+                let rel = to_pose(&(world[l].inverse() * world[k]));
+                let i = link.inertia;
+                let inertia = rapier3d::math::Matrix::from_cols_array(&[
+                    i[(0, 0)] as f32,
+                    i[(1, 0)] as f32,
+                    i[(2, 0)] as f32,
+                    i[(0, 1)] as f32,
+                    i[(1, 1)] as f32,
+                    i[(2, 1)] as f32,
+                    i[(0, 2)] as f32,
+                    i[(1, 2)] as f32,
+                    i[(2, 2)] as f32,
+                ]);
+                let c = link.com;
+                let local = MassProperties::with_inertia_matrix(
+                    Vector::new(c.x as f32, c.y as f32, c.z as f32),
+                    link.mass as f32,
+                    inertia,
+                );
+                mp += local.transform_by(&rel);
+            }
+            let body = RigidBodyBuilder::dynamic()
+                .pose(to_pose(&world[l]))
+                .additional_mass_properties(mp)
+                .can_sleep(false)
+                .build();
+            let h = bodies.insert(body);
+            handles[l] = Some(h);
+            for (k, link) in m.links.iter().enumerate() {
+                if owner[k] != l {
+                    continue;
+                }
+                let rel = world[l].inverse() * world[k];
+                for c in &link.collisions {
+                    let shape = match &c.shape {
+                        Shape::Box { size } => ColliderBuilder::cuboid(
+                            (size.x / 2.0) as f32,
+                            (size.y / 2.0) as f32,
+                            (size.z / 2.0) as f32,
+                        ),
+                        Shape::Capsule { radius, length } => {
+                            ColliderBuilder::capsule_z((length / 2.0) as f32, *radius as f32)
+                        }
+                        Shape::Cylinder { radius, length } => {
+                            // rapier's cylinder is along y; URDF's along z.
+                            ColliderBuilder::cylinder((length / 2.0) as f32, *radius as f32)
+                        }
+                        Shape::Sphere { radius } => ColliderBuilder::ball(*radius as f32),
+                        Shape::Mesh { .. } => continue,
+                    };
+                    let mut pose = rel * c.origin;
+                    if matches!(c.shape, Shape::Cylinder { .. }) {
+                        pose *= UnitQuaternion::from_axis_angle(
+                            &Vector3::x_axis(),
+                            std::f64::consts::FRAC_PI_2,
+                        );
+                    }
+                    colliders.insert_with_parent(
+                        shape
+                            .density(0.0)
+                            .position(to_pose(&pose))
+                            .friction(opts.friction)
+                            .collision_groups(robot_groups)
+                            .build(),
+                        h,
+                        &mut bodies,
+                    );
+                }
+            }
+        }
+        let root = handles[m.root].ok_or_else(|| anyhow!("the root link has no body"))?;
+
+        // One revolute multibody joint per movable URDF joint; its free axis (x) is
+        // turned onto the URDF axis on both sides.
+        let mut multibody_joints = MultibodyJointSet::new();
+        let mut dof_joints = Vec::with_capacity(m.dof_count());
+        for &j in &m.dofs {
+            let joint = &m.joints[j];
+            if joint.kind == JointKind::Prismatic {
+                bail!("joint {}: prismatic joints are not simulated", joint.name);
+            }
+            let parent_body = owner[joint.parent];
+            let (p, c) = (
+                handles[parent_body]
+                    .ok_or_else(|| anyhow!("no body for {}", m.links[parent_body].name))?,
+                handles[joint.child]
+                    .ok_or_else(|| anyhow!("no body for {}", m.links[joint.child].name))?,
+            );
+            let align = UnitQuaternion::rotation_between(&Vector3::x(), &joint.axis.into_inner())
+                .unwrap_or_else(|| {
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+                });
+            let frame_in_parent = world[parent_body].inverse() * world[joint.parent] * joint.origin;
+            let f1 = frame_in_parent * Isometry3::from_parts(Translation3::identity(), align);
+            let f2 = Isometry3::from_parts(Translation3::identity(), align);
+            let d = joint
+                .dof
+                .ok_or_else(|| anyhow!("joint {} has no dof", joint.name))?;
+            let mut builder = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                .local_frame1(to_pose(&f1))
+                .local_frame2(to_pose(&f2))
+                .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                .motor_position(
+                    JointAxis::AngX,
+                    ctl.default_q[d] as f32,
+                    ctl.stiffness[d] as f32,
+                    ctl.damping[d] as f32,
+                )
+                .motor_max_force(JointAxis::AngX, ctl.torque_limit[d] as f32);
+            if joint.lower.is_finite() && joint.upper.is_finite() {
+                builder = builder.limits(JointAxis::AngX, [joint.lower as f32, joint.upper as f32]);
+            }
+            let h = multibody_joints
+                .insert(p, c, builder.build(), true)
+                .ok_or_else(|| anyhow!("joint {} would close a kinematic loop", joint.name))?;
+            dof_joints.push(h);
+        }
+
+        let mut world_ = RobotWorld {
+            bodies,
+            colliders,
+            impulse_joints: ImpulseJointSet::new(),
+            multibody_joints,
+            soft_bodies: SoftBodySet::new(),
+            pipeline: PhysicsPipeline::new(),
+            islands: IslandManager::new(),
+            broad_phase: BroadPhaseBvh::new(),
+            narrow_phase: NarrowPhase::new(),
+            ccd: CCDSolver::new(),
+            params,
+            gravity: Vector::new(0.0, 0.0, -9.81),
+            root,
+            dof_joints,
+            kp: ctl.stiffness.iter().map(|v| *v as f32).collect(),
+            kd: ctl.damping.iter().map(|v| *v as f32).collect(),
+            tau: ctl.torque_limit.iter().map(|v| *v as f32).collect(),
+            substeps,
+            drive: Drive::Pd,
+            steps: 0,
+        };
+        world_.set_joint_positions(initial_q)?;
+        Ok(world_)
+    }
+
+    /// Moves the joints to `q` (at rest), keeping the root where it is.
+    fn set_joint_positions(&mut self, q: &[f64]) -> Result<()> {
+        let ids: Vec<usize> = self
+            .dof_joints
+            .iter()
+            .filter_map(|&h| {
+                self.multibody_joints
+                    .get(h)
+                    .and_then(|(mb, l)| mb.link(l).map(|k| k.assembly_id()))
+            })
+            .collect();
+        let first = *self
+            .dof_joints
+            .first()
+            .ok_or_else(|| anyhow!("the robot has no joints"))?;
+        let (mb, _) = self
+            .multibody_joints
+            .get_mut(first)
+            .ok_or_else(|| anyhow!("no multibody"))?;
+        let mut disp = vec![0.0f32; mb.ndofs()];
+        for (d, id) in ids.iter().enumerate() {
+            disp[*id] = q[d] as f32;
+        }
+        mb.apply_displacements(&disp);
+        mb.forward_kinematics(&self.bodies, true);
+        mb.update_rigid_bodies(&mut self.bodies, true);
+        Ok(())
+    }
+
+    /// Replaces the PD gains and torque limits (per dof).
+    pub fn set_gains(&mut self, kp: &[f64], kd: &[f64], tau: &[f64]) {
+        self.kp = kp.iter().map(|v| *v as f32).collect();
+        self.kd = kd.iter().map(|v| *v as f32).collect();
+        self.tau = tau.iter().map(|v| *v as f32).collect();
+    }
+
+    pub fn set_drive(&mut self, drive: Drive) {
+        self.drive = drive;
+    }
+
+    /// PD targets for the next control step.
+    pub fn set_targets(&mut self, targets: &[f64]) {
+        let limp = self.drive == Drive::Limp;
+        for (d, &h) in self.dof_joints.iter().enumerate() {
+            if let Some((mb, link)) = self.multibody_joints.get_mut(h)
+                && let Some(l) = mb.link_mut(link)
+            {
+                let (kp, kd) = if limp {
+                    (0.0, 0.0)
+                } else {
+                    (self.kp[d], self.kd[d])
+                };
+                l.joint
+                    .data
+                    .set_motor_position(JointAxis::AngX, targets[d] as f32, kp, kd);
+                l.joint
+                    .data
+                    .set_motor_max_force(JointAxis::AngX, if limp { 0.0 } else { self.tau[d] });
+            }
+        }
+    }
+
+    /// An external force on the base (N, world frame) until changed.
+    pub fn set_base_force(&mut self, f: Vector3<f64>) {
+        let b = &mut self.bodies[self.root];
+        b.reset_forces(false);
+        b.add_force(Vector::new(f.x as f32, f.y as f32, f.z as f32), true);
+    }
+
+    /// One control step: `physics_hz / control_hz` physics steps.
+    pub fn step(&mut self) {
+        for _ in 0..self.substeps {
+            self.pipeline.step(
+                self.gravity,
+                &self.params,
+                &mut self.islands,
+                &mut self.broad_phase,
+                &mut self.narrow_phase,
+                &mut self.bodies,
+                &mut self.colliders,
+                &mut self.impulse_joints,
+                &mut self.multibody_joints,
+                &mut self.soft_bodies,
+                &mut self.ccd,
+                &(),
+                &(),
+            );
+            self.steps += 1;
+        }
+    }
+
+    pub fn base_pose(&self) -> Isometry3<f64> {
+        from_pose(self.bodies[self.root].position())
+    }
+
+    pub fn base_velocity(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let b = &self.bodies[self.root];
+        let (v, w) = (b.linvel(), b.angvel());
+        (
+            Vector3::new(v.x as f64, v.y as f64, v.z as f64),
+            Vector3::new(w.x as f64, w.y as f64, w.z as f64),
+        )
+    }
+
+    /// Every body's pose and velocity, as bytes, in a fixed order (for state hashes).
+    pub fn state_bytes(&self, out: &mut Vec<u8>) {
+        for (_, b) in self.bodies.iter() {
+            let p = b.position();
+            let (v, w) = (b.linvel(), b.angvel());
+            for x in [
+                p.translation.x,
+                p.translation.y,
+                p.translation.z,
+                p.rotation.x,
+                p.rotation.y,
+                p.rotation.z,
+                p.rotation.w,
+                v.x,
+                v.y,
+                v.z,
+                w.x,
+                w.y,
+                w.z,
+            ] {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+    }
+
+    /// True when any value of the state is NaN or infinite.
+    pub fn has_non_finite(&self) -> bool {
+        self.bodies.iter().any(|(_, b)| {
+            let p = b.position();
+            !(p.translation.is_finite()
+                && p.rotation.is_finite()
+                && b.linvel().is_finite()
+                && b.angvel().is_finite())
+        })
+    }
+}

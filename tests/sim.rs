@@ -1,0 +1,126 @@
+//! The rapier simulation of our robots: standing, collapsing, pushes, determinism.
+
+mod common;
+
+use std::path::PathBuf;
+
+use hwcpipe::robot::spec;
+use hwcpipe::sim::rollout::{Controller, RolloutOptions, rollout};
+use hwcpipe::sim::world::SimOptions;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn opts(envs: usize, seconds: f64, push_n: f64, threads: usize) -> RolloutOptions {
+    RolloutOptions {
+        envs,
+        seconds,
+        seed: 3,
+        threads,
+        push_n,
+        sim: SimOptions::default(),
+    }
+}
+
+#[test]
+fn h1_and_g1_stand_for_ten_seconds_at_their_nominal_height() {
+    for name in ["h1", "g1"] {
+        let robot = spec::load(&root(), name).expect("robot");
+        let nominal = robot.control.as_ref().expect("control").nominal_base_height;
+        let r = rollout(&robot, Controller::Stand, &opts(8, 10.0, 0.0, 0)).expect("rollout");
+        assert_eq!(r.fell_fraction, 0.0, "{name}: {r:?}");
+        assert_eq!(r.nan_resets, 0, "{name}");
+        assert!(
+            (r.base_height_min - nominal).abs() < 0.05,
+            "{name}: min {} vs {nominal}",
+            r.base_height_min
+        );
+        assert!(
+            (r.base_height_max - nominal).abs() < 0.05,
+            "{name}: max {} vs {nominal}",
+            r.base_height_max
+        );
+        assert!(
+            r.mean_speed_mps < 0.05,
+            "{name}: drifting at {} m/s",
+            r.mean_speed_mps
+        );
+    }
+}
+
+#[test]
+fn without_joint_torque_the_robot_collapses_without_exploding() {
+    let robot = spec::load(&root(), "h1").expect("h1");
+    let r = rollout(&robot, Controller::Zero, &opts(4, 3.0, 0.0, 0)).expect("rollout");
+    assert_eq!(r.fell_fraction, 1.0, "{r:?}");
+    assert_eq!(r.nan_resets, 0);
+    // A passive drop: the pelvis ends near the ground, never flies up.
+    assert!(r.base_height_min < 0.3, "{r:?}");
+    assert!(r.base_height_max < 1.1, "{r:?}");
+}
+
+#[test]
+fn pushes_of_up_to_200_newtons_topple_some_envs_but_not_all() {
+    let robot = spec::load(&root(), "h1").expect("h1");
+    let r = rollout(&robot, Controller::Stand, &opts(16, 1.0, 200.0, 0)).expect("rollout");
+    assert!(r.fell_fraction > 0.0 && r.fell_fraction < 1.0, "{r:?}");
+}
+
+#[test]
+fn results_are_identical_for_one_and_two_threads_and_across_runs() {
+    let robot = spec::load(&root(), "h1").expect("h1");
+    let a = rollout(&robot, Controller::Stand, &opts(4, 1.0, 150.0, 1)).expect("1 thread");
+    let b = rollout(&robot, Controller::Stand, &opts(4, 1.0, 150.0, 2)).expect("2 threads");
+    let c = rollout(&robot, Controller::Stand, &opts(4, 1.0, 150.0, 2)).expect("again");
+    assert_eq!(a.state_hash, b.state_hash);
+    assert_eq!(b.state_hash, c.state_hash);
+    let other_seed = RolloutOptions {
+        seed: 4,
+        ..opts(4, 1.0, 150.0, 2)
+    };
+    assert_ne!(
+        rollout(&robot, Controller::Stand, &other_seed)
+            .expect("seed 4")
+            .state_hash,
+        a.state_hash
+    );
+}
+
+#[test]
+fn rollout_cli_reports_json() {
+    let ws = common::Ws::new();
+    let r = ws.hw(&[
+        "--root",
+        root().to_str().expect("utf8"),
+        "rollout",
+        "--robot",
+        "g1_lower",
+        "--envs",
+        "2",
+        "--seconds",
+        "0.5",
+        "--json",
+    ]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let v: serde_json::Value = serde_json::from_str(&r.stdout).expect("json");
+    assert_eq!(v["envs"], 2);
+    assert_eq!(v["control_steps"], 50);
+    assert_eq!(v["fell_fraction"], 0.0);
+    assert_eq!(v["state_hash"].as_str().map(str::len), Some(64));
+    let bad = ws.hw(&[
+        "--root",
+        root().to_str().expect("utf8"),
+        "rollout",
+        "--robot",
+        "h1",
+        "--controller",
+        "dance",
+    ]);
+    assert_ne!(bad.code, 0);
+    assert!(
+        bad.stderr.contains("unknown controller `dance`"),
+        "{}",
+        bad.stderr
+    );
+}
