@@ -100,3 +100,59 @@ fn check_all_cached(exe: &Path, root: &Path, pipeline: &Path) -> Result<()> {
     }
     Ok(())
 }
+
+/// Simulation throughput of the stand controller on `envs` robots for `steps` control
+/// steps each.
+pub fn env(
+    root: &Path,
+    robot: &str,
+    envs: usize,
+    steps: u64,
+    threads: usize,
+    solver_iterations: usize,
+    json_out: bool,
+) -> Result<i32> {
+    use crate::sim::rollout::{Controller, RolloutOptions, rollout};
+    let robot = crate::robot::spec::load(root, robot)?;
+    let hz = robot.control.as_ref().map_or(100.0, |c| c.control_hz);
+    let opts = RolloutOptions {
+        envs,
+        seconds: steps as f64 / hz,
+        seed: 0,
+        threads,
+        push_n: 0.0,
+        sim: crate::sim::world::SimOptions {
+            solver_iterations,
+            ..Default::default()
+        },
+    };
+    let t = Instant::now();
+    let r = rollout(&robot, Controller::Stand, &opts)?;
+    let secs = t.elapsed().as_secs_f64();
+    let env_steps = r.control_steps as f64 * envs as f64 / secs;
+    let physics = r.physics_steps as f64 / secs;
+    let threads_used = if threads == 0 {
+        rayon::current_num_threads()
+    } else {
+        threads
+    };
+    if json_out {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({
+                "bench": "env", "robot": robot.name, "envs": envs, "threads": threads_used,
+                "solver_iterations": solver_iterations, "control_steps": r.control_steps,
+                "seconds": secs, "env_steps_per_s": env_steps, "physics_steps_per_s": physics,
+                "fell_fraction": r.fell_fraction,
+            }))?
+        );
+    } else {
+        println!(
+            "{} · {envs} envs · {threads_used} threads · {solver_iterations} solver iterations: {env_steps:.0} env steps/s, {physics:.0} physics steps/s ({:.0} per thread); fell {:.0} %",
+            robot.name,
+            physics / threads_used as f64,
+            100.0 * r.fell_fraction
+        );
+    }
+    Ok(0)
+}

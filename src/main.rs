@@ -193,6 +193,22 @@ enum MotionCmd {
 
 #[derive(Subcommand)]
 enum BenchCmd {
+    /// Simulation throughput: env steps/s and physics steps/s of the stand controller.
+    Env {
+        #[arg(long, default_value = "h1")]
+        robot: String,
+        #[arg(long, default_value_t = 64)]
+        envs: usize,
+        /// Control steps per env.
+        #[arg(long, default_value_t = 200)]
+        steps: u64,
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        #[arg(long, default_value_t = 2)]
+        solver_iterations: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Wall time of a fully cached `hwcpipe run`.
     Engine {
         #[arg(long, default_value_t = 50)]
@@ -366,6 +382,22 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 repeat,
                 json,
             } => hwcpipe::bench::engine_cached(stages, repeat, json),
+            BenchCmd::Env {
+                robot,
+                envs,
+                steps,
+                threads,
+                solver_iterations,
+                json,
+            } => hwcpipe::bench::env(
+                &ws()?.root,
+                &robot,
+                envs,
+                steps,
+                threads,
+                solver_iterations,
+                json,
+            ),
         },
     }
 }
