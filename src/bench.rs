@@ -125,6 +125,7 @@ pub fn env(
             solver_iterations,
             ..Default::default()
         },
+        record: None,
     };
     let t = Instant::now();
     let r = rollout(&robot, Controller::Stand, &opts)?;

@@ -141,6 +141,9 @@ enum Cmd {
         /// Solver iterations per physics step.
         #[arg(long, default_value_t = 2)]
         solver_iterations: usize,
+        /// Record env 0 as MCAP (Foxglove).
+        #[arg(long, value_name = "OUT.mcap")]
+        record: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -349,6 +352,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             threads,
             push,
             solver_iterations,
+            record,
             json,
         } => {
             let opts = hwcpipe::sim::rollout::RolloutOptions {
@@ -361,6 +365,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                     solver_iterations,
                     ..Default::default()
                 },
+                record,
             };
             commands::rollout(&ws()?, &robot, &controller, &opts, json)
         }

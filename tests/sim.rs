@@ -20,6 +20,7 @@ fn opts(envs: usize, seconds: f64, push_n: f64, threads: usize) -> RolloutOption
         threads,
         push_n,
         sim: SimOptions::default(),
+        record: None,
     }
 }
 
@@ -123,4 +124,18 @@ fn rollout_cli_reports_json() {
         "{}",
         bad.stderr
     );
+}
+
+#[test]
+fn joint_readout_matches_the_initial_pose_and_the_model() {
+    use hwcpipe::sim::world::RobotWorld;
+    let robot = spec::load(&root(), "h1").expect("h1");
+    let q0: Vec<f64> = (0..19).map(|i| 0.05 * ((i % 4) as f64 - 1.5)).collect();
+    let world = RobotWorld::new(&robot, 1.2, &q0, &SimOptions::default()).expect("world");
+    let (q, qd) = world.joint_state();
+    for (a, b) in q.iter().zip(&q0) {
+        assert!((a - b).abs() < 1e-5, "{q:?} vs {q0:?}");
+    }
+    assert!(qd.iter().all(|v| v.abs() < 1e-9));
+    assert!((world.base_pose().translation.z - 1.2).abs() < 1e-6);
 }

@@ -41,6 +41,8 @@ pub struct RolloutOptions {
     /// resampled every second (HWC-LoCo A.4's schedule).
     pub push_n: f64,
     pub sim: SimOptions,
+    /// Record env 0 to this MCAP file (robot skeleton, joint states, base force).
+    pub record: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -67,6 +69,8 @@ struct EnvResult {
     nan_resets: u64,
     physics_steps: u64,
     state: Vec<u8>,
+    /// Env 0 when recording: (base pose, joint positions, base force) per control step.
+    frames: Vec<(Isometry3<f64>, Vec<f64>, Vector3<f64>)>,
 }
 
 /// Root height that puts the lowest sole corner on the ground in pose `q`.
@@ -116,6 +120,9 @@ pub fn rollout(
     let mut hasher = blake3::Hasher::new();
     for r in &results {
         hasher.update(&r.state);
+    }
+    if let (Some(path), Some(first)) = (&opts.record, results.first()) {
+        record(path, robot, ctl.control_hz, &first.frames)?;
     }
     let samples: u64 = results.iter().map(|r| r.samples).sum::<u64>().max(1);
     Ok(RolloutReport {
@@ -181,7 +188,9 @@ fn run_env(
         nan_resets: 0,
         physics_steps: 0,
         state: Vec::new(),
+        frames: Vec::new(),
     };
+    let recording = env == 0 && opts.record.is_some();
     let resample = ctl.control_hz.round().max(1.0) as u64;
     let mut force = Vector3::zeros();
     for t in 0..steps {
@@ -206,6 +215,9 @@ fn run_env(
         if h < 0.6 * nominal || up.z < 0.5 {
             r.fell = true;
         }
+        if recording {
+            r.frames.push((base, world.joint_state().0, force));
+        }
         let (v, _) = world.base_velocity();
         r.h_min = r.h_min.min(h);
         r.h_max = r.h_max.max(h);
@@ -216,4 +228,63 @@ fn run_env(
     r.physics_steps += world.steps;
     world.state_bytes(&mut r.state);
     Ok(r)
+}
+
+/// Env 0 as MCAP: the robot's links as a skeleton (`foxglove.SceneUpdate`), and its
+/// joint positions and the base force on a JSON channel.
+fn record(
+    path: &std::path::Path,
+    robot: &Robot,
+    hz: f64,
+    frames: &[(Isometry3<f64>, Vec<f64>, Vector3<f64>)],
+) -> Result<()> {
+    use crate::record::{Recorder, scene};
+    let m = &robot.model;
+    let mut rec = Recorder::create(path)?;
+    let scene_ch = rec.channel("/robot/scene", scene::SCENE_UPDATE, &scene::scene_schema())?;
+    let state_ch = rec.channel(
+        "/robot/joint_states",
+        "hwcpipe.JointStates",
+        &serde_json::json!({"type": "object", "properties": {
+            "names": {"type": "array"}, "position": {"type": "array"}, "base_force": {"type": "array"}}}),
+    )?;
+    let names = m.dof_names();
+    for (k, (base, q, f)) in frames.iter().enumerate() {
+        let t = (k as f64 / hz * 1e9) as u64;
+        let lp = m.forward(q, base);
+        let p3 = |p: Point3<f64>| [p.x, p.y, p.z];
+        let segments: Vec<([f64; 3], [f64; 3])> = m
+            .joints
+            .iter()
+            .map(|j| {
+                (
+                    p3(lp[j.parent] * Point3::origin()),
+                    p3(lp[j.child] * Point3::origin()),
+                )
+            })
+            .collect();
+        let feet: Vec<[f64; 3]> = robot
+            .control
+            .iter()
+            .flat_map(|c| c.feet.iter().map(move |&f| (f, c.sole_centre())))
+            .map(|(f, c)| p3(lp[f] * c))
+            .collect();
+        rec.write(
+            scene_ch,
+            t,
+            &scene::update(vec![scene::skeleton(
+                "robot",
+                t,
+                &segments,
+                &feet,
+                (0.2, 0.5, 1.0),
+            )]),
+        )?;
+        rec.write(
+            state_ch,
+            t,
+            &serde_json::json!({"names": names, "position": q, "base_force": [f.x, f.y, f.z]}),
+        )?;
+    }
+    rec.finish()
 }

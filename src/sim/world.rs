@@ -389,6 +389,30 @@ impl RobotWorld {
         }
     }
 
+    /// Joint positions and velocities, one per dof (the revolute axis is the joint's
+    /// angular x coordinate).
+    pub fn joint_state(&self) -> (Vec<f64>, Vec<f64>) {
+        let mut q = Vec::with_capacity(self.dof_joints.len());
+        let mut qd = Vec::with_capacity(self.dof_joints.len());
+        for &h in &self.dof_joints {
+            let (pos, vel) = self
+                .multibody_joints
+                .get(h)
+                .and_then(|(mb, l)| {
+                    let link = mb.link(l)?;
+                    let v = mb.joint_velocity(link);
+                    Some((
+                        link.joint().coords()[3] as f64,
+                        v.get(0).copied().unwrap_or(0.0) as f64,
+                    ))
+                })
+                .unwrap_or((f64::NAN, f64::NAN));
+            q.push(pos);
+            qd.push(vel);
+        }
+        (q, qd)
+    }
+
     pub fn base_pose(&self) -> Isometry3<f64> {
         from_pose(self.bodies[self.root].position())
     }
