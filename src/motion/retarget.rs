@@ -13,10 +13,8 @@ use nalgebra::{DMatrix, DVector, Isometry3, Point3, Translation3, Vector3};
 use super::amc::Amc;
 use super::asf::Asf;
 use super::skeleton::{HumanPose, Skeleton};
+use crate::record::scene::Segment;
 use crate::robot::spec::{Control, HumanPoint, RetargetSpec, Robot, TargetMode};
-
-/// A line segment from one point to another (for drawing skeletons).
-pub type Segment = ([f64; 3], [f64; 3]);
 
 /// A retargeted clip at the control rate, plus its quality figures.
 #[derive(Clone, Debug)]

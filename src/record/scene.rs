@@ -1,7 +1,28 @@
 //! Builders for `foxglove.SceneUpdate` messages (JSON encoding): skeletons as line lists
 //! and spheres in the `world` frame.
 
+use nalgebra::{Isometry3, Point3};
 use serde_json::{Value, json};
+
+use crate::robot::model::KinematicModel;
+
+/// A line segment from one point to another.
+pub type Segment = ([f64; 3], [f64; 3]);
+
+/// A robot drawn as a skeleton: one segment from each joint's parent link to its child.
+pub fn link_segments(model: &KinematicModel, poses: &[Isometry3<f64>]) -> Vec<Segment> {
+    let p3 = |p: Point3<f64>| [p.x, p.y, p.z];
+    model
+        .joints
+        .iter()
+        .map(|j| {
+            (
+                p3(poses[j.parent] * Point3::origin()),
+                p3(poses[j.child] * Point3::origin()),
+            )
+        })
+        .collect()
+}
 
 pub const SCENE_UPDATE: &str = "foxglove.SceneUpdate";
 

@@ -253,16 +253,7 @@ fn record(
         let t = (k as f64 / hz * 1e9) as u64;
         let lp = m.forward(q, base);
         let p3 = |p: Point3<f64>| [p.x, p.y, p.z];
-        let segments: Vec<([f64; 3], [f64; 3])> = m
-            .joints
-            .iter()
-            .map(|j| {
-                (
-                    p3(lp[j.parent] * Point3::origin()),
-                    p3(lp[j.child] * Point3::origin()),
-                )
-            })
-            .collect();
+        let segments = scene::link_segments(m, &lp);
         let feet: Vec<[f64; 3]> = robot
             .control
             .iter()
