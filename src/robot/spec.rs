@@ -432,6 +432,12 @@ fn build(
         }
         l
     };
+    if raw.feet.links.is_empty() {
+        errors.push(at(
+            &key(&["feet", "links"]),
+            "list at least one foot link".into(),
+        ));
+    }
     let feet: Vec<usize> = raw
         .feet
         .links
