@@ -432,29 +432,25 @@ fn build(
         }
         l
     };
+    // A list of link names at `path` (e.g. feet.links), each checked against the URDF.
+    let links = |path: &[Seg], names: &[String], errors: &mut Vec<Diagnostic>| -> Vec<usize> {
+        names
+            .iter()
+            .enumerate()
+            .filter_map(|(i, n)| {
+                let mut p = path.to_vec();
+                p.push(Seg::Index(i));
+                link(p, n, errors)
+            })
+            .collect()
+    };
     if raw.feet.links.is_empty() {
         errors.push(at(
             &key(&["feet", "links"]),
             "list at least one foot link".into(),
         ));
     }
-    let feet: Vec<usize> = raw
-        .feet
-        .links
-        .iter()
-        .enumerate()
-        .filter_map(|(i, f)| {
-            link(
-                vec![
-                    Seg::Key("feet".into()),
-                    Seg::Key("links".into()),
-                    Seg::Index(i),
-                ],
-                f,
-                &mut errors,
-            )
-        })
-        .collect();
+    let feet = links(&key(&["feet", "links"]), &raw.feet.links, &mut errors);
     let keypoints: Vec<Keypoint> = raw
         .keypoints
         .iter()
@@ -476,23 +472,11 @@ fn build(
             })
         })
         .collect();
-    let termination_contacts: Vec<usize> = raw
-        .termination
-        .contacts
-        .iter()
-        .enumerate()
-        .filter_map(|(i, t)| {
-            link(
-                vec![
-                    Seg::Key("termination".into()),
-                    Seg::Key("contacts".into()),
-                    Seg::Index(i),
-                ],
-                t,
-                &mut errors,
-            )
-        })
-        .collect();
+    let termination_contacts = links(
+        &key(&["termination", "contacts"]),
+        &raw.termination.contacts,
+        &mut errors,
+    );
     let retarget = raw.retarget.as_ref().map(|r| {
         let seg = |parts: &[Seg]| {
             let mut p = vec![Seg::Key("retarget".into())];
@@ -511,30 +495,16 @@ fn build(
                 }
             })
         };
-        let robot_leg = r
-            .robot_leg
-            .iter()
-            .enumerate()
-            .filter_map(|(i, l)| {
-                link(
-                    seg(&[Seg::Key("robot_leg".into()), Seg::Index(i)]),
-                    l,
-                    &mut errors,
-                )
-            })
-            .collect();
-        let robot_hips = r
-            .robot_hips
-            .iter()
-            .enumerate()
-            .filter_map(|(i, l)| {
-                link(
-                    seg(&[Seg::Key("robot_hips".into()), Seg::Index(i)]),
-                    l,
-                    &mut errors,
-                )
-            })
-            .collect();
+        let robot_leg = links(
+            &seg(&[Seg::Key("robot_leg".into())]),
+            &r.robot_leg,
+            &mut errors,
+        );
+        let robot_hips = links(
+            &seg(&[Seg::Key("robot_hips".into())]),
+            &r.robot_hips,
+            &mut errors,
+        );
         let human_hips = r
             .human_hips
             .iter()
