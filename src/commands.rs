@@ -712,6 +712,14 @@ pub fn rollout(
         r.base_height_min, r.base_height_mean, r.base_height_max
     );
     println!("mean speed  {:.3} m/s", r.mean_speed_mps);
+    println!(
+        "ZMP phi     mean {:.3}  max {:.3} m (while standing)",
+        r.zmp_phi_mean, r.zmp_phi_max
+    );
+    println!(
+        "foot force  {:.2} x body weight (mean)",
+        r.foot_force_over_weight
+    );
     if r.nan_resets > 0 {
         println!("NaN resets  {}", r.nan_resets);
     }

@@ -66,6 +66,14 @@ fn pushes_of_up_to_200_newtons_topple_some_envs_but_not_all() {
     let robot = spec::load(&root(), "h1").expect("h1");
     let r = rollout(&robot, Controller::Stand, &opts(16, 1.0, 200.0, 0)).expect("rollout");
     assert!(r.fell_fraction > 0.0 && r.fell_fraction < 1.0, "{r:?}");
+    // Pushed robots' ZMPs wander further from the support centre than quiet ones'.
+    let quiet = rollout(&robot, Controller::Stand, &opts(16, 1.0, 0.0, 0)).expect("quiet");
+    assert!(
+        r.zmp_phi_mean > quiet.zmp_phi_mean,
+        "{} vs {}",
+        r.zmp_phi_mean,
+        quiet.zmp_phi_mean
+    );
 }
 
 #[test]

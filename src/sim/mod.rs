@@ -3,3 +3,4 @@
 
 pub mod rollout;
 pub mod world;
+pub mod zmp;

@@ -55,6 +55,11 @@ pub struct RolloutReport {
     pub base_height_mean: f64,
     pub base_height_max: f64,
     pub mean_speed_mps: f64,
+    /// ZMP feasibility phi (eq. 12) over all envs and steps while standing (not fallen).
+    pub zmp_phi_mean: f64,
+    pub zmp_phi_max: f64,
+    /// Mean total vertical ground force on the feet, as a fraction of the robot's weight.
+    pub foot_force_over_weight: f64,
     pub nan_resets: u64,
     pub state_hash: String,
 }
@@ -66,6 +71,10 @@ struct EnvResult {
     h_max: f64,
     samples: u64,
     speed_sum: f64,
+    phi_sum: f64,
+    phi_max: f64,
+    phi_n: u64,
+    force_ratio_sum: f64,
     nan_resets: u64,
     physics_steps: u64,
     state: Vec<u8>,
@@ -140,6 +149,11 @@ pub fn rollout(
             .map(|r| r.h_max)
             .fold(f64::NEG_INFINITY, f64::max),
         mean_speed_mps: results.iter().map(|r| r.speed_sum).sum::<f64>() / samples as f64,
+        zmp_phi_mean: results.iter().map(|r| r.phi_sum).sum::<f64>()
+            / results.iter().map(|r| r.phi_n).sum::<u64>().max(1) as f64,
+        zmp_phi_max: results.iter().map(|r| r.phi_max).fold(0.0, f64::max),
+        foot_force_over_weight: results.iter().map(|r| r.force_ratio_sum).sum::<f64>()
+            / samples as f64,
         nan_resets: results.iter().map(|r| r.nan_resets).sum(),
         state_hash: hasher.finalize().to_hex().to_string(),
     })
@@ -178,6 +192,8 @@ fn run_env(
         Ok(w)
     };
     let mut world = make(&q0)?;
+    let weight = robot.model.total_mass() * super::zmp::GRAVITY;
+    let mut zmp = super::zmp::ZmpTracker::default();
     let mut r = EnvResult {
         fell: false,
         h_min: f64::INFINITY,
@@ -185,6 +201,10 @@ fn run_env(
         h_max: f64::NEG_INFINITY,
         samples: 0,
         speed_sum: 0.0,
+        phi_sum: 0.0,
+        phi_max: 0.0,
+        phi_n: 0,
+        force_ratio_sum: 0.0,
         nan_resets: 0,
         physics_steps: 0,
         state: Vec::new(),
@@ -218,6 +238,21 @@ fn run_env(
         if recording {
             r.frames.push((base, world.joint_state().0, force));
         }
+        let (com, com_v) = world.com();
+        let forces = world.foot_forces();
+        let z = zmp.update(
+            com,
+            com_v,
+            world.control_dt(),
+            &world.sole_centres(),
+            &forces,
+        );
+        if !r.fell && t > 0 {
+            r.phi_sum += z.phi;
+            r.phi_max = r.phi_max.max(z.phi);
+            r.phi_n += 1;
+        }
+        r.force_ratio_sum += forces.iter().map(|f| f.z).sum::<f64>() / weight;
         let (v, _) = world.base_velocity();
         r.h_min = r.h_min.min(h);
         r.h_max = r.h_max.max(h);

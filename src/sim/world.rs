@@ -74,6 +74,9 @@ pub struct RobotWorld {
     params: IntegrationParameters,
     gravity: Vector,
     root: RigidBodyHandle,
+    ground: ColliderHandle,
+    /// The body carrying each foot link, and the sole centre in that body's frame.
+    feet: Vec<(RigidBodyHandle, Isometry3<f64>)>,
     /// Per dof: the multibody joint that moves it.
     dof_joints: Vec<MultibodyJointHandle>,
     kp: Vec<f32>,
@@ -117,14 +120,14 @@ impl RobotWorld {
             InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And);
         let ground_groups =
             InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And);
-        let ground = bodies.insert(RigidBodyBuilder::fixed().build());
-        colliders.insert_with_parent(
+        let ground_body = bodies.insert(RigidBodyBuilder::fixed().build());
+        let ground = colliders.insert_with_parent(
             ColliderBuilder::cuboid(100.0, 100.0, 1.0)
                 .position(Pose::from_translation(Vector::new(0.0, 0.0, -1.0)))
                 .friction(opts.friction)
                 .collision_groups(ground_groups)
                 .build(),
-            ground,
+            ground_body,
             &mut bodies,
         );
 
@@ -225,6 +228,16 @@ impl RobotWorld {
             }
         }
         let root = handles[m.root].ok_or_else(|| anyhow!("the root link has no body"))?;
+        let mut feet = Vec::with_capacity(ctl.feet.len());
+        for &f in &ctl.feet {
+            let body =
+                handles[owner[f]].ok_or_else(|| anyhow!("no body for foot {}", m.links[f].name))?;
+            let sole = Isometry3::from_parts(
+                Translation3::from(ctl.sole_centre().coords),
+                UnitQuaternion::identity(),
+            );
+            feet.push((body, world[owner[f]].inverse() * world[f] * sole));
+        }
 
         // One revolute multibody joint per movable URDF joint; its free axis (x) is
         // turned onto the URDF axis on both sides.
@@ -286,6 +299,8 @@ impl RobotWorld {
             params,
             gravity: Vector::new(0.0, 0.0, -9.81),
             root,
+            ground,
+            feet,
             dof_joints,
             kp: ctl.stiffness.iter().map(|v| *v as f32).collect(),
             kd: ctl.damping.iter().map(|v| *v as f32).collect(),
@@ -367,6 +382,11 @@ impl RobotWorld {
         b.add_force(Vector::new(f.x as f32, f.y as f32, f.z as f32), true);
     }
 
+    /// Length of one control step (s).
+    pub fn control_dt(&self) -> f64 {
+        self.params.dt as f64 * self.substeps as f64
+    }
+
     /// One control step: `physics_hz / control_hz` physics steps.
     pub fn step(&mut self) {
         for _ in 0..self.substeps {
@@ -411,6 +431,64 @@ impl RobotWorld {
             qd.push(vel);
         }
         (q, qd)
+    }
+
+    /// Whole-body centre of mass and its velocity (world frame).
+    pub fn com(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let (mut p, mut v, mut total) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+        for (_, b) in self.bodies.iter() {
+            if !b.is_dynamic() {
+                continue;
+            }
+            let m = b.mass() as f64;
+            let c = b.center_of_mass();
+            let lv = b.linvel();
+            p += Vector3::new(c.x as f64, c.y as f64, c.z as f64) * m;
+            v += Vector3::new(lv.x as f64, lv.y as f64, lv.z as f64) * m;
+            total += m;
+        }
+        if total > 0.0 {
+            (p / total, v / total)
+        } else {
+            (p, v)
+        }
+    }
+
+    /// Ground reaction force on each foot (N, world frame) over the last physics step,
+    /// from the contact impulses between the foot's body and the ground.
+    pub fn foot_forces(&self) -> Vec<Vector3<f64>> {
+        let dt = self.params.dt as f64;
+        let mut out = vec![Vector3::zeros(); self.feet.len()];
+        for pair in self.narrow_phase.contact_pairs_with(self.ground) {
+            if !pair.has_any_active_contact() {
+                continue;
+            }
+            let (other, sign) = if pair.collider1 == self.ground {
+                (pair.collider2, 1.0)
+            } else {
+                (pair.collider1, -1.0)
+            };
+            let Some(body) = self.colliders.get(other).and_then(|c| c.parent()) else {
+                continue;
+            };
+            if let Some(k) = self.feet.iter().position(|(b, _)| *b == body) {
+                let i = pair.total_impulse();
+                out[k] += Vector3::new(i.x as f64, i.y as f64, i.z as f64) * (sign / dt);
+            }
+        }
+        out
+    }
+
+    /// World position of each foot's sole centre.
+    pub fn sole_centres(&self) -> Vec<Vector3<f64>> {
+        self.feet
+            .iter()
+            .map(|(b, rel)| {
+                (from_pose(self.bodies[*b].position()) * rel)
+                    .translation
+                    .vector
+            })
+            .collect()
     }
 
     pub fn base_pose(&self) -> Isometry3<f64> {
