@@ -216,7 +216,7 @@ pub fn dag(
             .iter()
             .map(|id| json!({"stage": id, "kind": p.stages[id].kind, "needs": dag.parents(id)}))
             .collect();
-        print_json(&json!({"pipeline": p.name, "stages": stages}))?;
+        print_json(&json!({"pipeline": p.name, "description": p.description, "stages": stages}))?;
     } else {
         let width = dag.order.iter().map(String::len).max().unwrap_or(0);
         for id in &dag.order {

@@ -275,8 +275,11 @@ impl<'a> Retargeter<'a> {
         let mut err_max: f64 = 0.0;
         let mut err_n = 0usize;
         let keypoints = &self.control.keypoints;
+        // The lowest sole point of each frame, for grounding below (same FK, so taken here).
+        let mut lowest = Vec::with_capacity(poses.len());
         for ((pose, qf), root) in poses.iter().zip(&qs).zip(&roots) {
             let lp = m.forward(qf, root);
+            lowest.push(self.lowest_sole(&lp));
             for (kp, &hp) in keypoints.iter().zip(&hx.keypoints) {
                 let r = robot_point(&lp, kp.link, &kp.offset);
                 let h = point_of(pose, hp).coords;
@@ -294,11 +297,6 @@ impl<'a> Retargeter<'a> {
 
         // 3. Feet on the ground: follow the lowest sole point over a window longer than a
         // flight phase and shorter than a stride, so stance is grounded and flight kept.
-        let lowest: Vec<f64> = qs
-            .iter()
-            .zip(&roots)
-            .map(|(qf, root)| self.lowest_sole(&m.forward(qf, root)))
-            .collect();
         let half = (0.35 * rate_hz).round() as usize;
         let floor: Vec<f64> = (0..lowest.len())
             .map(|i| {

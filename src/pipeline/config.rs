@@ -17,6 +17,7 @@ use super::value::{Node, SVal, Seg, parse_document, path_string};
 pub struct Pipeline {
     pub name: String,
     pub seed: u64,
+    pub description: Option<String>,
     /// The pipeline file, absolute.
     pub file: PathBuf,
     /// Workspace root that relative paths resolve against.
@@ -300,7 +301,6 @@ fn build(doc: SVal, file: PathBuf, root: &Path, sources: Sources) -> Result<Pipe
         seed: 0,
         description: None,
     });
-    let _ = header.description;
     let name = header.name.unwrap_or_else(|| {
         file.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -309,6 +309,7 @@ fn build(doc: SVal, file: PathBuf, root: &Path, sources: Sources) -> Result<Pipe
     Ok(Pipeline {
         name,
         seed: header.seed,
+        description: header.description,
         file,
         root: absolute(root),
         stages,

@@ -184,10 +184,6 @@ pub fn run(
                             state.insert(id.clone(), St::Done(Box::new(entry)));
                             continue;
                         }
-                        tracing::warn!(
-                            "object {} of stage {id} is corrupted or missing; running the stage again",
-                            short(&entry.output)
-                        );
                         mp.suspend(|| {
                             eprintln!(
                                 "warning: the stored output {} of stage `{id}` is corrupted; running `{id}` again",

@@ -297,7 +297,6 @@ pub fn remove_dir_all_forced(dir: &Path) -> Result<()> {
 /// its holder dies, so a lock left by a killed process is simply taken over.
 pub struct WorkspaceLock {
     file: File,
-    path: PathBuf,
     pub took_over_from: Option<u32>,
 }
 
@@ -340,7 +339,6 @@ impl WorkspaceLock {
         file.sync_all()?;
         Ok(WorkspaceLock {
             file,
-            path,
             took_over_from,
         })
     }
@@ -350,7 +348,6 @@ impl Drop for WorkspaceLock {
     fn drop(&mut self) {
         // An empty file means "released cleanly"; a pid left behind means a crash.
         let _ = self.file.set_len(0);
-        let _ = &self.path;
     }
 }
 
