@@ -103,9 +103,11 @@ fn check_all_cached(exe: &Path, root: &Path, pipeline: &Path) -> Result<()> {
 
 /// Simulation throughput of the stand controller on `envs` robots for `steps` control
 /// steps each.
+#[allow(clippy::too_many_arguments)]
 pub fn env(
     root: &Path,
     robot: &str,
+    terrain: &str,
     envs: usize,
     steps: u64,
     threads: usize,
@@ -121,10 +123,9 @@ pub fn env(
         seed: 0,
         threads,
         push_n: 0.0,
-        sim: crate::sim::world::SimOptions {
-            solver_iterations,
-            ..Default::default()
-        },
+        sim: crate::sim::world::SimOptions { solver_iterations },
+        terrain: crate::sim::terrain::load(root, terrain, 0)?,
+        env: crate::env::config::EnvConfig::nominal(),
         record: None,
     };
     let t = Instant::now();
@@ -141,7 +142,7 @@ pub fn env(
         println!(
             "{}",
             serde_json::to_string_pretty(&json!({
-                "bench": "env", "robot": robot.name, "envs": envs, "threads": threads_used,
+                "bench": "env", "robot": robot.name, "terrain": r.terrain, "envs": envs, "threads": threads_used,
                 "solver_iterations": solver_iterations, "control_steps": r.control_steps,
                 "seconds": secs, "env_steps_per_s": env_steps, "physics_steps_per_s": physics,
                 "fell_fraction": r.fell_fraction,
@@ -149,8 +150,9 @@ pub fn env(
         );
     } else {
         println!(
-            "{} · {envs} envs · {threads_used} threads · {solver_iterations} solver iterations: {env_steps:.0} env steps/s, {physics:.0} physics steps/s ({:.0} per thread); fell {:.0} %",
+            "{} on {} · {envs} envs · {threads_used} threads · {solver_iterations} solver iterations: {env_steps:.0} env steps/s, {physics:.0} physics steps/s ({:.0} per thread); fell {:.0} %",
             robot.name,
+            r.terrain,
             physics / threads_used as f64,
             100.0 * r.fell_fraction
         );

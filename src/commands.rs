@@ -703,8 +703,8 @@ pub fn rollout(
         return Ok(0);
     }
     println!(
-        "robot {} · {} envs · {} control steps ({} physics steps) in {secs:.1} s",
-        robot.name, r.envs, r.control_steps, r.physics_steps
+        "robot {} on {} · {} envs · {} control steps ({} physics steps) in {secs:.1} s",
+        robot.name, r.terrain, r.envs, r.control_steps, r.physics_steps
     );
     println!("fell        {:.1} % of envs", 100.0 * r.fell_fraction);
     println!(

@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod commands;
+pub mod env;
 pub mod motion;
 pub mod pipeline;
 pub mod record;

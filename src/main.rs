@@ -123,6 +123,14 @@ enum Cmd {
     Rollout {
         #[arg(long)]
         robot: String,
+        /// A terrain under terrains/ (flat, rough, slopes, stairs, obstacles, curriculum)
+        /// or a path to a terrain TOML.
+        #[arg(long, default_value = "flat")]
+        terrain: String,
+        /// Env settings (TOML, the keys of `env::config::EnvConfig`); default: no noise,
+        /// no randomization.
+        #[arg(long, value_name = "ENV.toml")]
+        env: Option<PathBuf>,
         /// stand (PD to the default pose) or zero (no joint torque).
         #[arg(long, default_value = "stand")]
         controller: String,
@@ -135,7 +143,7 @@ enum Cmd {
         /// Worker threads (default: one per core); results do not depend on it.
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// Random horizontal force on the base, up to this many newtons, resampled at 1 Hz.
+        /// Random force on the base, each component uniform in +- FORCE_N, resampled at 1 Hz.
         #[arg(long, default_value_t = 0.0, value_name = "FORCE_N")]
         push: f64,
         /// Solver iterations per physics step.
@@ -200,6 +208,8 @@ enum BenchCmd {
     Env {
         #[arg(long, default_value = "h1")]
         robot: String,
+        #[arg(long, default_value = "flat")]
+        terrain: String,
         #[arg(long, default_value_t = 64)]
         envs: usize,
         /// Control steps per env.
@@ -345,6 +355,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Kinds { json } => commands::kinds(json),
         Cmd::Rollout {
             robot,
+            terrain,
+            env,
             controller,
             seconds,
             envs,
@@ -355,19 +367,22 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             record,
             json,
         } => {
+            let ws = ws()?;
             let opts = hwcpipe::sim::rollout::RolloutOptions {
                 envs,
                 seconds,
                 seed,
                 threads,
                 push_n: push,
-                sim: hwcpipe::sim::world::SimOptions {
-                    solver_iterations,
-                    ..Default::default()
+                sim: hwcpipe::sim::world::SimOptions { solver_iterations },
+                terrain: hwcpipe::sim::terrain::load(&ws.root, &terrain, seed)?,
+                env: match &env {
+                    Some(p) => hwcpipe::env::config::EnvConfig::load(p)?,
+                    None => hwcpipe::env::config::EnvConfig::nominal(),
                 },
                 record,
             };
-            commands::rollout(&ws()?, &robot, &controller, &opts, json)
+            commands::rollout(&ws, &robot, &controller, &opts, json)
         }
         Cmd::Robot { what } => match what {
             RobotCmd::Show { robot, json } => commands::robot_show(&ws()?, &robot, json),
@@ -389,6 +404,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             } => hwcpipe::bench::engine_cached(stages, repeat, json),
             BenchCmd::Env {
                 robot,
+                terrain,
                 envs,
                 steps,
                 threads,
@@ -397,6 +413,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             } => hwcpipe::bench::env(
                 &ws()?.root,
                 &robot,
+                &terrain,
                 envs,
                 steps,
                 threads,

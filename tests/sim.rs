@@ -20,6 +20,8 @@ fn opts(envs: usize, seconds: f64, push_n: f64, threads: usize) -> RolloutOption
         threads,
         push_n,
         sim: SimOptions::default(),
+        terrain: hwcpipe::sim::terrain::Terrain::flat(),
+        env: hwcpipe::env::config::EnvConfig::nominal(),
         record: None,
     }
 }
@@ -54,9 +56,18 @@ fn h1_and_g1_stand_for_ten_seconds_at_their_nominal_height() {
 fn without_joint_torque_the_robot_collapses_without_exploding() {
     let robot = spec::load(&root(), "h1").expect("h1");
     let r = rollout(&robot, Controller::Zero, &opts(4, 3.0, 0.0, 0)).expect("rollout");
+    // Every env falls and is terminated (and reset) by the env's fall checks.
     assert_eq!(r.fell_fraction, 1.0, "{r:?}");
     assert_eq!(r.nan_resets, 0);
-    // A passive drop: the pelvis ends near the ground, never flies up.
+    // A passive drop with the terminations off: the pelvis ends near the ground and
+    // never flies up (bounded energy).
+    let mut drop = opts(4, 3.0, 0.0, 0);
+    drop.env.terminations.min_height_fraction = 0.0;
+    drop.env.terminations.max_roll = 10.0;
+    drop.env.terminations.max_pitch = 10.0;
+    drop.env.terminations.contact_force = f64::INFINITY;
+    let r = rollout(&robot, Controller::Zero, &drop).expect("rollout");
+    assert_eq!(r.nan_resets, 0);
     assert!(r.base_height_min < 0.3, "{r:?}");
     assert!(r.base_height_max < 1.1, "{r:?}");
 }
@@ -139,7 +150,16 @@ fn joint_readout_matches_the_initial_pose_and_the_model() {
     use hwcpipe::sim::world::RobotWorld;
     let robot = spec::load(&root(), "h1").expect("h1");
     let q0: Vec<f64> = (0..19).map(|i| 0.05 * ((i % 4) as f64 - 1.5)).collect();
-    let world = RobotWorld::new(&robot, 1.2, &q0, &SimOptions::default()).expect("world");
+    let base = nalgebra::Isometry3::translation(0.0, 0.0, 1.2);
+    let world = RobotWorld::new(
+        &robot,
+        &base,
+        &q0,
+        &SimOptions::default(),
+        &hwcpipe::sim::terrain::Terrain::flat(),
+        &Default::default(),
+    )
+    .expect("world");
     let (q, qd) = world.joint_state();
     for (a, b) in q.iter().zip(&q0) {
         assert!((a - b).abs() < 1e-5, "{q:?} vs {q0:?}");

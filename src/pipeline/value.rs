@@ -313,6 +313,40 @@ fn error_path(p: &serde_path_to_error::Path) -> Vec<Seg> {
         .collect()
 }
 
+/// A TOML file kept with its spanned tree, so checks after decoding can still point at
+/// the line of a key.
+pub struct Document {
+    pub sources: Sources,
+    pub root: SVal,
+}
+
+impl Document {
+    /// Reads and decodes `path` into `T` (unknown keys and wrong types are located errors).
+    pub fn load<T: DeserializeOwned>(path: &std::path::Path) -> anyhow::Result<(T, Document)> {
+        use anyhow::Context;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let mut sources = Sources::default();
+        let id = sources.add(path.display().to_string(), text.clone());
+        let root = parse_document(&sources, id, &text).map_err(super::diag::Diagnostics::from)?;
+        let value: T = root
+            .decode(&sources, &[])
+            .map_err(super::diag::Diagnostics)?;
+        Ok((value, Document { sources, root }))
+    }
+
+    /// A diagnostic at the value of the dotted key `path` (e.g. `["terrain", "levels"]`).
+    pub fn error_at(&self, path: &[&str], message: impl Into<String>) -> Diagnostic {
+        let segs: Vec<Seg> = path.iter().map(|s| Seg::Key(s.to_string())).collect();
+        Diagnostic::at(
+            &self.sources,
+            self.root.origin_of(&segs, false),
+            &path_string(&segs),
+            message,
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,5 +2,6 @@
 //! multibody joints, joint-space PD motors with torque limits), flat ground, sensor readout.
 
 pub mod rollout;
+pub mod terrain;
 pub mod world;
 pub mod zmp;

@@ -1,17 +1,18 @@
-//! Scripted rollouts of many independent robots in parallel: the `stand` (PD to the
-//! default pose) and `zero` (no joint torque) controllers, optional random pushes.
+//! Scripted rollouts on the locomotion env batch: the `stand` (PD to the default pose)
+//! and `zero` (no joint torque) controllers, optional random pushes, on any terrain.
 //!
-//! Each env has its own world and its own ChaCha stream seeded from (seed, env index), and
-//! envs are reduced in index order, so results do not depend on the thread count.
+//! The batch is deterministic for any thread count (see `env::vec_env`), and statistics
+//! are reduced in env order.
 
 use anyhow::{Result, bail};
 use nalgebra::{Isometry3, Point3, Vector3};
-use rand_chacha::ChaCha8Rng;
-use rand_chacha::rand_core::{Rng, SeedableRng};
-use rayon::prelude::*;
 use serde::Serialize;
 
-use super::world::{Drive, RobotWorld, SimOptions};
+use super::terrain::Terrain;
+use super::world::{Drive, SimOptions};
+use crate::env::config::{Disturbances, DisturbedBodies, EnvConfig};
+use crate::env::locomotion::EnvShared;
+use crate::env::vec_env::VecEnv;
 use crate::robot::spec::Robot;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,49 +38,38 @@ pub struct RolloutOptions {
     pub seconds: f64,
     pub seed: u64,
     pub threads: usize,
-    /// Horizontal force on the base, uniform in [0, push] N in a random direction,
-    /// resampled every second (HWC-LoCo A.4's schedule).
+    /// External force on the base, each component uniform in +- push N, resampled every
+    /// second (HWC-LoCo A.4's schedule); 0 for none.
     pub push_n: f64,
     pub sim: SimOptions,
+    pub terrain: Terrain,
+    /// The env settings; commands are zero for scripted controllers.
+    pub env: EnvConfig,
     /// Record env 0 to this MCAP file (robot skeleton, joint states, base force).
     pub record: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Debug, Serialize)]
 pub struct RolloutReport {
+    pub robot: String,
+    pub terrain: String,
     pub envs: usize,
     pub control_steps: u64,
     pub physics_steps: u64,
+    /// Envs that fell at least once (termination contact, tilt or height).
     pub fell_fraction: f64,
+    /// Base height above the terrain.
     pub base_height_min: f64,
     pub base_height_mean: f64,
     pub base_height_max: f64,
     pub mean_speed_mps: f64,
-    /// ZMP feasibility phi (eq. 12) over all envs and steps while standing (not fallen).
+    /// ZMP feasibility phi (eq. 12) over all envs and steps before an env's first fall.
     pub zmp_phi_mean: f64,
     pub zmp_phi_max: f64,
     /// Mean total vertical ground force on the feet, as a fraction of the robot's weight.
     pub foot_force_over_weight: f64,
     pub nan_resets: u64,
     pub state_hash: String,
-}
-
-struct EnvResult {
-    fell: bool,
-    h_min: f64,
-    h_sum: f64,
-    h_max: f64,
-    samples: u64,
-    speed_sum: f64,
-    phi_sum: f64,
-    phi_max: f64,
-    phi_n: u64,
-    force_ratio_sum: f64,
-    nan_resets: u64,
-    physics_steps: u64,
-    state: Vec<u8>,
-    /// Env 0 when recording: (base pose, joint positions, base force) per control step.
-    frames: Vec<(Isometry3<f64>, Vec<f64>, Vector3<f64>)>,
 }
 
 /// Root height that puts the lowest sole corner on the ground in pose `q`.
@@ -96,10 +86,7 @@ pub fn standing_height(robot: &Robot, q: &[f64]) -> f64 {
     -lowest
 }
 
-fn uniform(rng: &mut ChaCha8Rng) -> f64 {
-    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-}
-
+/// Runs a scripted controller on `opts.envs` envs for `opts.seconds`.
 pub fn rollout(
     robot: &Robot,
     controller: Controller,
@@ -115,154 +102,85 @@ pub fn rollout(
         bail!("need at least one env and a positive duration");
     }
     let steps = (opts.seconds * ctl.control_hz).round() as u64;
-    let nominal = ctl.nominal_base_height;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.threads)
-        .build()?;
-    let results: Vec<Result<EnvResult>> = pool.install(|| {
-        (0..opts.envs)
-            .into_par_iter()
-            .map(|env| run_env(robot, controller, opts, env as u64, steps, nominal))
-            .collect()
-    });
-    let results: Vec<EnvResult> = results.into_iter().collect::<Result<_>>()?;
-    let mut hasher = blake3::Hasher::new();
-    for r in &results {
-        hasher.update(&r.state);
+    let mut cfg = opts.env.clone();
+    // Scripted controllers stand: zero commands, and no timeout inside the run.
+    cfg.commands.vx = [0.0, 0.0];
+    cfg.commands.vy = [0.0, 0.0];
+    cfg.commands.wz = [0.0, 0.0];
+    cfg.episode_s = cfg.episode_s.max(opts.seconds + 1.0);
+    if opts.push_n > 0.0 {
+        cfg.disturbances = Disturbances {
+            enabled: true,
+            force_n: opts.push_n,
+            torque_nm: 0.0,
+            hz: 1.0,
+            bodies: DisturbedBodies::Base,
+        };
     }
-    if let (Some(path), Some(first)) = (&opts.record, results.first()) {
-        record(path, robot, ctl.control_hz, &first.frames)?;
+    let (drive, gains) = match controller {
+        Controller::Zero => (Drive::Limp, None),
+        Controller::Stand => (Drive::Pd, ctl.stand_gains.clone()),
+    };
+    let shared = EnvShared::new(
+        robot.clone(),
+        opts.terrain.clone(),
+        cfg,
+        opts.sim.clone(),
+        drive,
+        gains,
+    )?;
+    let mut batch = VecEnv::new(shared, opts.envs, opts.seed, opts.threads)?;
+    let actions = vec![0.0f32; opts.envs * batch.shared.dofs()];
+    let mut fell = vec![false; opts.envs];
+    let (mut h_min, mut h_max, mut h_sum) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
+    let (mut speed_sum, mut force_sum) = (0.0, 0.0);
+    let (mut phi_sum, mut phi_max, mut phi_n) = (0.0, 0.0f64, 0u64);
+    let mut frames = Vec::new();
+    for t in 0..steps {
+        batch.step(&actions)?;
+        for (k, info) in batch.infos.iter().enumerate() {
+            if info.nan {
+                fell[k] = true;
+                continue;
+            }
+            if !fell[k] && t > 0 {
+                phi_sum += info.phi;
+                phi_max = phi_max.max(info.phi);
+                phi_n += 1;
+            }
+            fell[k] |= info.fell;
+            h_min = h_min.min(info.base_height);
+            h_max = h_max.max(info.base_height);
+            h_sum += info.base_height;
+            speed_sum += info.speed;
+            force_sum += info.foot_force_over_weight;
+        }
+        if opts.record.is_some() {
+            frames.push(batch.envs[0].frame());
+        }
     }
-    let samples: u64 = results.iter().map(|r| r.samples).sum::<u64>().max(1);
+    if let Some(path) = &opts.record {
+        record(path, robot, ctl.control_hz, &frames)?;
+    }
+    let samples = (steps * opts.envs as u64).max(1) as f64;
     Ok(RolloutReport {
+        robot: robot.name.clone(),
+        terrain: opts.terrain.name.clone(),
         envs: opts.envs,
         control_steps: steps,
-        physics_steps: results.iter().map(|r| r.physics_steps).sum(),
-        fell_fraction: results.iter().filter(|r| r.fell).count() as f64 / opts.envs as f64,
-        base_height_min: results
-            .iter()
-            .map(|r| r.h_min)
-            .fold(f64::INFINITY, f64::min),
-        base_height_mean: results.iter().map(|r| r.h_sum).sum::<f64>() / samples as f64,
-        base_height_max: results
-            .iter()
-            .map(|r| r.h_max)
-            .fold(f64::NEG_INFINITY, f64::max),
-        mean_speed_mps: results.iter().map(|r| r.speed_sum).sum::<f64>() / samples as f64,
-        zmp_phi_mean: results.iter().map(|r| r.phi_sum).sum::<f64>()
-            / results.iter().map(|r| r.phi_n).sum::<u64>().max(1) as f64,
-        zmp_phi_max: results.iter().map(|r| r.phi_max).fold(0.0, f64::max),
-        foot_force_over_weight: results.iter().map(|r| r.force_ratio_sum).sum::<f64>()
-            / samples as f64,
-        nan_resets: results.iter().map(|r| r.nan_resets).sum(),
-        state_hash: hasher.finalize().to_hex().to_string(),
+        // Every env takes every physics step, resets included.
+        physics_steps: steps * opts.envs as u64 * batch.envs[0].world().control_substeps() as u64,
+        fell_fraction: fell.iter().filter(|f| **f).count() as f64 / opts.envs as f64,
+        base_height_min: h_min,
+        base_height_mean: h_sum / samples,
+        base_height_max: h_max,
+        mean_speed_mps: speed_sum / samples,
+        zmp_phi_mean: phi_sum / phi_n.max(1) as f64,
+        zmp_phi_max: phi_max,
+        foot_force_over_weight: force_sum / samples,
+        nan_resets: batch.envs.iter().map(|e| e.nan_resets).sum(),
+        state_hash: batch.state_hash(),
     })
-}
-
-fn run_env(
-    robot: &Robot,
-    controller: Controller,
-    opts: &RolloutOptions,
-    env: u64,
-    steps: u64,
-    nominal: f64,
-) -> Result<EnvResult> {
-    let Some(ctl) = &robot.control else {
-        bail!("no control settings")
-    };
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ env.wrapping_mul(0x9e37_79b9_7f4a_7c15));
-    // Small joint offsets so envs differ; the root starts with its soles on the ground.
-    let q0: Vec<f64> = ctl
-        .default_q
-        .iter()
-        .map(|q| q + 0.02 * (2.0 * uniform(&mut rng) - 1.0))
-        .collect();
-    let h0 = standing_height(robot, &q0) + 0.002;
-    let make = |q: &[f64]| -> Result<RobotWorld> {
-        let mut w = RobotWorld::new(robot, h0, q, &opts.sim)?;
-        w.set_drive(if controller == Controller::Zero {
-            Drive::Limp
-        } else {
-            Drive::Pd
-        });
-        if let (Controller::Stand, Some((kp, kd, tau))) = (controller, &ctl.stand_gains) {
-            w.set_gains(kp, kd, tau);
-        }
-        w.set_targets(&ctl.default_q);
-        Ok(w)
-    };
-    let mut world = make(&q0)?;
-    let weight = robot.model.total_mass() * super::zmp::GRAVITY;
-    let mut zmp = super::zmp::ZmpTracker::default();
-    let mut r = EnvResult {
-        fell: false,
-        h_min: f64::INFINITY,
-        h_sum: 0.0,
-        h_max: f64::NEG_INFINITY,
-        samples: 0,
-        speed_sum: 0.0,
-        phi_sum: 0.0,
-        phi_max: 0.0,
-        phi_n: 0,
-        force_ratio_sum: 0.0,
-        nan_resets: 0,
-        physics_steps: 0,
-        state: Vec::new(),
-        frames: Vec::new(),
-    };
-    let recording = env == 0 && opts.record.is_some();
-    let resample = ctl.control_hz.round().max(1.0) as u64;
-    let mut force = Vector3::zeros();
-    for t in 0..steps {
-        if opts.push_n > 0.0 && t % resample == 0 {
-            let angle = std::f64::consts::TAU * uniform(&mut rng);
-            let mag = opts.push_n * uniform(&mut rng);
-            force = Vector3::new(angle.cos() * mag, angle.sin() * mag, 0.0);
-        }
-        world.set_base_force(force);
-        world.step();
-        if world.has_non_finite() {
-            // Caught, reported and reset: a NaN never propagates into the statistics.
-            tracing::warn!("env {env}: non-finite state at control step {t}; resetting the env");
-            r.nan_resets += 1;
-            r.physics_steps += world.steps;
-            world = make(&ctl.default_q)?;
-            continue;
-        }
-        let base = world.base_pose();
-        let h = base.translation.z;
-        let up = base.rotation * Vector3::z();
-        if h < 0.6 * nominal || up.z < 0.5 {
-            r.fell = true;
-        }
-        if recording {
-            r.frames.push((base, world.joint_state().0, force));
-        }
-        let (com, com_v) = world.com();
-        let forces = world.foot_forces();
-        let z = zmp.update(
-            com,
-            com_v,
-            world.control_dt(),
-            &world.sole_centres(),
-            &forces,
-        );
-        if !r.fell && t > 0 {
-            r.phi_sum += z.phi;
-            r.phi_max = r.phi_max.max(z.phi);
-            r.phi_n += 1;
-        }
-        r.force_ratio_sum += forces.iter().map(|f| f.z).sum::<f64>() / weight;
-        let (v, _) = world.base_velocity();
-        r.h_min = r.h_min.min(h);
-        r.h_max = r.h_max.max(h);
-        r.h_sum += h;
-        r.speed_sum += (v.x * v.x + v.y * v.y).sqrt();
-        r.samples += 1;
-    }
-    r.physics_steps += world.steps;
-    world.state_bytes(&mut r.state);
-    Ok(r)
 }
 
 /// Env 0 as MCAP: the robot's links as a skeleton (`foxglove.SceneUpdate`), and its

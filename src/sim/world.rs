@@ -11,6 +11,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
+use super::terrain::Terrain;
 use crate::robot::model::{JointKind, Shape};
 use crate::robot::spec::Robot;
 
@@ -19,14 +20,39 @@ use crate::robot::spec::Robot;
 pub struct SimOptions {
     /// Solver iterations per physics step (cost grows linearly; H1 needs 2 to stand).
     pub solver_iterations: usize,
-    pub friction: f32,
 }
 
 impl Default for SimOptions {
     fn default() -> Self {
         SimOptions {
             solver_iterations: 2,
+        }
+    }
+}
+
+/// The physical parameters of one env that domain randomization changes (HWC-LoCo
+/// Table 8); the default is the nominal robot on ground of friction 1.
+#[derive(Clone, Debug)]
+pub struct Dynamics {
+    pub friction: f64,
+    /// Added to (0, 0, -9.81) m/s^2.
+    pub gravity_offset: Vector3<f64>,
+    /// Mass (and inertia) factor per URDF link; empty means 1 for every link.
+    pub link_mass_scale: Vec<f64>,
+    /// Mass added to the root link at its centre of mass (kg).
+    pub base_added_mass: f64,
+    /// Shift of the root link's centre of mass (m, root frame).
+    pub base_com_offset: Vector3<f64>,
+}
+
+impl Default for Dynamics {
+    fn default() -> Self {
+        Dynamics {
             friction: 1.0,
+            gravity_offset: Vector3::zeros(),
+            link_mass_scale: Vec::new(),
+            base_added_mass: 0.0,
+            base_com_offset: Vector3::zeros(),
         }
     }
 }
@@ -75,8 +101,13 @@ pub struct RobotWorld {
     gravity: Vector,
     root: RigidBodyHandle,
     ground: ColliderHandle,
-    /// The body carrying each foot link, and the sole centre in that body's frame.
-    feet: Vec<(RigidBodyHandle, Isometry3<f64>)>,
+    /// Every dynamic body of the robot, the root first (the order of `body_*` indices).
+    link_bodies: Vec<RigidBodyHandle>,
+    /// Per URDF link: the index in `link_bodies` of the body it was merged into.
+    link_owner: Vec<usize>,
+    /// Per foot: the body index carrying the foot link, and the sole centre in that
+    /// body's frame.
+    feet: Vec<(usize, Isometry3<f64>)>,
     /// Per dof: the multibody joint that moves it.
     dof_joints: Vec<MultibodyJointHandle>,
     kp: Vec<f32>,
@@ -88,12 +119,14 @@ pub struct RobotWorld {
 }
 
 impl RobotWorld {
-    /// The robot standing on flat ground in its default pose, root at `base_height`.
+    /// The robot with its root at `base` and joints at `initial_q` (at rest), on `terrain`.
     pub fn new(
         robot: &Robot,
-        base_height: f64,
+        base: &Isometry3<f64>,
         initial_q: &[f64],
         opts: &SimOptions,
+        terrain: &Terrain,
+        dynamics: &Dynamics,
     ) -> Result<RobotWorld> {
         let m = &robot.model;
         let ctl = robot
@@ -120,11 +153,18 @@ impl RobotWorld {
             InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And);
         let ground_groups =
             InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And);
+        let friction = dynamics.friction as f32;
         let ground_body = bodies.insert(RigidBodyBuilder::fixed().build());
+        let ground_collider = match (&terrain.shape, &terrain.grid) {
+            (Some(shape), Some(grid)) => {
+                ColliderBuilder::new(shape.clone()).position(super::terrain::heightfield_pose(grid))
+            }
+            _ => ColliderBuilder::cuboid(500.0, 500.0, 1.0)
+                .position(Pose::from_translation(Vector::new(0.0, 0.0, -1.0))),
+        };
         let ground = colliders.insert_with_parent(
-            ColliderBuilder::cuboid(100.0, 100.0, 1.0)
-                .position(Pose::from_translation(Vector::new(0.0, 0.0, -1.0)))
-                .friction(opts.friction)
+            ground_collider
+                .friction(friction)
                 .collision_groups(ground_groups)
                 .build(),
             ground_body,
@@ -140,12 +180,8 @@ impl RobotWorld {
                 _ => l,
             };
         }
-        let base = Isometry3::from_parts(
-            Translation3::new(0.0, 0.0, base_height),
-            UnitQuaternion::identity(),
-        );
         let zero = vec![0.0; m.dof_count()];
-        let world = m.forward(&zero, &base);
+        let world = m.forward(&zero, base);
         let mut handles = vec![None; m.links.len()];
         for &l in &m.order {
             if owner[l] != l {
@@ -157,6 +193,7 @@ impl RobotWorld {
                 if owner[k] != l || link.mass <= 0.0 {
                     continue;
                 }
+                let scale = dynamics.link_mass_scale.get(k).copied().unwrap_or(1.0);
                 let rel = to_pose(&(world[l].inverse() * world[k]));
                 let i = link.inertia;
                 let inertia = rapier3d::math::Matrix::from_cols_array(&[
@@ -169,14 +206,28 @@ impl RobotWorld {
                     i[(0, 2)] as f32,
                     i[(1, 2)] as f32,
                     i[(2, 2)] as f32,
-                ]);
-                let c = link.com;
+                ]) * scale as f32;
+                let mut c = link.com;
+                if k == m.root {
+                    c += dynamics.base_com_offset;
+                }
                 let local = MassProperties::with_inertia_matrix(
                     Vector::new(c.x as f32, c.y as f32, c.z as f32),
-                    link.mass as f32,
+                    (link.mass * scale) as f32,
                     inertia,
                 );
                 mp += local.transform_by(&rel);
+                if k == m.root && dynamics.base_added_mass != 0.0 {
+                    // A point mass at the (shifted) root CoM; a negative one is clamped so
+                    // the root keeps a positive mass.
+                    let added = dynamics.base_added_mass.max(-0.9 * link.mass * scale);
+                    let point = MassProperties::new(
+                        Vector::new(c.x as f32, c.y as f32, c.z as f32),
+                        added as f32,
+                        Vector::ZERO,
+                    );
+                    mp += point.transform_by(&rel);
+                }
             }
             let body = RigidBodyBuilder::dynamic()
                 .pose(to_pose(&world[l]))
@@ -218,7 +269,7 @@ impl RobotWorld {
                         shape
                             .density(0.0)
                             .position(to_pose(&pose))
-                            .friction(opts.friction)
+                            .friction(friction)
                             .collision_groups(robot_groups)
                             .build(),
                         h,
@@ -228,15 +279,26 @@ impl RobotWorld {
             }
         }
         let root = handles[m.root].ok_or_else(|| anyhow!("the root link has no body"))?;
+        // Body indices: the root first, then the other bodies in tree order.
+        let mut link_bodies = vec![root];
+        let mut body_index = vec![usize::MAX; m.links.len()];
+        body_index[m.root] = 0;
+        for &l in &m.order {
+            if l != m.root
+                && let Some(h) = handles[l]
+            {
+                body_index[l] = link_bodies.len();
+                link_bodies.push(h);
+            }
+        }
+        let link_owner: Vec<usize> = (0..m.links.len()).map(|k| body_index[owner[k]]).collect();
         let mut feet = Vec::with_capacity(ctl.feet.len());
         for &f in &ctl.feet {
-            let body =
-                handles[owner[f]].ok_or_else(|| anyhow!("no body for foot {}", m.links[f].name))?;
             let sole = Isometry3::from_parts(
                 Translation3::from(ctl.sole_centre().coords),
                 UnitQuaternion::identity(),
             );
-            feet.push((body, world[owner[f]].inverse() * world[f] * sole));
+            feet.push((link_owner[f], world[owner[f]].inverse() * world[f] * sole));
         }
 
         // One revolute multibody joint per movable URDF joint; its free axis (x) is
@@ -297,9 +359,15 @@ impl RobotWorld {
             narrow_phase: NarrowPhase::new(),
             ccd: CCDSolver::new(),
             params,
-            gravity: Vector::new(0.0, 0.0, -9.81),
+            gravity: Vector::new(
+                dynamics.gravity_offset.x as f32,
+                dynamics.gravity_offset.y as f32,
+                (-9.81 + dynamics.gravity_offset.z) as f32,
+            ),
             root,
             ground,
+            link_bodies,
+            link_owner,
             feet,
             dof_joints,
             kp: ctl.stiffness.iter().map(|v| *v as f32).collect(),
@@ -375,11 +443,54 @@ impl RobotWorld {
         }
     }
 
+    /// PD targets, gains and torque limits (per dof) for the next control step, without
+    /// allocating (the env calls this at every step with randomized gains).
+    pub fn set_pd(&mut self, targets: &[f64], kp: &[f64], kd: &[f64], tau: &[f64]) {
+        let limp = self.drive == Drive::Limp;
+        for (d, &h) in self.dof_joints.iter().enumerate() {
+            if let Some((mb, link)) = self.multibody_joints.get_mut(h)
+                && let Some(l) = mb.link_mut(link)
+            {
+                let (p, v, t) = if limp {
+                    (0.0, 0.0, 0.0)
+                } else {
+                    (kp[d] as f32, kd[d] as f32, tau[d] as f32)
+                };
+                l.joint
+                    .data
+                    .set_motor_position(JointAxis::AngX, targets[d] as f32, p, v);
+                l.joint.data.set_motor_max_force(JointAxis::AngX, t);
+            }
+        }
+    }
+
+    /// Position and velocity (world frame) of each foot's sole centre.
+    pub fn foot_states(&self) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        self.feet
+            .iter()
+            .map(|(b, rel)| {
+                let body = &self.bodies[self.link_bodies[*b]];
+                let p = (from_pose(body.position()) * rel).translation.vector;
+                let c = body.center_of_mass();
+                let (v, w) = (body.linvel(), body.angvel());
+                let v = Vector3::new(v.x as f64, v.y as f64, v.z as f64);
+                let w = Vector3::new(w.x as f64, w.y as f64, w.z as f64);
+                let r = p - Vector3::new(c.x as f64, c.y as f64, c.z as f64);
+                (p, v + w.cross(&r))
+            })
+            .collect()
+    }
+
     /// An external force on the base (N, world frame) until changed.
     pub fn set_base_force(&mut self, f: Vector3<f64>) {
         let b = &mut self.bodies[self.root];
         b.reset_forces(false);
         b.add_force(Vector::new(f.x as f32, f.y as f32, f.z as f32), true);
+    }
+
+    /// Physics steps per control step.
+    pub fn control_substeps(&self) -> usize {
+        self.substeps
     }
 
     /// Length of one control step (s).
@@ -454,11 +565,12 @@ impl RobotWorld {
         }
     }
 
-    /// Ground reaction force on each foot (N, world frame) over the last physics step,
-    /// from the contact impulses between the foot's body and the ground.
-    pub fn foot_forces(&self) -> Vec<Vector3<f64>> {
+    /// Ground reaction force on every body (N, world frame, `link_bodies` order) over the
+    /// last physics step, from the contact impulses between the body and the ground.
+    pub fn contact_forces(&self, out: &mut Vec<Vector3<f64>>) {
         let dt = self.params.dt as f64;
-        let mut out = vec![Vector3::zeros(); self.feet.len()];
+        out.clear();
+        out.resize(self.link_bodies.len(), Vector3::zeros());
         for pair in self.narrow_phase.contact_pairs_with(self.ground) {
             if !pair.has_any_active_contact() {
                 continue;
@@ -471,12 +583,86 @@ impl RobotWorld {
             let Some(body) = self.colliders.get(other).and_then(|c| c.parent()) else {
                 continue;
             };
-            if let Some(k) = self.feet.iter().position(|(b, _)| *b == body) {
+            if let Some(k) = self.link_bodies.iter().position(|b| *b == body) {
                 let i = pair.total_impulse();
                 out[k] += Vector3::new(i.x as f64, i.y as f64, i.z as f64) * (sign / dt);
             }
         }
-        out
+    }
+
+    /// Ground reaction force on each foot (N, world frame) over the last physics step.
+    pub fn foot_forces(&self) -> Vec<Vector3<f64>> {
+        let mut all = Vec::new();
+        self.contact_forces(&mut all);
+        self.feet.iter().map(|(b, _)| all[*b]).collect()
+    }
+
+    /// Index of the body (as in `contact_forces`) that URDF link `link` was merged into.
+    pub fn body_of_link(&self, link: usize) -> usize {
+        self.link_owner[link]
+    }
+
+    /// Body index of each foot.
+    pub fn foot_bodies(&self) -> Vec<usize> {
+        self.feet.iter().map(|(b, _)| *b).collect()
+    }
+
+    pub fn body_count(&self) -> usize {
+        self.link_bodies.len()
+    }
+
+    /// Mass of each body (kg), `link_bodies` order.
+    pub fn body_masses(&self) -> Vec<f64> {
+        self.link_bodies
+            .iter()
+            .map(|h| self.bodies[*h].mass() as f64)
+            .collect()
+    }
+
+    /// External force and torque (world frame, at each body's centre of mass) on every
+    /// body, held until changed; `wrenches[k]` for body k, missing ones are zero.
+    pub fn set_wrenches(&mut self, wrenches: &[(Vector3<f64>, Vector3<f64>)]) {
+        for (k, h) in self.link_bodies.iter().enumerate() {
+            let b = &mut self.bodies[*h];
+            b.reset_forces(false);
+            b.reset_torques(false);
+            if let Some((f, t)) = wrenches.get(k) {
+                b.add_force(Vector::new(f.x as f32, f.y as f32, f.z as f32), true);
+                b.add_torque(Vector::new(t.x as f32, t.y as f32, t.z as f32), true);
+            }
+        }
+    }
+
+    /// Sets the root's linear and angular velocity (world frame) and the joint velocities,
+    /// e.g. for extreme initial states (HWC-LoCo Table 9).
+    pub fn set_velocities(&mut self, lin: Vector3<f64>, ang: Vector3<f64>, qd: &[f64]) {
+        let ids: Vec<usize> = self
+            .dof_joints
+            .iter()
+            .filter_map(|&h| {
+                self.multibody_joints
+                    .get(h)
+                    .and_then(|(mb, l)| mb.link(l).map(|k| k.assembly_id()))
+            })
+            .collect();
+        let Some(&first) = self.dof_joints.first() else {
+            return;
+        };
+        let Some((mb, _)) = self.multibody_joints.get_mut(first) else {
+            return;
+        };
+        {
+            let mut v = mb.generalized_velocity_mut();
+            for i in 0..3 {
+                v[i] = lin[i] as f32;
+                v[3 + i] = ang[i] as f32;
+            }
+            for (d, id) in ids.iter().enumerate() {
+                v[*id] = qd.get(d).copied().unwrap_or(0.0) as f32;
+            }
+        }
+        mb.forward_kinematics(&self.bodies, true);
+        mb.update_rigid_bodies(&mut self.bodies, true);
     }
 
     /// World position of each foot's sole centre.
@@ -484,7 +670,7 @@ impl RobotWorld {
         self.feet
             .iter()
             .map(|(b, rel)| {
-                (from_pose(self.bodies[*b].position()) * rel)
+                (from_pose(self.bodies[self.link_bodies[*b]].position()) * rel)
                     .translation
                     .vector
             })

@@ -1,0 +1,474 @@
+//! The locomotion task's settings. Every default is the paper's number (HWC-LoCo A.2,
+//! A.4, Tables 6-9), or legged_gym's where the paper is silent; a pipeline or `--env`
+//! file overrides any of them by key.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// Which observation and reward layout the env produces.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    /// HWC-LoCo A.2: [w, roll, pitch, q - q0, qd, a_prev, g] + command (65 + 3 on H1,
+    /// 77 + 3 on G1); the critic adds privileged terms and terrain heights.
+    #[default]
+    Hwcloco,
+    /// NFPO A.11.1 / A.11.2 (unitree_rl_gym): [w, g, command, q - q0, qd, a_prev, sin, cos
+    /// of the gait phase] (41 on h1_lower, 47 on g1_lower); the critic adds the base
+    /// linear velocity (44 / 50).
+    Urg,
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    pub profile: Profile,
+    /// Episode length (s); reaching it is a timeout, not a termination.
+    pub episode_s: f64,
+    /// Frames of proprioception in the actor's history, the current one included.
+    pub history: usize,
+    /// Actions are clipped to +- this before scaling.
+    pub action_clip: f64,
+    pub obs_scales: ObsScales,
+    pub commands: Commands,
+    pub rewards: Rewards,
+    pub noise: Noise,
+    pub randomization: Randomization,
+    pub disturbances: Disturbances,
+    pub init: Init,
+    pub terminations: Terminations,
+    pub curriculum: Curriculum,
+    pub height_samples: HeightSamples,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            profile: Profile::Hwcloco,
+            episode_s: 20.0,
+            history: 5,
+            action_clip: 100.0,
+            obs_scales: ObsScales::default(),
+            commands: Commands::default(),
+            rewards: Rewards::hwcloco(),
+            noise: Noise::default(),
+            randomization: Randomization::default(),
+            disturbances: Disturbances::default(),
+            init: Init::default(),
+            terminations: Terminations::default(),
+            curriculum: Curriculum::default(),
+            height_samples: HeightSamples::default(),
+        }
+    }
+}
+
+impl EnvConfig {
+    /// The NFPO URG task: unitree_rl_gym's rewards, flat ground, its noise levels.
+    pub fn urg() -> EnvConfig {
+        EnvConfig {
+            profile: Profile::Urg,
+            rewards: Rewards::urg(),
+            history: 1,
+            ..EnvConfig::default()
+        }
+    }
+
+    /// Reads an env file (the keys of this struct at the top level); errors name the
+    /// file, line and key.
+    pub fn load(path: &std::path::Path) -> anyhow::Result<EnvConfig> {
+        let (cfg, _doc): (EnvConfig, _) = crate::pipeline::value::Document::load(path)?;
+        Ok(cfg)
+    }
+
+    /// A quiet env for scripted checks: no noise, no randomization, no disturbances.
+    pub fn nominal() -> EnvConfig {
+        let mut c = EnvConfig::default();
+        c.noise.enabled = false;
+        c.randomization.enabled = false;
+        c.disturbances.enabled = false;
+        c
+    }
+}
+
+/// legged_gym's observation scales.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObsScales {
+    pub lin_vel: f64,
+    pub ang_vel: f64,
+    pub dof_pos: f64,
+    pub dof_vel: f64,
+    /// v_x, v_y, w_z.
+    pub command: [f64; 3],
+}
+
+impl Default for ObsScales {
+    fn default() -> Self {
+        ObsScales {
+            lin_vel: 2.0,
+            ang_vel: 0.25,
+            dof_pos: 1.0,
+            dof_vel: 0.05,
+            command: [2.0, 2.0, 0.25],
+        }
+    }
+}
+
+/// Velocity commands (HWC-LoCo A.2 ranges).
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Commands {
+    pub vx: [f64; 2],
+    pub vy: [f64; 2],
+    pub wz: [f64; 2],
+    /// Resampling period (s).
+    pub resample_s: f64,
+    /// Commands with a planar speed below this are set to zero (legged_gym: 0.2 m/s).
+    pub min_speed: f64,
+    /// "Malicious" commands (HWC-LoCo A.4): resampled at `hz` once the terrain curriculum
+    /// has passed `after_progress` of its levels.
+    pub malicious: bool,
+    pub malicious_hz: f64,
+    pub malicious_after_progress: f64,
+}
+
+impl Default for Commands {
+    fn default() -> Self {
+        Commands {
+            vx: [-0.6, 2.5],
+            vy: [-0.6, 0.6],
+            wz: [-1.0, 1.0],
+            resample_s: 10.0,
+            min_speed: 0.2,
+            malicious: false,
+            malicious_hz: 5.0,
+            malicious_after_progress: 0.5,
+        }
+    }
+}
+
+/// Reward terms by name with their weights; the terms themselves are in `reward.rs`.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Rewards {
+    /// sigma^2 of the linear and angular tracking terms of r_T.
+    pub sigma_lin: f64,
+    pub sigma_ang: f64,
+    /// legged_gym multiplies every weight by the control period.
+    pub scale_by_dt: bool,
+    /// Target base height above the terrain for `base_height` (m); the robot's nominal
+    /// height when absent.
+    pub base_height_target: Option<f64>,
+    /// Swing-foot apex for `feet_swing_height` (m).
+    pub feet_swing_height: f64,
+    /// Gait period (s) of the URG phase; the two legs are half a period apart.
+    pub gait_period: f64,
+    /// A joint counts as at its limit beyond this fraction of its range.
+    pub soft_dof_limit: f64,
+    /// Contacts of non-foot bodies above this force count as collisions (N).
+    pub collision_force: f64,
+    pub weights: BTreeMap<String, f64>,
+}
+
+impl Default for Rewards {
+    fn default() -> Self {
+        Rewards::hwcloco()
+    }
+}
+
+impl Rewards {
+    /// r_T (A.2) with alpha_1 = 1, alpha_2 = 0.5, and Table 6's safety and energy terms;
+    /// the stand reward is off (the recovery policy turns it on).
+    pub fn hwcloco() -> Rewards {
+        let weights = [
+            ("tracking_lin_vel", 1.0),
+            ("tracking_ang_vel", 0.5),
+            ("dof_pos_limits", -1e2),
+            ("dof_acc", -1e-7),
+            ("dof_vel", -5e-4),
+            ("action_rate", -2e-3),
+            ("torque_norm", -1e-5),
+            ("collision", -10.0),
+            ("stand", 0.0),
+        ];
+        Rewards {
+            sigma_lin: 0.25,
+            sigma_ang: 0.25,
+            scale_by_dt: true,
+            base_height_target: None,
+            feet_swing_height: 0.08,
+            gait_period: 0.8,
+            soft_dof_limit: 1.0,
+            collision_force: 1.0,
+            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        }
+    }
+
+    /// unitree_rl_gym's G1/H1 reward scales (the NFPO URG tasks).
+    pub fn urg() -> Rewards {
+        let weights = [
+            ("tracking_lin_vel", 1.0),
+            ("tracking_ang_vel", 0.5),
+            ("lin_vel_z", -2.0),
+            ("ang_vel_xy", -0.05),
+            ("orientation", -1.0),
+            ("base_height", -10.0),
+            ("dof_acc", -2.5e-7),
+            ("dof_vel", -1e-3),
+            ("action_rate", -0.01),
+            ("torques", -1e-5),
+            ("dof_pos_limits", -5.0),
+            ("alive", 0.15),
+            ("hip_pos", -1.0),
+            ("contact_no_vel", -0.2),
+            ("feet_swing_height", -20.0),
+            ("contact", 0.18),
+        ];
+        Rewards {
+            soft_dof_limit: 0.9,
+            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+            ..Rewards::hwcloco()
+        }
+    }
+}
+
+/// Proprioception noise (HWC-LoCo Table 7): uniform in +- the value, added to the actor's
+/// observation; `pd_gains` scales kp and kd by 1 + U(-v, v) at every control step.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Noise {
+    pub enabled: bool,
+    /// Multiplies every level (legged_gym's `noise_level`).
+    pub scale: f64,
+    pub dof_pos: f64,
+    pub dof_vel: f64,
+    pub ang_vel: f64,
+    /// Roll and pitch (rad).
+    pub imu: f64,
+    pub gravity: f64,
+    pub pd_gains: f64,
+}
+
+impl Default for Noise {
+    fn default() -> Self {
+        Noise {
+            enabled: true,
+            scale: 1.0,
+            dof_pos: 0.04,
+            dof_vel: 0.30,
+            ang_vel: 1.00,
+            imu: 0.40,
+            gravity: 0.10,
+            pd_gains: 0.20,
+        }
+    }
+}
+
+/// Domain randomization (HWC-LoCo Table 8), drawn at every reset.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Randomization {
+    pub enabled: bool,
+    pub friction: [f64; 2],
+    /// Added to the base (kg).
+    pub base_mass: [f64; 2],
+    /// Base CoM shift, uniform in +- this per axis (m).
+    pub base_com: f64,
+    /// Factor on the PD torque, per joint.
+    pub motor_strength: [f64; 2],
+    /// Control steps between a policy's action and its effect (inclusive range).
+    pub action_delay: [usize; 2],
+    /// Factor on every link's mass.
+    pub link_mass: [f64; 2],
+    /// Added to each gravity component, uniform in +- this (m/s^2).
+    pub gravity: f64,
+}
+
+impl Default for Randomization {
+    fn default() -> Self {
+        Randomization {
+            enabled: true,
+            friction: [0.6, 2.0],
+            base_mass: [-1.0, 5.0],
+            base_com: 0.07,
+            motor_strength: [0.8, 1.2],
+            action_delay: [0, 5],
+            link_mass: [0.7, 1.3],
+            gravity: 0.1,
+        }
+    }
+}
+
+/// External forces and torques (HWC-LoCo A.4): on every body (or only the base), each
+/// component uniform in +- the limit, resampled at `hz`.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Disturbances {
+    pub enabled: bool,
+    pub force_n: f64,
+    pub torque_nm: f64,
+    pub hz: f64,
+    /// `all` bodies or only the `base`.
+    pub bodies: DisturbedBodies,
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum DisturbedBodies {
+    #[default]
+    All,
+    Base,
+}
+
+impl Default for Disturbances {
+    fn default() -> Self {
+        Disturbances {
+            enabled: false,
+            force_n: 200.0,
+            torque_nm: 200.0,
+            hz: 1.0,
+            bodies: DisturbedBodies::All,
+        }
+    }
+}
+
+/// Initial states. A normal reset stands the robot in its default pose on its tile; with
+/// probability `extreme_probability` it starts from Table 9's ranges instead.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Init {
+    /// Yaw of a normal reset, uniform in +- this (rad).
+    pub yaw: f64,
+    /// Offset from the tile centre, uniform in +- this per axis (m).
+    pub position: f64,
+    pub extreme_probability: f64,
+    pub extreme: ExtremeInit,
+}
+
+impl Default for Init {
+    fn default() -> Self {
+        Init {
+            yaw: std::f64::consts::PI,
+            position: 1.0,
+            extreme_probability: 0.0,
+            extreme: ExtremeInit::default(),
+        }
+    }
+}
+
+/// HWC-LoCo Table 9.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExtremeInit {
+    pub lin_vel_x: [f64; 2],
+    pub lin_vel_y: [f64; 2],
+    pub lin_vel_z: [f64; 2],
+    pub ang_vel: [f64; 2],
+    /// Factor on the default joint positions.
+    pub dof_pos: [f64; 2],
+    pub dof_vel: [f64; 2],
+    pub pitch: [f64; 2],
+    pub yaw: [f64; 2],
+    pub position: [f64; 2],
+}
+
+impl Default for ExtremeInit {
+    fn default() -> Self {
+        ExtremeInit {
+            lin_vel_x: [-1.0, 2.5],
+            lin_vel_y: [-1.0, 1.0],
+            lin_vel_z: [-0.4, 0.4],
+            ang_vel: [-1.0, 1.0],
+            dof_pos: [0.2, 1.8],
+            dof_vel: [-0.2, 0.2],
+            pitch: [-0.25, 0.25],
+            yaw: [-0.4, 0.4],
+            position: [-2.0, 2.0],
+        }
+    }
+}
+
+/// When an episode ends early.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Terminations {
+    /// Contact of a robot.toml `[termination]` link with the ground above this force (N).
+    pub contact_force: f64,
+    /// |roll| and |pitch| limits (rad; unitree_rl_gym's 0.8 and 1.0).
+    pub max_roll: f64,
+    pub max_pitch: f64,
+    /// Base height above the terrain below this fraction of nominal.
+    pub min_height_fraction: f64,
+}
+
+impl Default for Terminations {
+    fn default() -> Self {
+        Terminations {
+            contact_force: 1.0,
+            max_roll: 0.8,
+            max_pitch: 1.0,
+            min_height_fraction: 0.5,
+        }
+    }
+}
+
+/// Terrain curriculum (HWC-LoCo A.2): a level up when the episode tracked `up` of the
+/// commanded velocity, down below `down`; beyond the last level, a random one.
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Curriculum {
+    pub enabled: bool,
+    pub up: f64,
+    pub down: f64,
+    /// Envs start on a level in [0, this].
+    pub max_init_level: usize,
+}
+
+impl Default for Curriculum {
+    fn default() -> Self {
+        Curriculum {
+            enabled: true,
+            up: 0.7,
+            down: 0.4,
+            max_init_level: 5,
+        }
+    }
+}
+
+/// Terrain heights around the base for the privileged observation (legged_gym's
+/// 17 x 11 points, 0.1 m apart).
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HeightSamples {
+    pub x: [f64; 2],
+    pub y: [f64; 2],
+    pub spacing: f64,
+}
+
+impl Default for HeightSamples {
+    fn default() -> Self {
+        HeightSamples {
+            x: [-0.8, 0.8],
+            y: [-0.5, 0.5],
+            spacing: 0.1,
+        }
+    }
+}
+
+impl HeightSamples {
+    /// The sample offsets in the base's yaw frame.
+    pub fn points(&self) -> Vec<(f64, f64)> {
+        let axis = |r: [f64; 2]| -> Vec<f64> {
+            if self.spacing <= 0.0 || r[1] < r[0] {
+                return Vec::new();
+            }
+            let n = ((r[1] - r[0]) / self.spacing + 1e-9).floor() as usize + 1;
+            (0..n).map(|i| r[0] + i as f64 * self.spacing).collect()
+        };
+        let (xs, ys) = (axis(self.x), axis(self.y));
+        xs.iter()
+            .flat_map(|x| ys.iter().map(move |y| (*x, *y)))
+            .collect()
+    }
+}

@@ -1,0 +1,867 @@
+//! One locomotion env: a robot on its terrain tile following velocity commands.
+//!
+//! Actions are PD targets around the default pose (`q0 + action_scale * a`), applied after
+//! the randomized action delay. Every reset rebuilds the rapier world with freshly drawn
+//! dynamics (Table 8), so masses, friction and gravity change per episode. All randomness
+//! comes from the env's own ChaCha stream, so an env's trajectory depends only on the
+//! seed, its index and its actions.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use anyhow::{Result, bail};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
+
+use super::config::{DisturbedBodies, EnvConfig, Profile};
+use super::reward::{FootState, RewardInput, RewardSet};
+use crate::robot::spec::Robot;
+use crate::sim::rollout::standing_height;
+use crate::sim::terrain::Terrain;
+use crate::sim::world::{Drive, Dynamics, RobotWorld, SimOptions};
+use crate::sim::zmp::{CONTACT_FORCE_N, ZmpTracker};
+
+/// What stays the same for every env of a batch.
+pub struct EnvShared {
+    pub robot: Robot,
+    pub terrain: Terrain,
+    pub cfg: EnvConfig,
+    pub sim: SimOptions,
+    pub rewards: RewardSet,
+    pub drive: Drive,
+    pub q_default: Vec<f64>,
+    q_lower: Vec<f64>,
+    q_upper: Vec<f64>,
+    kp: Vec<f64>,
+    kd: Vec<f64>,
+    tau_max: Vec<f64>,
+    action_scale: f64,
+    control_dt: f64,
+    episode_steps: u64,
+    nominal_height: f64,
+    /// URDF links whose ground contact ends the episode.
+    termination_links: Vec<usize>,
+    hip_dofs: Vec<usize>,
+    height_points: Vec<(f64, f64)>,
+    pub proprio_dim: usize,
+    pub actor_dim: usize,
+    pub critic_dim: usize,
+}
+
+impl EnvShared {
+    /// Checks the config against the robot and fixes the observation sizes.
+    pub fn new(
+        robot: Robot,
+        terrain: Terrain,
+        cfg: EnvConfig,
+        sim: SimOptions,
+        drive: Drive,
+        gains: Option<(Vec<f64>, Vec<f64>, Vec<f64>)>,
+    ) -> Result<Arc<EnvShared>> {
+        let Some(ctl) = &robot.control else {
+            bail!(
+                "robot {} has no control settings (robot.toml) for an env",
+                robot.name
+            );
+        };
+        let rewards = RewardSet::new(&cfg.rewards)?;
+        if cfg.history == 0 {
+            bail!("env.history must be at least 1 (the current frame)");
+        }
+        if cfg.episode_s.is_nan() || cfg.episode_s <= 0.0 {
+            bail!("env.episode_s must be positive");
+        }
+        let m = &robot.model;
+        let n = m.dof_count();
+        let soft = cfg.rewards.soft_dof_limit.clamp(0.0, 1.0);
+        let (mut q_lower, mut q_upper) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for &j in &m.dofs {
+            let (lo, hi) = (m.joints[j].lower, m.joints[j].upper);
+            if lo.is_finite() && hi.is_finite() {
+                let (mid, half) = ((lo + hi) / 2.0, (hi - lo) / 2.0 * soft);
+                q_lower.push(mid - half);
+                q_upper.push(mid + half);
+            } else {
+                q_lower.push(f64::NEG_INFINITY);
+                q_upper.push(f64::INFINITY);
+            }
+        }
+        let names = m.dof_names();
+        let hip_dofs = names
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| n.contains("hip_roll") || n.contains("hip_yaw"))
+            .map(|(i, _)| i)
+            .collect();
+        let (kp, kd, tau_max) = gains.unwrap_or_else(|| {
+            (
+                ctl.stiffness.clone(),
+                ctl.damping.clone(),
+                ctl.torque_limit.clone(),
+            )
+        });
+        let proprio_dim = 11 + 3 * n;
+        let height_points = cfg.height_samples.points();
+        let critic_dim = match cfg.profile {
+            Profile::Hwcloco => proprio_dim + 3 + 6 + 3 + 2 + height_points.len(),
+            Profile::Urg => proprio_dim + 3,
+        };
+        let control_dt = 1.0 / ctl.control_hz;
+        Ok(Arc::new(EnvShared {
+            q_default: ctl.default_q.clone(),
+            q_lower,
+            q_upper,
+            kp,
+            kd,
+            tau_max,
+            action_scale: ctl.action_scale,
+            control_dt,
+            episode_steps: (cfg.episode_s / control_dt).round().max(1.0) as u64,
+            nominal_height: ctl.nominal_base_height,
+            termination_links: ctl.termination_contacts.clone(),
+            hip_dofs,
+            height_points,
+            proprio_dim,
+            actor_dim: proprio_dim * cfg.history,
+            critic_dim,
+            robot,
+            terrain,
+            cfg,
+            sim,
+            rewards,
+            drive,
+        }))
+    }
+
+    pub fn dofs(&self) -> usize {
+        self.q_default.len()
+    }
+
+    pub fn control_dt(&self) -> f64 {
+        self.control_dt
+    }
+}
+
+/// One step's outcome for one env.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepInfo {
+    pub reward: f64,
+    /// r_T of A.2, unscaled.
+    pub task_reward: f64,
+    /// The episode ended (termination, timeout or NaN); the env has been reset.
+    pub done: bool,
+    /// Ended by the time limit (a policy should bootstrap through it).
+    pub timeout: bool,
+    /// Ended by a fall (termination contact, tilt or height).
+    pub fell: bool,
+    /// The simulation produced a non-finite state; caught and reset.
+    pub nan: bool,
+    pub base_height: f64,
+    pub speed: f64,
+    pub phi: f64,
+    pub feet_in_contact: usize,
+    /// Total vertical ground force on the feet over the robot's weight.
+    pub foot_force_over_weight: f64,
+}
+
+/// Per-episode numbers, reported when an episode ends.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EpisodeStats {
+    pub steps: u64,
+    pub ret: f64,
+    pub task_reward_sum: f64,
+    /// Mean of (v . v_cmd) / |v_cmd|^2 over steps with a moving command.
+    pub tracking_ratio: Option<f64>,
+    pub level: usize,
+}
+
+pub struct LocoEnv {
+    pub index: u64,
+    rng: ChaCha8Rng,
+    world: RobotWorld,
+    pub level: usize,
+    pub column: usize,
+    pub command: [f64; 3],
+    step_in_episode: u64,
+    action: Vec<f64>,
+    action_prev: Vec<f64>,
+    delayed: VecDeque<Vec<f64>>,
+    delay: usize,
+    qd_prev: Vec<f64>,
+    motor_strength: Vec<f64>,
+    dynamics: Dynamics,
+    wrenches: Vec<(Vector3<f64>, Vector3<f64>)>,
+    /// Extra base force and torque for the remaining control steps (impulse pushes).
+    push: Option<(Vector3<f64>, Vector3<f64>, u64)>,
+    history: VecDeque<Vec<f64>>,
+    zmp: ZmpTracker,
+    last_zmp: (f64, [f64; 2]),
+    /// Gait phase time (s).
+    phase_t: f64,
+    /// Whether malicious command resampling is on (set by the batch from the curriculum).
+    pub malicious: bool,
+    episode: EpisodeStats,
+    track_n: u64,
+    track_sum: f64,
+    pub nan_resets: u64,
+    pub last_episode: Option<EpisodeStats>,
+    scratch_forces: Vec<Vector3<f64>>,
+    scratch_terms: Vec<f64>,
+}
+
+fn uniform(rng: &mut ChaCha8Rng) -> f64 {
+    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn range(rng: &mut ChaCha8Rng, r: [f64; 2]) -> f64 {
+    r[0] + (r[1] - r[0]) * uniform(rng)
+}
+
+fn sym(rng: &mut ChaCha8Rng, a: f64) -> f64 {
+    a * (2.0 * uniform(rng) - 1.0)
+}
+
+impl LocoEnv {
+    pub fn new(shared: &EnvShared, index: u64, seed: u64) -> Result<LocoEnv> {
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::pipeline::hash::derive_seed(
+            seed,
+            &format!("env/{index}"),
+        ));
+        let terrain = &shared.terrain;
+        let column = (index as usize) % terrain.columns;
+        let level = if shared.cfg.curriculum.enabled && terrain.levels > 1 {
+            (rng.next_u64() as usize)
+                % (shared.cfg.curriculum.max_init_level.min(terrain.levels - 1) + 1)
+        } else {
+            (index as usize / terrain.columns) % terrain.levels
+        };
+        let n = shared.dofs();
+        let base = Isometry3::translation(0.0, 0.0, 1.0);
+        let world = RobotWorld::new(
+            &shared.robot,
+            &base,
+            &shared.q_default,
+            &shared.sim,
+            &Terrain::flat(),
+            &Dynamics::default(),
+        )?;
+        let mut env = LocoEnv {
+            index,
+            rng,
+            world,
+            level,
+            column,
+            command: [0.0; 3],
+            step_in_episode: 0,
+            action: vec![0.0; n],
+            action_prev: vec![0.0; n],
+            delayed: VecDeque::new(),
+            delay: 0,
+            qd_prev: vec![0.0; n],
+            motor_strength: vec![1.0; n],
+            dynamics: Dynamics::default(),
+            wrenches: Vec::new(),
+            push: None,
+            history: VecDeque::new(),
+            zmp: ZmpTracker::default(),
+            last_zmp: (0.0, [0.0; 2]),
+            phase_t: 0.0,
+            malicious: false,
+            episode: EpisodeStats::default(),
+            track_n: 0,
+            track_sum: 0.0,
+            nan_resets: 0,
+            last_episode: None,
+            scratch_forces: Vec::new(),
+            scratch_terms: vec![0.0; shared.rewards.names.len()],
+        };
+        env.reset(shared)?;
+        Ok(env)
+    }
+
+    pub fn world(&self) -> &RobotWorld {
+        &self.world
+    }
+
+    /// A fresh episode: new dynamics, a new start state on the env's tile, a new command.
+    pub fn reset(&mut self, shared: &EnvShared) -> Result<()> {
+        let cfg = &shared.cfg;
+        let n = shared.dofs();
+        let m = &shared.robot.model;
+        // Domain randomization (Table 8).
+        let dr = &cfg.randomization;
+        self.dynamics = Dynamics::default();
+        self.motor_strength.iter_mut().for_each(|s| *s = 1.0);
+        self.delay = 0;
+        if dr.enabled {
+            self.dynamics.friction = range(&mut self.rng, dr.friction);
+            self.dynamics.base_added_mass = range(&mut self.rng, dr.base_mass);
+            self.dynamics.base_com_offset = Vector3::new(
+                sym(&mut self.rng, dr.base_com),
+                sym(&mut self.rng, dr.base_com),
+                sym(&mut self.rng, dr.base_com),
+            );
+            self.dynamics.link_mass_scale = (0..m.links.len())
+                .map(|_| range(&mut self.rng, dr.link_mass))
+                .collect();
+            self.dynamics.gravity_offset = Vector3::new(
+                sym(&mut self.rng, dr.gravity),
+                sym(&mut self.rng, dr.gravity),
+                sym(&mut self.rng, dr.gravity),
+            );
+            for s in &mut self.motor_strength {
+                *s = range(&mut self.rng, dr.motor_strength);
+            }
+            let (lo, hi) = (
+                dr.action_delay[0],
+                dr.action_delay[1].max(dr.action_delay[0]),
+            );
+            self.delay = lo + (self.rng.next_u64() as usize) % (hi - lo + 1);
+        }
+        // Start state: normal, or extreme (Table 9).
+        let init = &cfg.init;
+        let extreme =
+            init.extreme_probability > 0.0 && uniform(&mut self.rng) < init.extreme_probability;
+        let tile = shared.terrain.tile_origin(self.level, self.column);
+        let (q, offset, rpy, lin, ang, qd);
+        if extreme {
+            let e = &init.extreme;
+            q = shared
+                .q_default
+                .iter()
+                .map(|d| d * range(&mut self.rng, e.dof_pos))
+                .collect::<Vec<f64>>();
+            offset = [
+                range(&mut self.rng, e.position),
+                range(&mut self.rng, e.position),
+            ];
+            rpy = [
+                0.0,
+                range(&mut self.rng, e.pitch),
+                range(&mut self.rng, e.yaw),
+            ];
+            lin = Vector3::new(
+                range(&mut self.rng, e.lin_vel_x),
+                range(&mut self.rng, e.lin_vel_y),
+                range(&mut self.rng, e.lin_vel_z),
+            );
+            ang = Vector3::new(
+                range(&mut self.rng, e.ang_vel),
+                range(&mut self.rng, e.ang_vel),
+                range(&mut self.rng, e.ang_vel),
+            );
+            qd = (0..n)
+                .map(|_| range(&mut self.rng, e.dof_vel))
+                .collect::<Vec<f64>>();
+        } else {
+            q = shared.q_default.clone();
+            offset = [
+                sym(&mut self.rng, init.position),
+                sym(&mut self.rng, init.position),
+            ];
+            rpy = [0.0, 0.0, sym(&mut self.rng, init.yaw)];
+            lin = Vector3::zeros();
+            ang = Vector3::zeros();
+            qd = vec![0.0; n];
+        }
+        let q: Vec<f64> = q
+            .iter()
+            .zip(shared.q_lower.iter().zip(&shared.q_upper))
+            .map(|(v, (lo, hi))| v.clamp(*lo, *hi))
+            .collect();
+        let rot = UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]);
+        let (x, y) = (tile.x + offset[0], tile.y + offset[1]);
+        let base = Isometry3::from_parts(Translation3::new(x, y, 0.0), rot);
+        let z = spawn_height(shared, &q, &base);
+        let base = Isometry3::from_parts(Translation3::new(x, y, z), rot);
+        let mut world = RobotWorld::new(
+            &shared.robot,
+            &base,
+            &q,
+            &shared.sim,
+            &shared.terrain,
+            &self.dynamics,
+        )?;
+        world.set_drive(shared.drive);
+        world.set_pd(&shared.q_default, &shared.kp, &shared.kd, &shared.tau_max);
+        if lin != Vector3::zeros() || ang != Vector3::zeros() || qd.iter().any(|v| *v != 0.0) {
+            world.set_velocities(lin, ang, &qd);
+        }
+        self.world = world;
+        self.step_in_episode = 0;
+        self.action.iter_mut().for_each(|a| *a = 0.0);
+        self.action_prev.iter_mut().for_each(|a| *a = 0.0);
+        self.delayed.clear();
+        self.qd_prev = qd;
+        self.wrenches.clear();
+        self.push = None;
+        self.history.clear();
+        self.zmp = ZmpTracker::default();
+        self.last_zmp = (0.0, [0.0; 2]);
+        self.phase_t = 0.0;
+        self.episode = EpisodeStats {
+            level: self.level,
+            ..Default::default()
+        };
+        self.track_n = 0;
+        self.track_sum = 0.0;
+        self.resample_command(shared);
+        Ok(())
+    }
+
+    fn resample_command(&mut self, shared: &EnvShared) {
+        let c = &shared.cfg.commands;
+        let mut cmd = [
+            range(&mut self.rng, c.vx),
+            range(&mut self.rng, c.vy),
+            range(&mut self.rng, c.wz),
+        ];
+        if (cmd[0] * cmd[0] + cmd[1] * cmd[1]).sqrt() < c.min_speed {
+            cmd[0] = 0.0;
+            cmd[1] = 0.0;
+        }
+        self.command = cmd;
+    }
+
+    /// Overrides the command (evaluation and scripted runs).
+    pub fn set_command(&mut self, cmd: [f64; 3]) {
+        self.command = cmd;
+    }
+
+    /// An impulse push: `force` and `torque` (world frame) on the base for `steps`
+    /// control steps, on top of any disturbance.
+    pub fn push(&mut self, force: Vector3<f64>, torque: Vector3<f64>, steps: u64) {
+        self.push = Some((force, torque, steps));
+    }
+
+    /// One control step with `action` (one value per dof). Writes nothing; call
+    /// `observe` for the next observation.
+    pub fn step(&mut self, shared: &EnvShared, action: &[f32]) -> Result<StepInfo> {
+        let cfg = &shared.cfg;
+        let n = shared.dofs();
+        let clip = cfg.action_clip;
+        if action.len() != n || action.iter().any(|a| !a.is_finite()) {
+            // A policy's NaN must not reach the motors or the next observation.
+            tracing::warn!(
+                "env {}: non-finite or missing action at step {} of the episode; resetting the env",
+                self.index,
+                self.step_in_episode
+            );
+            return self.nan_reset(shared);
+        }
+        std::mem::swap(&mut self.action_prev, &mut self.action);
+        for (a, v) in self.action.iter_mut().zip(action) {
+            *a = (*v as f64).clamp(-clip, clip);
+        }
+        // Action delay: the action applied is the one from `delay` steps ago.
+        self.delayed.push_back(self.action.clone());
+        while self.delayed.len() > self.delay + 1 {
+            self.delayed.pop_front();
+        }
+        let applied = self
+            .delayed
+            .front()
+            .cloned()
+            .unwrap_or_else(|| vec![0.0; n]);
+        let mut targets = vec![0.0; n];
+        let (mut kp, mut kd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let gain_noise = if cfg.noise.enabled {
+            cfg.noise.pd_gains * cfg.noise.scale
+        } else {
+            0.0
+        };
+        for d in 0..n {
+            targets[d] = shared.q_default[d] + shared.action_scale * applied[d];
+            let g = if gain_noise > 0.0 {
+                1.0 + sym(&mut self.rng, gain_noise)
+            } else {
+                1.0
+            };
+            let s = self.motor_strength[d];
+            kp[d] = shared.kp[d] * s * g;
+            kd[d] = shared.kd[d] * s * g;
+            tau[d] = shared.tau_max[d] * s;
+        }
+        self.world.set_pd(&targets, &kp, &kd, &tau);
+
+        // Disturbances (A.4) and pushes.
+        let dist = &cfg.disturbances;
+        let per = if dist.hz > 0.0 {
+            ((1.0 / dist.hz) / shared.control_dt).round().max(1.0) as u64
+        } else {
+            u64::MAX
+        };
+        if dist.enabled && self.step_in_episode.is_multiple_of(per) {
+            let bodies = match dist.bodies {
+                DisturbedBodies::All => self.world.body_count(),
+                DisturbedBodies::Base => 1,
+            };
+            self.wrenches.clear();
+            for _ in 0..bodies {
+                let f = Vector3::new(
+                    sym(&mut self.rng, dist.force_n),
+                    sym(&mut self.rng, dist.force_n),
+                    sym(&mut self.rng, dist.force_n),
+                );
+                let t = Vector3::new(
+                    sym(&mut self.rng, dist.torque_nm),
+                    sym(&mut self.rng, dist.torque_nm),
+                    sym(&mut self.rng, dist.torque_nm),
+                );
+                self.wrenches.push((f, t));
+            }
+        }
+        let mut wrenches = self.wrenches.clone();
+        if let Some((f, t, left)) = &mut self.push {
+            if wrenches.is_empty() {
+                wrenches.push((Vector3::zeros(), Vector3::zeros()));
+            }
+            wrenches[0].0 += *f;
+            wrenches[0].1 += *t;
+            *left = left.saturating_sub(1);
+            if *left == 0 {
+                self.push = None;
+            }
+        }
+        self.world.set_wrenches(&wrenches);
+
+        self.world.step();
+        self.step_in_episode += 1;
+        self.phase_t += shared.control_dt;
+        if self.world.has_non_finite() {
+            // Caught, reported and reset: a NaN never reaches an observation or a reward.
+            tracing::warn!(
+                "env {}: non-finite state at step {} of the episode; resetting the env",
+                self.index,
+                self.step_in_episode
+            );
+            return self.nan_reset(shared);
+        }
+
+        // Sensors.
+        let base = self.world.base_pose();
+        let rot = base.rotation;
+        let (v_w, w_w) = self.world.base_velocity();
+        let lin_vel = rot.inverse() * v_w;
+        let ang_vel = rot.inverse() * w_w;
+        let gravity = rot.inverse() * Vector3::new(0.0, 0.0, -1.0);
+        let (q, qd) = self.world.joint_state();
+        let mut forces = std::mem::take(&mut self.scratch_forces);
+        self.world.contact_forces(&mut forces);
+        let foot_bodies = self.world.foot_bodies();
+        let feet: Vec<FootState> = self
+            .world
+            .foot_states()
+            .iter()
+            .zip(&foot_bodies)
+            .map(|((p, v), b)| FootState {
+                contact: forces[*b].z > CONTACT_FORCE_N,
+                height: p.z - shared.terrain.height_at(p.x, p.y),
+                velocity: *v,
+            })
+            .collect();
+        let mut collisions = 0;
+        for (b, f) in forces.iter().enumerate() {
+            if !foot_bodies.contains(&b) && f.norm() > cfg.rewards.collision_force {
+                collisions += 1;
+            }
+        }
+        let mut terminal_contact = false;
+        for &l in &shared.termination_links {
+            if forces[self.world.body_of_link(l)].norm() > cfg.terminations.contact_force {
+                terminal_contact = true;
+            }
+        }
+        // The PD torque the motors apply (before the solver's own clamping).
+        let torque: Vec<f64> = (0..n)
+            .map(|d| (kp[d] * (targets[d] - q[d]) - kd[d] * qd[d]).clamp(-tau[d], tau[d]))
+            .collect();
+        let (com, com_v) = self.world.com();
+        let soles: Vec<Vector3<f64>> = self.world.foot_states().iter().map(|s| s.0).collect();
+        let foot_forces: Vec<Vector3<f64>> = foot_bodies.iter().map(|b| forces[*b]).collect();
+        let z = self
+            .zmp
+            .update(com, com_v, shared.control_dt, &soles, &foot_forces);
+        self.last_zmp = (
+            z.phi,
+            [
+                z.point.x - z.support_centre.x,
+                z.point.y - z.support_centre.y,
+            ],
+        );
+        let base_height = base.translation.z
+            - shared
+                .terrain
+                .height_at(base.translation.x, base.translation.y);
+        let period = cfg.rewards.gait_period.max(1e-3);
+        let phase = (self.phase_t % period) / period;
+        let leg_phase: Vec<f64> = (0..feet.len())
+            .map(|k| (phase + 0.5 * k as f64) % 1.0)
+            .collect();
+        let input = RewardInput {
+            command: self.command,
+            lin_vel,
+            ang_vel,
+            projected_gravity: gravity,
+            base_height,
+            base_height_target: cfg
+                .rewards
+                .base_height_target
+                .unwrap_or(shared.nominal_height),
+            q: &q,
+            q_default: &shared.q_default,
+            qd: &qd,
+            qd_prev: &self.qd_prev,
+            q_lower: &shared.q_lower,
+            q_upper: &shared.q_upper,
+            dt: shared.control_dt,
+            action: &self.action,
+            action_prev: &self.action_prev,
+            torque: &torque,
+            collisions,
+            feet: &feet,
+            leg_phase: &leg_phase,
+            hip_dofs: &shared.hip_dofs,
+            sigma_lin: cfg.rewards.sigma_lin,
+            sigma_ang: cfg.rewards.sigma_ang,
+            swing_height: cfg.rewards.feet_swing_height,
+        };
+        let scale = if cfg.rewards.scale_by_dt {
+            shared.control_dt
+        } else {
+            1.0
+        };
+        let mut terms = std::mem::take(&mut self.scratch_terms);
+        let (reward, task_reward) = shared.rewards.evaluate(&input, scale, &mut terms);
+        self.scratch_terms = terms;
+        self.qd_prev = qd;
+        self.scratch_forces = forces;
+
+        // Terminations.
+        let (roll, pitch, _) = rot.euler_angles();
+        let fell = terminal_contact
+            || roll.abs() > cfg.terminations.max_roll
+            || pitch.abs() > cfg.terminations.max_pitch
+            || base_height < cfg.terminations.min_height_fraction * shared.nominal_height;
+        let timeout = !fell && self.step_in_episode >= shared.episode_steps;
+
+        let cmd_speed2 = self.command[0].powi(2) + self.command[1].powi(2);
+        if cmd_speed2 > 0.0 {
+            self.track_sum +=
+                (lin_vel.x * self.command[0] + lin_vel.y * self.command[1]) / cmd_speed2;
+            self.track_n += 1;
+        }
+        self.episode.steps += 1;
+        self.episode.ret += reward;
+        self.episode.task_reward_sum += task_reward;
+        let info = StepInfo {
+            reward,
+            task_reward,
+            done: fell || timeout,
+            timeout,
+            fell,
+            nan: false,
+            base_height,
+            speed: (v_w.x * v_w.x + v_w.y * v_w.y).sqrt(),
+            phi: z.phi,
+            feet_in_contact: z.feet_in_contact,
+            foot_force_over_weight: foot_forces.iter().map(|f| f.z).sum::<f64>()
+                / (shared.robot.model.total_mass() * crate::sim::zmp::GRAVITY),
+        };
+        if info.done {
+            self.finish_episode(shared, false)?;
+            return Ok(info);
+        }
+        // Commands: periodic resampling, or malicious at 5 Hz.
+        let every = |s: f64| ((s / shared.control_dt).round().max(1.0)) as u64;
+        let c = &cfg.commands;
+        if (self.malicious
+            && c.malicious
+            && self
+                .step_in_episode
+                .is_multiple_of(every(1.0 / c.malicious_hz)))
+            || self.step_in_episode.is_multiple_of(every(c.resample_s))
+        {
+            self.resample_command(shared);
+        }
+        Ok(info)
+    }
+
+    fn nan_reset(&mut self, shared: &EnvShared) -> Result<StepInfo> {
+        self.nan_resets += 1;
+        self.finish_episode(shared, true)?;
+        Ok(StepInfo {
+            done: true,
+            fell: true,
+            nan: true,
+            ..Default::default()
+        })
+    }
+
+    /// Ends the episode: the curriculum moves the env's level, then it resets.
+    fn finish_episode(&mut self, shared: &EnvShared, nan: bool) -> Result<()> {
+        let mut stats = self.episode;
+        stats.tracking_ratio = (self.track_n > 0).then(|| self.track_sum / self.track_n as f64);
+        let cur = &shared.cfg.curriculum;
+        let levels = shared.terrain.levels;
+        if cur.enabled
+            && levels > 1
+            && !nan
+            && let Some(r) = stats.tracking_ratio
+        {
+            {
+                if r >= cur.up {
+                    self.level += 1;
+                    if self.level >= levels {
+                        self.level = (self.rng.next_u64() as usize) % levels;
+                    }
+                } else if r < cur.down {
+                    self.level = self.level.saturating_sub(1);
+                }
+            }
+        }
+        self.last_episode = Some(stats);
+        self.reset(shared)
+    }
+
+    /// Writes the actor observation (history, current frame first, noisy) and the critic
+    /// observation (clean, privileged).
+    pub fn observe(&mut self, shared: &EnvShared, actor: &mut [f32], critic: &mut [f32]) {
+        let cfg = &shared.cfg;
+        let s = &cfg.obs_scales;
+        let base = self.world.base_pose();
+        let rot = base.rotation;
+        let (v_w, w_w) = self.world.base_velocity();
+        let lin_vel = rot.inverse() * v_w;
+        let ang_vel = rot.inverse() * w_w;
+        let gravity = rot.inverse() * Vector3::new(0.0, 0.0, -1.0);
+        let (roll, pitch, yaw) = rot.euler_angles();
+        let (q, qd) = self.world.joint_state();
+        let period = cfg.rewards.gait_period.max(1e-3);
+        let phase = std::f64::consts::TAU * (self.phase_t % period) / period;
+        let cmd = [
+            self.command[0] * s.command[0],
+            self.command[1] * s.command[1],
+            self.command[2] * s.command[2],
+        ];
+        let frame = |noise: Option<&mut ChaCha8Rng>| -> Vec<f64> {
+            let nz = &cfg.noise;
+            let k = nz.scale;
+            let mut rng = noise;
+            let mut e = |a: f64| match rng.as_deref_mut() {
+                Some(r) => sym(r, a * k),
+                None => 0.0,
+            };
+            let mut f = Vec::with_capacity(shared.proprio_dim);
+            let w: Vec<f64> = (0..3)
+                .map(|i| (ang_vel[i] + e(nz.ang_vel)) * s.ang_vel)
+                .collect();
+            let g: Vec<f64> = (0..3).map(|i| gravity[i] + e(nz.gravity)).collect();
+            let dq: Vec<f64> = q
+                .iter()
+                .zip(&shared.q_default)
+                .map(|(q, d)| (q - d + e(nz.dof_pos)) * s.dof_pos)
+                .collect();
+            let v: Vec<f64> = qd.iter().map(|v| (v + e(nz.dof_vel)) * s.dof_vel).collect();
+            match cfg.profile {
+                Profile::Hwcloco => {
+                    f.extend(&w);
+                    f.push(roll + e(nz.imu));
+                    f.push(pitch + e(nz.imu));
+                    f.extend(&dq);
+                    f.extend(&v);
+                    f.extend(&self.action);
+                    f.extend(&g);
+                    f.extend(cmd);
+                }
+                Profile::Urg => {
+                    f.extend(&w);
+                    f.extend(&g);
+                    f.extend(cmd);
+                    f.extend(&dq);
+                    f.extend(&v);
+                    f.extend(&self.action);
+                    f.push(phase.sin());
+                    f.push(phase.cos());
+                }
+            }
+            f
+        };
+        let clean = frame(None);
+        let noisy = if cfg.noise.enabled {
+            frame(Some(&mut self.rng))
+        } else {
+            clean.clone()
+        };
+        self.history.push_front(noisy);
+        while self.history.len() < cfg.history {
+            let first = self.history[0].clone();
+            self.history.push_back(first);
+        }
+        self.history.truncate(cfg.history);
+        let p = shared.proprio_dim;
+        for (k, fr) in self.history.iter().enumerate() {
+            for (o, v) in actor[k * p..(k + 1) * p].iter_mut().zip(fr) {
+                *o = *v as f32;
+            }
+        }
+        let mut c: Vec<f64> = Vec::with_capacity(shared.critic_dim);
+        match cfg.profile {
+            Profile::Urg => {
+                c.extend((0..3).map(|i| lin_vel[i] * s.lin_vel));
+                c.extend(&clean);
+            }
+            Profile::Hwcloco => {
+                c.extend(&clean);
+                c.extend((0..3).map(|i| lin_vel[i] * s.lin_vel));
+                let (f, t) = self.wrenches.first().copied().unwrap_or_default();
+                // External wrench on the base, in units of 100 N / N m.
+                c.extend((0..3).map(|i| f[i] / 100.0));
+                c.extend((0..3).map(|i| t[i] / 100.0));
+                c.push(self.last_zmp.0);
+                c.extend(self.last_zmp.1);
+                c.push(self.dynamics.friction);
+                c.push(self.dynamics.base_added_mass / 10.0);
+                let (sy, cy) = yaw.sin_cos();
+                let (bx, by, bz) = (base.translation.x, base.translation.y, base.translation.z);
+                for (px, py) in &shared.height_points {
+                    let (x, y) = (bx + cy * px - sy * py, by + sy * px + cy * py);
+                    let h = bz - shared.terrain.height_at(x, y) - shared.nominal_height;
+                    c.push(h.clamp(-1.0, 1.0));
+                }
+            }
+        }
+        for (o, v) in critic.iter_mut().zip(&c) {
+            *o = *v as f32;
+        }
+    }
+
+    /// Base pose, joint positions and the base wrench, for recordings.
+    pub fn frame(&self) -> (Isometry3<f64>, Vec<f64>, Vector3<f64>) {
+        let f = self.wrenches.first().map(|w| w.0).unwrap_or_default()
+            + self.push.map(|p| p.0).unwrap_or_default();
+        (self.world.base_pose(), self.world.joint_state().0, f)
+    }
+}
+
+/// Root height that puts the lowest sole corner on the terrain (plus 2 mm) for a base at
+/// `base`'s x, y and rotation.
+fn spawn_height(shared: &EnvShared, q: &[f64], base: &Isometry3<f64>) -> f64 {
+    let Some(ctl) = &shared.robot.control else {
+        return standing_height(&shared.robot, q);
+    };
+    let poses = shared.robot.model.forward(q, base);
+    let mut need = f64::NEG_INFINITY;
+    for &f in &ctl.feet {
+        for c in ctl.sole_corners() {
+            let p: Point3<f64> = poses[f] * c;
+            need = need.max(shared.terrain.height_at(p.x, p.y) - p.z);
+        }
+    }
+    if need.is_finite() {
+        need + 0.002
+    } else {
+        standing_height(&shared.robot, q)
+    }
+}

@@ -1,0 +1,260 @@
+//! The locomotion env: observation layouts, determinism under randomization, the NaN
+//! guard, extreme initial states, disturbances, the curriculum and reward config errors.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use hwcpipe::env::config::{EnvConfig, Profile};
+use hwcpipe::env::locomotion::EnvShared;
+use hwcpipe::env::vec_env::VecEnv;
+use hwcpipe::robot::spec;
+use hwcpipe::sim::terrain::{self, Terrain};
+use hwcpipe::sim::world::{Drive, SimOptions};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn shared(robot: &str, terrain: Terrain, cfg: EnvConfig) -> Arc<EnvShared> {
+    let robot = spec::load(&root(), robot).expect("robot");
+    EnvShared::new(robot, terrain, cfg, SimOptions::default(), Drive::Pd, None).expect("env")
+}
+
+/// Deterministic pseudo-random actions in [-0.5, 0.5] (a stand-in for a policy's noise).
+fn actions(step: usize, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|i| {
+            let x = ((i * 7919 + step * 104_729) % 1000) as f32 / 1000.0;
+            x - 0.5
+        })
+        .collect()
+}
+
+#[test]
+fn observation_sizes_follow_the_papers() {
+    // HWC-LoCo A.2: 65 + 3 on H1, 77 + 3 on G1, times the history.
+    for (robot, proprio) in [("h1", 68), ("g1", 80)] {
+        let s = shared(robot, Terrain::flat(), EnvConfig::default());
+        assert_eq!(s.proprio_dim, proprio, "{robot}");
+        assert_eq!(s.actor_dim, proprio * 5, "{robot}");
+        assert!(
+            s.critic_dim > proprio + 150,
+            "{robot}: terrain heights in the critic"
+        );
+    }
+    // NFPO A.11: URG-H1 41 / 44, URG-G1 47 / 50.
+    for (robot, actor, critic) in [("h1_lower", 41, 44), ("g1_lower", 47, 50)] {
+        let s = shared(robot, Terrain::flat(), EnvConfig::urg());
+        assert_eq!(s.cfg.profile, Profile::Urg);
+        assert_eq!((s.actor_dim, s.critic_dim), (actor, critic), "{robot}");
+    }
+}
+
+#[test]
+fn a_randomized_disturbed_batch_is_identical_for_any_thread_count() {
+    let mut cfg = EnvConfig::default();
+    cfg.disturbances.enabled = true;
+    cfg.disturbances.force_n = 20.0;
+    cfg.disturbances.torque_nm = 5.0;
+    cfg.init.extreme_probability = 0.5;
+    cfg.commands.malicious = true;
+    let t = terrain::load(&root(), "curriculum", 1).expect("terrain");
+    let run = |threads: usize| {
+        let s = shared("h1", t.clone(), cfg.clone());
+        let mut b = VecEnv::new(s, 6, 11, threads).expect("batch");
+        let mut rewards = Vec::new();
+        for k in 0..60 {
+            b.step(&actions(k, 6 * 19)).expect("step");
+            rewards.extend(b.infos.iter().map(|i| i.reward.to_bits()));
+        }
+        (
+            b.state_hash(),
+            rewards,
+            b.actor_obs.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        )
+    };
+    let one = run(1);
+    let two = run(2);
+    assert_eq!(one.0, two.0, "state hash");
+    assert_eq!(one.1, two.1, "rewards");
+    assert_eq!(one.2, two.2, "observations");
+    assert_eq!(one, run(2), "run to run");
+}
+
+#[test]
+fn observations_are_finite_and_noise_only_touches_the_actor() {
+    let s = shared("h1", Terrain::flat(), EnvConfig::default());
+    let mut b = VecEnv::new(s.clone(), 2, 5, 1).expect("batch");
+    b.step(&actions(0, 2 * 19)).expect("step");
+    assert!(b.actor_obs.iter().all(|v| v.is_finite()));
+    assert!(b.critic_obs.iter().all(|v| v.is_finite()));
+    // The critic's copy of the current frame is clean; the actor's is noisy (Table 7).
+    let p = s.proprio_dim;
+    let actor = &b.actor_obs[..p];
+    let critic = &b.critic_obs[..p];
+    let differ = actor.iter().zip(critic).filter(|(a, c)| a != c).count();
+    assert!(differ > p / 2, "{differ} of {p} entries carry noise");
+    let quiet = shared("h1", Terrain::flat(), EnvConfig::nominal());
+    let mut q = VecEnv::new(quiet.clone(), 1, 5, 1).expect("batch");
+    q.step(&actions(0, 19)).expect("step");
+    assert_eq!(&q.actor_obs[..p], &q.critic_obs[..p]);
+}
+
+#[test]
+fn a_nan_action_is_caught_reported_and_the_env_reset() {
+    let s = shared("h1", Terrain::flat(), EnvConfig::nominal());
+    let mut b = VecEnv::new(s, 2, 1, 2).expect("batch");
+    let mut a = vec![0.0f32; 2 * 19];
+    a[19..].iter_mut().for_each(|v| *v = f32::NAN);
+    b.step(&a).expect("step");
+    assert!(b.infos[1].nan, "the NaN was not caught");
+    assert!(b.infos[1].done);
+    assert_eq!(b.envs[1].nan_resets, 1);
+    assert!(!b.infos[0].nan && !b.infos[0].done, "env 0 is untouched");
+    assert!(!b.envs[1].world().has_non_finite(), "env 1 was reset");
+    assert!(b.actor_obs.iter().all(|v| v.is_finite()));
+    assert!(b.critic_obs.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn extreme_initial_states_come_from_table_9() {
+    let mut cfg = EnvConfig::nominal();
+    cfg.init.extreme_probability = 1.0;
+    let s = shared("h1", Terrain::flat(), cfg);
+    let mut b = VecEnv::new(s, 16, 2, 2).expect("batch");
+    // Rigid-body velocities follow the multibody's after its first step.
+    b.step(&vec![0.0; 16 * 19]).expect("step");
+    // One 10 ms step of gravity and contact moves them a little (0.15 m/s allowed).
+    let mut fast = 0;
+    let mut vx = Vec::new();
+    for e in &b.envs {
+        let (v, _) = e.world().base_velocity();
+        assert!(v.x >= -1.15 && v.x <= 2.65, "{v:?}");
+        assert!(v.y.abs() <= 1.15, "{v:?}");
+        if v.norm() > 0.3 {
+            fast += 1;
+        }
+        vx.push(v.x);
+        let (_, pitch, _) = e.world().base_pose().rotation.euler_angles();
+        assert!(pitch.abs() <= 0.25 + 1e-6, "pitch {pitch}");
+    }
+    assert!(fast > 8, "only {fast} of 16 envs start moving");
+    let spread =
+        vx.iter().cloned().fold(f64::MIN, f64::max) - vx.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(spread > 1.0, "v_x spread {spread}");
+}
+
+#[test]
+fn disturbances_on_every_body_topple_more_robots_than_none() {
+    let count_falls = |enabled: bool| {
+        let mut cfg = EnvConfig::nominal();
+        cfg.commands.vx = [0.0, 0.0];
+        cfg.commands.vy = [0.0, 0.0];
+        cfg.commands.wz = [0.0, 0.0];
+        cfg.disturbances.enabled = enabled;
+        let s = shared("h1", Terrain::flat(), cfg);
+        let mut b = VecEnv::new(s, 8, 4, 2).expect("batch");
+        let zero = vec![0.0f32; 8 * 19];
+        let mut fell = [false; 8];
+        for _ in 0..150 {
+            b.step(&zero).expect("step");
+            for (f, i) in fell.iter_mut().zip(&b.infos) {
+                *f |= i.fell;
+            }
+        }
+        fell.iter().filter(|f| **f).count()
+    };
+    let quiet = count_falls(false);
+    let pushed = count_falls(true);
+    assert!(
+        pushed > quiet,
+        "{pushed} falls with +-200 N / N m vs {quiet} without"
+    );
+}
+
+#[test]
+fn domain_randomization_changes_mass_between_envs() {
+    let s = shared("h1", Terrain::flat(), EnvConfig::default());
+    let mut b = VecEnv::new(s.clone(), 4, 9, 1).expect("batch");
+    // rapier computes body masses at the first step.
+    b.step(&vec![0.0; 4 * 19]).expect("step");
+    let masses: Vec<f64> = b
+        .envs
+        .iter()
+        .map(|e| e.world().body_masses().iter().sum())
+        .collect();
+    let nominal = s.robot.model.total_mass();
+    assert!(
+        masses.iter().all(|m| (m - nominal).abs() > 1e-3),
+        "{masses:?} vs {nominal}"
+    );
+    assert!(masses.windows(2).all(|w| w[0] != w[1]), "{masses:?}");
+    assert!(
+        masses
+            .iter()
+            .all(|m| *m > 0.6 * nominal && *m < 1.4 * nominal + 5.0),
+        "{masses:?}"
+    );
+}
+
+#[test]
+fn the_curriculum_moves_robots_that_do_not_follow_their_commands_down() {
+    let mut cfg = EnvConfig::nominal();
+    cfg.episode_s = 0.5;
+    cfg.commands.vx = [1.0, 1.5];
+    cfg.commands.vy = [0.0, 0.0];
+    cfg.commands.wz = [0.0, 0.0];
+    cfg.curriculum.max_init_level = 5;
+    let t = terrain::load(&root(), "curriculum", 1).expect("terrain");
+    let s = shared("h1", t, cfg);
+    let mut b = VecEnv::new(s, 8, 3, 2).expect("batch");
+    let before: usize = b.envs.iter().map(|e| e.level).sum();
+    assert!(before > 0, "all envs start on level 0");
+    let zero = vec![0.0f32; 8 * 19];
+    let mut episodes = 0;
+    for _ in 0..160 {
+        b.step(&zero).expect("step");
+        episodes += b.infos.iter().filter(|i| i.done).count();
+    }
+    let after: usize = b.envs.iter().map(|e| e.level).sum();
+    assert!(episodes >= 8, "{episodes} episodes ended");
+    assert!(after < before, "levels {before} -> {after}");
+    assert!(b.curriculum_progress() < 0.5);
+}
+
+#[test]
+fn an_unknown_reward_term_is_an_error_that_lists_the_known_ones() {
+    let mut cfg = EnvConfig::default();
+    cfg.rewards.weights.insert("tracking_lin_vell".into(), 1.0);
+    let robot = spec::load(&root(), "h1").expect("h1");
+    let err = EnvShared::new(
+        robot,
+        Terrain::flat(),
+        cfg,
+        SimOptions::default(),
+        Drive::Pd,
+        None,
+    )
+    .err()
+    .expect("an error");
+    let msg = format!("{err:#}");
+    assert!(msg.contains("rewards.weights.tracking_lin_vell"), "{msg}");
+    assert!(msg.contains("tracking_lin_vel,"), "{msg}");
+}
+
+#[test]
+fn an_env_file_with_a_bad_key_names_file_line_and_key() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let p = dir.path().join("env.toml");
+    std::fs::write(&p, "episode_s = 10.0\n\n[noise]\ndof_poss = 0.1\n").expect("write");
+    let err = EnvConfig::load(&p).expect_err("an error");
+    let msg = format!("{err:#}");
+    assert!(msg.contains("env.toml:4:1"), "{msg}");
+    assert!(msg.contains("noise.dof_poss"), "{msg}");
+    std::fs::write(&p, "[commands]\nvx = [0.0, \"fast\"]\n").expect("write");
+    let msg = format!("{:#}", EnvConfig::load(&p).expect_err("an error"));
+    assert!(
+        msg.contains("env.toml:2:") && msg.contains("commands.vx"),
+        "{msg}"
+    );
+}
