@@ -167,3 +167,46 @@ fn joint_readout_matches_the_initial_pose_and_the_model() {
     assert!(qd.iter().all(|v| v.abs() < 1e-9));
     assert!((world.base_pose().translation.z - 1.2).abs() < 1e-6);
 }
+
+#[test]
+fn a_recorded_rollout_reads_back_with_foxglove_schemas_and_every_channel() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = dir.path().join("stairs.mcap");
+    let robot = spec::load(&root(), "h1").expect("h1");
+    let mut o = opts(2, 0.5, 100.0, 2);
+    o.terrain = hwcpipe::sim::terrain::load(&root(), "stairs", 0).expect("stairs");
+    o.record = Some(out.clone());
+    rollout(&robot, Controller::Stand, &o).expect("rollout");
+    let bytes = std::fs::read(&out).expect("mcap written");
+    let mut counts = std::collections::BTreeMap::<String, (String, usize)>::new();
+    let mut last_time = 0;
+    for m in mcap::MessageStream::new(&bytes).expect("mcap") {
+        let m = m.expect("message");
+        let schema = m.channel.schema.as_ref().expect("schema").name.clone();
+        let e = counts.entry(m.channel.topic.clone()).or_insert((schema, 0));
+        e.1 += 1;
+        if m.channel.topic == "/robot/zmp" {
+            assert!(m.log_time >= last_time, "log times go forward");
+            last_time = m.log_time;
+            let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+            assert!(v["phi"].as_f64().expect("phi").is_finite());
+        }
+    }
+    // 50 control steps at 100 Hz: the last one is logged at 0.49 s.
+    assert_eq!(last_time, 490_000_000);
+    let expect = [
+        ("/robot/scene", "foxglove.SceneUpdate", 50),
+        ("/terrain/scene", "foxglove.SceneUpdate", 1),
+        ("/tf", "foxglove.FrameTransforms", 50),
+        ("/robot/joint_states", "hwcpipe.JointStates", 50),
+        ("/robot/command", "hwcpipe.Command", 50),
+        ("/robot/contacts", "hwcpipe.Contacts", 50),
+        ("/robot/zmp", "hwcpipe.Zmp", 50),
+    ];
+    for (topic, schema, n) in expect {
+        let got = counts
+            .get(topic)
+            .unwrap_or_else(|| panic!("no {topic}: {counts:?}"));
+        assert_eq!((got.0.as_str(), got.1), (schema, n), "{topic}");
+    }
+}

@@ -837,12 +837,43 @@ impl LocoEnv {
         }
     }
 
-    /// Base pose, joint positions and the base wrench, for recordings.
-    pub fn frame(&self) -> (Isometry3<f64>, Vec<f64>, Vector3<f64>) {
-        let f = self.wrenches.first().map(|w| w.0).unwrap_or_default()
+    /// What a recording shows of this env now.
+    pub fn frame(&self) -> EnvFrame {
+        let force = self.wrenches.first().map(|w| w.0).unwrap_or_default()
             + self.push.map(|p| p.0).unwrap_or_default();
-        (self.world.base_pose(), self.world.joint_state().0, f)
+        let mut forces = Vec::new();
+        self.world.contact_forces(&mut forces);
+        let feet = self
+            .world
+            .foot_states()
+            .iter()
+            .zip(self.world.foot_bodies())
+            .map(|((p, _), b)| (*p, forces[b]))
+            .collect();
+        EnvFrame {
+            base: self.world.base_pose(),
+            q: self.world.joint_state().0,
+            base_force: force,
+            command: self.command,
+            feet,
+            phi: self.last_zmp.0,
+            zmp_offset: self.last_zmp.1,
+        }
     }
+}
+
+/// One recorded instant of an env.
+#[derive(Clone, Debug)]
+pub struct EnvFrame {
+    pub base: Isometry3<f64>,
+    pub q: Vec<f64>,
+    pub base_force: Vector3<f64>,
+    pub command: [f64; 3],
+    /// Per foot: sole centre and ground reaction force (world frame).
+    pub feet: Vec<(Vector3<f64>, Vector3<f64>)>,
+    pub phi: f64,
+    /// ZMP minus the support-polygon centre (x, y).
+    pub zmp_offset: [f64; 2],
 }
 
 /// Root height that puts the lowest sole corner on the terrain (plus 2 mm) for a base at

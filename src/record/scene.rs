@@ -81,3 +81,54 @@ pub fn skeleton(
 pub fn update(entities: Vec<Value>) -> Value {
     json!({"deletions": [], "entities": entities})
 }
+
+/// A patch of terrain as a triangle list, `half` metres around `centre` (x, y), sampled
+/// every `step` metres from `height`.
+pub fn terrain_patch(
+    id: &str,
+    centre: (f64, f64),
+    half: f64,
+    step: f64,
+    height: impl Fn(f64, f64) -> f64,
+) -> Value {
+    let n = (2.0 * half / step).round().max(1.0) as usize;
+    let at = |i: usize, j: usize| {
+        let (x, y) = (
+            centre.0 - half + i as f64 * step,
+            centre.1 - half + j as f64 * step,
+        );
+        point(&[x, y, height(x, y)])
+    };
+    let mut points = Vec::with_capacity(n * n * 6);
+    for j in 0..n {
+        for i in 0..n {
+            points.extend([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+            points.extend([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+        }
+    }
+    json!({
+        "timestamp": time(0), "frame_id": "world", "id": id,
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
+        "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
+        "triangles": [{"pose": identity_pose(), "points": points,
+                       "color": {"r": 0.55, "g": 0.55, "b": 0.5, "a": 1.0}, "colors": [], "indices": []}],
+        "texts": [], "models": [],
+    })
+}
+
+pub const FRAME_TRANSFORMS: &str = "foxglove.FrameTransforms";
+
+pub fn frame_transforms_schema() -> Value {
+    json!({"title": FRAME_TRANSFORMS, "type": "object", "properties": {"transforms": {"type": "array"}}})
+}
+
+/// `world -> child` as a `foxglove.FrameTransforms` message.
+pub fn transform(time_ns: u64, child: &str, pose: &Isometry3<f64>) -> Value {
+    let t = pose.translation.vector;
+    let q = pose.rotation.quaternion();
+    json!({"transforms": [{
+        "timestamp": time(time_ns), "parent_frame_id": "world", "child_frame_id": child,
+        "translation": {"x": t.x, "y": t.y, "z": t.z},
+        "rotation": {"x": q.i, "y": q.j, "z": q.k, "w": q.w},
+    }]})
+}

@@ -5,13 +5,13 @@
 //! are reduced in env order.
 
 use anyhow::{Result, bail};
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Point3};
 use serde::Serialize;
 
 use super::terrain::Terrain;
 use super::world::{Drive, SimOptions};
 use crate::env::config::{Disturbances, DisturbedBodies, EnvConfig};
-use crate::env::locomotion::EnvShared;
+use crate::env::locomotion::{EnvFrame, EnvShared};
 use crate::env::vec_env::VecEnv;
 use crate::robot::spec::Robot;
 
@@ -160,7 +160,7 @@ pub fn rollout(
         }
     }
     if let Some(path) = &opts.record {
-        record(path, robot, ctl.control_hz, &frames)?;
+        record(path, robot, &opts.terrain, ctl.control_hz, &frames)?;
     }
     let samples = (steps * opts.envs as u64).max(1) as f64;
     Ok(RolloutReport {
@@ -183,36 +183,83 @@ pub fn rollout(
     })
 }
 
-/// Env 0 as MCAP: the robot's links as a skeleton (`foxglove.SceneUpdate`), and its
-/// joint positions and the base force on a JSON channel.
+/// Env 0 as MCAP that Foxglove opens: the robot as a skeleton and the terrain around it
+/// (`foxglove.SceneUpdate`), the base frame (`foxglove.FrameTransforms`), and joint states,
+/// commands, foot contacts and the ZMP on JSON channels.
 fn record(
     path: &std::path::Path,
     robot: &Robot,
+    terrain: &Terrain,
     hz: f64,
-    frames: &[(Isometry3<f64>, Vec<f64>, Vector3<f64>)],
+    frames: &[EnvFrame],
 ) -> Result<()> {
     use crate::record::{Recorder, scene};
+    use serde_json::json;
     let m = &robot.model;
     let mut rec = Recorder::create(path)?;
     let scene_ch = rec.channel("/robot/scene", scene::SCENE_UPDATE, &scene::scene_schema())?;
+    let terrain_ch = rec.channel(
+        "/terrain/scene",
+        scene::SCENE_UPDATE,
+        &scene::scene_schema(),
+    )?;
+    let tf_ch = rec.channel(
+        "/tf",
+        scene::FRAME_TRANSFORMS,
+        &scene::frame_transforms_schema(),
+    )?;
+    let array = json!({"type": "array", "items": {"type": "number"}});
     let state_ch = rec.channel(
         "/robot/joint_states",
         "hwcpipe.JointStates",
-        &serde_json::json!({"type": "object", "properties": {
-            "names": {"type": "array"}, "position": {"type": "array"}, "base_force": {"type": "array"}}}),
+        &json!({"type": "object", "properties": {
+            "names": {"type": "array", "items": {"type": "string"}}, "position": array}}),
     )?;
+    let cmd_ch = rec.channel(
+        "/robot/command",
+        "hwcpipe.Command",
+        &json!({"type": "object", "properties": {
+            "vx": {"type": "number"}, "vy": {"type": "number"}, "wz": {"type": "number"}}}),
+    )?;
+    let contact_ch = rec.channel(
+        "/robot/contacts",
+        "hwcpipe.Contacts",
+        &json!({"type": "object", "properties": {
+            "feet": {"type": "array"}, "base_force": array}}),
+    )?;
+    let zmp_ch = rec.channel(
+        "/robot/zmp",
+        "hwcpipe.Zmp",
+        &json!({"type": "object", "properties": {
+            "phi": {"type": "number"}, "offset_x": {"type": "number"}, "offset_y": {"type": "number"}}}),
+    )?;
+    if let Some(first) = frames.first() {
+        let c = first.base.translation.vector;
+        if terrain.grid.is_some() {
+            rec.write(
+                terrain_ch,
+                0,
+                &scene::update(vec![scene::terrain_patch(
+                    "terrain",
+                    (c.x, c.y),
+                    3.0,
+                    0.1,
+                    |x, y| terrain.height_at(x, y),
+                )]),
+            )?;
+        }
+    }
     let names = m.dof_names();
-    for (k, (base, q, f)) in frames.iter().enumerate() {
+    let foot_names: Vec<String> = robot
+        .control
+        .iter()
+        .flat_map(|c| c.feet.iter().map(|&f| m.links[f].name.clone()))
+        .collect();
+    for (k, f) in frames.iter().enumerate() {
         let t = (k as f64 / hz * 1e9) as u64;
-        let lp = m.forward(q, base);
-        let p3 = |p: Point3<f64>| [p.x, p.y, p.z];
+        let lp = m.forward(&f.q, &f.base);
         let segments = scene::link_segments(m, &lp);
-        let feet: Vec<[f64; 3]> = robot
-            .control
-            .iter()
-            .flat_map(|c| c.feet.iter().map(move |&f| (f, c.sole_centre())))
-            .map(|(f, c)| p3(lp[f] * c))
-            .collect();
+        let soles: Vec<[f64; 3]> = f.feet.iter().map(|(p, _)| [p.x, p.y, p.z]).collect();
         rec.write(
             scene_ch,
             t,
@@ -220,14 +267,36 @@ fn record(
                 "robot",
                 t,
                 &segments,
-                &feet,
+                &soles,
                 (0.2, 0.5, 1.0),
             )]),
         )?;
+        rec.write(tf_ch, t, &scene::transform(t, "base", &f.base))?;
+        rec.write(state_ch, t, &json!({"names": names, "position": f.q}))?;
         rec.write(
-            state_ch,
+            cmd_ch,
             t,
-            &serde_json::json!({"names": names, "position": q, "base_force": [f.x, f.y, f.z]}),
+            &json!({"vx": f.command[0], "vy": f.command[1], "wz": f.command[2]}),
+        )?;
+        let feet: Vec<serde_json::Value> = f
+            .feet
+            .iter()
+            .zip(&foot_names)
+            .map(|((p, force), name)| {
+                json!({"link": name, "position": [p.x, p.y, p.z], "force": [force.x, force.y, force.z],
+                       "in_contact": force.z > crate::sim::zmp::CONTACT_FORCE_N})
+            })
+            .collect();
+        let bf = f.base_force;
+        rec.write(
+            contact_ch,
+            t,
+            &json!({"feet": feet, "base_force": [bf.x, bf.y, bf.z]}),
+        )?;
+        rec.write(
+            zmp_ch,
+            t,
+            &json!({"phi": f.phi, "offset_x": f.zmp_offset[0], "offset_y": f.zmp_offset[1]}),
         )?;
     }
     rec.finish()
