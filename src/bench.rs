@@ -112,6 +112,7 @@ pub fn env(
     steps: u64,
     threads: usize,
     solver_iterations: usize,
+    pgs_iterations: usize,
     json_out: bool,
 ) -> Result<i32> {
     use crate::sim::rollout::{Controller, RolloutOptions, rollout};
@@ -123,7 +124,10 @@ pub fn env(
         seed: 0,
         threads,
         push_n: 0.0,
-        sim: crate::sim::world::SimOptions { solver_iterations },
+        sim: crate::sim::world::SimOptions {
+            solver_iterations,
+            pgs_iterations,
+        },
         terrain: crate::sim::terrain::load(root, terrain, 0)?,
         env: crate::env::config::EnvConfig::nominal(),
         record: None,
@@ -143,14 +147,14 @@ pub fn env(
             "{}",
             serde_json::to_string_pretty(&json!({
                 "bench": "env", "robot": robot.name, "terrain": r.terrain, "envs": envs, "threads": threads_used,
-                "solver_iterations": solver_iterations, "control_steps": r.control_steps,
+                "solver_iterations": solver_iterations, "pgs_iterations": pgs_iterations, "control_steps": r.control_steps,
                 "seconds": secs, "env_steps_per_s": env_steps, "physics_steps_per_s": physics,
                 "fell_fraction": r.fell_fraction,
             }))?
         );
     } else {
         println!(
-            "{} on {} · {envs} envs · {threads_used} threads · {solver_iterations} solver iterations: {env_steps:.0} env steps/s, {physics:.0} physics steps/s ({:.0} per thread); fell {:.0} %",
+            "{} on {} · {envs} envs · {threads_used} threads · {solver_iterations}x{pgs_iterations} solver iterations: {env_steps:.0} env steps/s, {physics:.0} physics steps/s ({:.0} per thread); fell {:.0} %",
             robot.name,
             r.terrain,
             physics / threads_used as f64,

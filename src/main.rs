@@ -4,6 +4,9 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Duration;
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use clap::{Parser, Subcommand};
 
 use hwcpipe::commands::{
@@ -146,9 +149,12 @@ enum Cmd {
         /// Random force on the base, each component uniform in +- FORCE_N, resampled at 1 Hz.
         #[arg(long, default_value_t = 0.0, value_name = "FORCE_N")]
         push: f64,
-        /// Solver iterations per physics step.
-        #[arg(long, default_value_t = 2)]
+        /// Solver iterations per physics step (each rebuilds the multibody mass matrix).
+        #[arg(long, default_value_t = 1)]
         solver_iterations: usize,
+        /// Gauss-Seidel passes per solver iteration.
+        #[arg(long, default_value_t = 4)]
+        pgs_iterations: usize,
         /// Record env 0 as MCAP (Foxglove).
         #[arg(long, value_name = "OUT.mcap")]
         record: Option<PathBuf>,
@@ -217,8 +223,10 @@ enum BenchCmd {
         steps: u64,
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 1)]
         solver_iterations: usize,
+        #[arg(long, default_value_t = 4)]
+        pgs_iterations: usize,
         #[arg(long)]
         json: bool,
     },
@@ -364,6 +372,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             threads,
             push,
             solver_iterations,
+            pgs_iterations,
             record,
             json,
         } => {
@@ -374,7 +383,10 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 seed,
                 threads,
                 push_n: push,
-                sim: hwcpipe::sim::world::SimOptions { solver_iterations },
+                sim: hwcpipe::sim::world::SimOptions {
+                    solver_iterations,
+                    pgs_iterations,
+                },
                 terrain: hwcpipe::sim::terrain::load(&ws.root, &terrain, seed)?,
                 env: match &env {
                     Some(p) => hwcpipe::env::config::EnvConfig::load(p)?,
@@ -409,6 +421,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 steps,
                 threads,
                 solver_iterations,
+                pgs_iterations,
                 json,
             } => hwcpipe::bench::env(
                 &ws()?.root,
@@ -418,6 +431,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 steps,
                 threads,
                 solver_iterations,
+                pgs_iterations,
                 json,
             ),
         },

@@ -209,7 +209,7 @@ fn bad_robot_toml_names_line_and_key() {
             "not a link",
         ),
         (
-            base.replace("physics_hz = 500", "physics_hz = 450"),
+            base.replace("physics_hz = 200", "physics_hz = 250"),
             "robot.physics_hz",
             "whole multiple",
         ),

@@ -159,3 +159,42 @@ fn the_stand_controller_holds_on_the_centre_platform_of_stairs() {
     assert_eq!(r.fell_fraction, 0.0, "{r:?}");
     assert!((r.base_height_mean - 1.02).abs() < 0.05, "{r:?}");
 }
+
+#[test]
+fn feet_on_a_flat_heightfield_carry_exactly_the_robot_weight() {
+    use hwcpipe::env::config::EnvConfig;
+    use hwcpipe::sim::rollout::{Controller, RolloutOptions, rollout};
+    // A heightfield with zero relief: contact forces must read as on the plane (rapier's
+    // contact clustering once made this 1.33 x weight).
+    let dir = tempfile::tempdir().expect("tmp");
+    let p = dir.path().join("level.toml");
+    std::fs::write(
+        &p,
+        "[terrain]\nname = \"level\"\ntypes = { rough = 1.0 }\n[rough]\nheight = [0.0, 0.0]\n",
+    )
+    .expect("write");
+    let level = Terrain::build(&terrain::load_file(&p).expect("file"), 0).expect("terrain");
+    assert!(level.grid.is_some());
+    let robot = hwcpipe::robot::spec::load(&root(), "h1").expect("h1");
+    let r = rollout(
+        &robot,
+        Controller::Stand,
+        &RolloutOptions {
+            envs: 2,
+            seconds: 1.0,
+            seed: 0,
+            threads: 1,
+            push_n: 0.0,
+            sim: Default::default(),
+            terrain: level,
+            env: EnvConfig::nominal(),
+            record: None,
+        },
+    )
+    .expect("rollout");
+    assert!(
+        (r.foot_force_over_weight - 1.0).abs() < 0.03,
+        "{}",
+        r.foot_force_over_weight
+    );
+}

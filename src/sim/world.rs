@@ -18,14 +18,20 @@ use crate::robot::spec::Robot;
 /// Physics settings that are not the robot's.
 #[derive(Clone, Debug)]
 pub struct SimOptions {
-    /// Solver iterations per physics step (cost grows linearly; H1 needs 2 to stand).
+    /// Solver iterations (substeps) per physics step: each rebuilds the multibody mass
+    /// matrix, so cost grows linearly.
     pub solver_iterations: usize,
+    /// Gauss-Seidel passes inside each solver iteration (cheap: no mass-matrix rebuild).
+    pub pgs_iterations: usize,
 }
 
 impl Default for SimOptions {
     fn default() -> Self {
+        // One mass-matrix rebuild per step with four Gauss-Seidel passes: as stable as two
+        // full iterations (stand and push tests) at about half the cost.
         SimOptions {
-            solver_iterations: 2,
+            solver_iterations: 1,
+            pgs_iterations: 4,
         }
     }
 }
@@ -143,6 +149,11 @@ impl RobotWorld {
         let params = IntegrationParameters {
             dt: (1.0 / ctl.physics_hz) as f32,
             num_solver_iterations: opts.solver_iterations.max(1),
+            num_internal_pgs_iterations: opts.pgs_iterations.max(1),
+            // Clustering merges heightfield manifolds for the solver but leaves their
+            // impulses double-counted in the pair readout (1.33x body weight on a flat
+            // heightfield); contact forces feed rewards, ZMP and terminations.
+            contact_clustering: false,
             ..Default::default()
         };
         let substeps = (ctl.physics_hz / ctl.control_hz).round().max(1.0) as usize;
