@@ -7,6 +7,7 @@
 pub mod bench;
 pub mod commands;
 pub mod env;
+pub mod learn;
 pub mod motion;
 pub mod pipeline;
 pub mod record;

@@ -122,6 +122,15 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Check that this build's learning code learns (small problems, a few minutes).
+    Selftest {
+        /// Checks to run (default: all); see --list.
+        names: Vec<String>,
+        #[arg(long)]
+        list: bool,
+        #[arg(long)]
+        json: bool,
+    },
     /// Roll out a scripted controller on many envs: falls, base height, state hash.
     Rollout {
         #[arg(long)]
@@ -361,6 +370,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             json,
         } => commands::gc(&ws()?, pipelines, dry_run, json),
         Cmd::Kinds { json } => commands::kinds(json),
+        Cmd::Selftest { names, list, json } => commands::selftest(&names, list, json),
         Cmd::Rollout {
             robot,
             terrain,

@@ -1,0 +1,179 @@
+//! The whole PPO training state on disk: weights as safetensors (names `p000`, `p001`, ...
+//! in module order, f32, loadable from Python), the Adam moments as burn's record, and
+//! everything else (iteration, learning rate, normalizers, the RNG position, NaN-guard
+//! counters) as JSON. Restoring continues bit-identically.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::tensor::{Tensor, TensorData};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use super::nn::values;
+use super::normalizer::Normalizer;
+use super::ppo::{Ppo, PpoConfig};
+
+#[derive(Serialize, Deserialize)]
+struct State {
+    format: u32,
+    config: PpoConfig,
+    dims: [usize; 3],
+    iteration: u64,
+    learning_rate: f64,
+    nan_trips_total: u64,
+    obs_norm: Normalizer,
+    critic_norm: Normalizer,
+    rng_seed: [u8; 32],
+    rng_stream: u64,
+    rng_word_pos: u128,
+}
+
+struct Collect(Vec<(Vec<usize>, Vec<f32>)>);
+
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let t = param.val();
+        let shape = t.dims().to_vec();
+        self.0.push((shape, values(t)));
+    }
+}
+
+struct Restore {
+    tensors: Vec<(Vec<usize>, Vec<f32>)>,
+    next: usize,
+    error: Option<String>,
+}
+
+impl ModuleMapper for Restore {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let k = self.next;
+        self.next += 1;
+        let Some((shape, data)) = self.tensors.get(k).cloned() else {
+            self.error
+                .get_or_insert_with(|| format!("the checkpoint has no tensor p{k:03}"));
+            return param;
+        };
+        param.map(|old| {
+            if old.dims().to_vec() != shape {
+                return old;
+            }
+            let grad = old.is_require_grad();
+            let t = Tensor::<D>::from_data(TensorData::new(data, shape.clone()), &old.device());
+            if grad { t.require_grad() } else { t }
+        })
+    }
+}
+
+/// Writes the training state into `dir` (created if needed).
+pub fn save(ppo: &Ppo, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut c = Collect(Vec::new());
+    ppo.model.visit(&mut c);
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
+        c.0.iter()
+            .enumerate()
+            .map(|(i, (shape, v))| {
+                (
+                    format!("p{i:03}"),
+                    shape.clone(),
+                    v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                )
+            })
+            .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+        .iter()
+        .map(|(n, s, b)| {
+            Ok((
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)?,
+            ))
+        })
+        .collect::<Result<_>>()?;
+    safetensors::serialize_to_file(views, None, &dir.join("weights.safetensors"))?;
+    ppo.optim_save(&dir.join("optimizer.bpk"))?;
+    let state = State {
+        format: 1,
+        config: ppo.cfg.clone(),
+        dims: [ppo.obs_norm.dim(), ppo.critic_norm.dim(), ppo.act_dim],
+        iteration: ppo.iteration,
+        learning_rate: ppo.lr,
+        nan_trips_total: ppo.nan_trips_total,
+        obs_norm: ppo.obs_norm.clone(),
+        critic_norm: ppo.critic_norm.clone(),
+        rng_seed: ppo.rng.get_seed(),
+        rng_stream: ppo.rng.get_stream(),
+        rng_word_pos: ppo.rng.get_word_pos(),
+    };
+    std::fs::write(
+        dir.join("state.json"),
+        serde_json::to_string_pretty(&state)?,
+    )?;
+    Ok(())
+}
+
+/// Restores a state written by `save`.
+pub fn load(dir: &Path) -> Result<Ppo> {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let state: State = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a training state", path.display()))?;
+    if state.format != 1 {
+        bail!(
+            "{}: unknown checkpoint format {}",
+            path.display(),
+            state.format
+        );
+    }
+    let [obs, cobs, act] = state.dims;
+    let mut ppo = Ppo::new(state.config, obs, cobs, act, 0);
+    let wpath = dir.join("weights.safetensors");
+    let raw = std::fs::read(&wpath).with_context(|| format!("cannot read {}", wpath.display()))?;
+    let st = safetensors::SafeTensors::deserialize(&raw)
+        .with_context(|| format!("{}: not safetensors", wpath.display()))?;
+    let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
+    names.sort();
+    let mut tensors = Vec::with_capacity(names.len());
+    for n in &names {
+        let t = st.tensor(n)?;
+        let data: Vec<f32> = t
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        tensors.push((t.shape().to_vec(), data));
+    }
+    let mut r = Restore {
+        tensors,
+        next: 0,
+        error: None,
+    };
+    let placeholder = ppo.placeholder();
+    let model = std::mem::replace(&mut ppo.model, placeholder);
+    ppo.model = model.map(&mut r);
+    if let Some(e) = r.error {
+        bail!("{}: {e}", wpath.display());
+    }
+    if r.next != r.tensors.len() {
+        bail!(
+            "{}: {} tensors for a model of {}",
+            wpath.display(),
+            r.tensors.len(),
+            r.next
+        );
+    }
+    ppo.optim_load(&dir.join("optimizer.bpk"))?;
+    ppo.iteration = state.iteration;
+    ppo.lr = state.learning_rate;
+    ppo.nan_trips_total = state.nan_trips_total;
+    ppo.obs_norm = state.obs_norm;
+    ppo.critic_norm = state.critic_norm;
+    let mut rng = ChaCha8Rng::from_seed(state.rng_seed);
+    rng.set_stream(state.rng_stream);
+    rng.set_word_pos(state.rng_word_pos);
+    ppo.rng = rng;
+    Ok(ppo)
+}

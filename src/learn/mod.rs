@@ -1,0 +1,10 @@
+//! Learning core on burn (flex CPU backend, autodiff): networks, Gaussian and RealNVP flow
+//! policies, PPO with GAE and a NaN guard, running normalizers, exact checkpoints, and the
+//! self-tests that prove it learns.
+
+pub mod checkpoint;
+pub mod nn;
+pub mod normalizer;
+pub mod policy;
+pub mod ppo;
+pub mod selftest;

@@ -1,0 +1,535 @@
+//! PPO (clipped surrogate, GAE, clipped value loss, global grad-norm clip, minibatches and
+//! epochs, entropy bonus for the Gaussian family, fixed or KL-adaptive learning rate) that
+//! drives either policy family; switching family is one line of config.
+//!
+//! Guarded: a non-finite loss, gradient norm or parameter skips the update and restores
+//! the last good weights and optimizer state; repeated trips fail the training clearly.
+
+use anyhow::{Result, bail};
+use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::nn::{matrix, train_device, values, vector};
+use super::normalizer::Normalizer;
+use super::policy::{Actor, Critic, PolicySpec, noise};
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    pub policy: PolicySpec,
+    pub critic_hidden: Vec<usize>,
+    pub gamma: f64,
+    pub lam: f64,
+    pub epochs: usize,
+    pub minibatches: usize,
+    pub clip: f64,
+    pub value_coef: f64,
+    /// Gaussian only (the flow has no closed-form entropy; NFPO drops the term).
+    pub entropy_coef: f64,
+    pub learning_rate: f64,
+    /// `fixed` or `adaptive` (rsl_rl: scale the rate by 1.5 to keep KL near `desired_kl`).
+    pub schedule: Schedule,
+    pub desired_kl: f64,
+    pub max_grad_norm: f64,
+    /// Env steps per env per update.
+    pub steps_per_env: usize,
+    /// Sampling temperature tau (z ~ N(0, tau^2 I), or tau * std).
+    pub temperature: f64,
+    /// Consecutive non-finite updates before training fails.
+    pub max_nan_trips: usize,
+    pub normalize_obs: bool,
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Schedule {
+    Fixed,
+    #[default]
+    Adaptive,
+}
+
+impl Default for PpoConfig {
+    /// HWC-LoCo Table 10.
+    fn default() -> Self {
+        PpoConfig {
+            policy: PolicySpec::Gaussian {
+                hidden: vec![512, 256, 128],
+                init_std: 1.0,
+            },
+            critic_hidden: vec![512, 256, 128],
+            gamma: 0.99,
+            lam: 0.95,
+            epochs: 5,
+            minibatches: 4,
+            clip: 0.2,
+            value_coef: 1.0,
+            entropy_coef: 0.005,
+            learning_rate: 2e-4,
+            schedule: Schedule::Adaptive,
+            desired_kl: 0.01,
+            max_grad_norm: 1.0,
+            steps_per_env: 24,
+            temperature: 1.0,
+            max_nan_trips: 3,
+            normalize_obs: true,
+        }
+    }
+}
+
+impl PpoConfig {
+    /// NFPO Table S1 (shared part), with the given policy.
+    pub fn nfpo(policy: PolicySpec) -> PpoConfig {
+        let is_flow = matches!(policy, PolicySpec::Flow { .. });
+        PpoConfig {
+            policy,
+            entropy_coef: if is_flow { 0.0 } else { 1e-3 },
+            learning_rate: 1e-3,
+            schedule: if is_flow {
+                Schedule::Fixed
+            } else {
+                Schedule::Adaptive
+            },
+            ..PpoConfig::default()
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct ActorCritic {
+    pub actor: Actor,
+    pub critic: Critic,
+}
+
+/// One rollout: `steps` x `envs`, row-major by step.
+#[derive(Clone, Debug, Default)]
+pub struct Rollout {
+    pub envs: usize,
+    pub actor_obs: Vec<f32>,
+    pub critic_obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub log_probs: Vec<f32>,
+    pub values: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub dones: Vec<bool>,
+    pub timeouts: Vec<bool>,
+}
+
+impl Rollout {
+    pub fn steps(&self) -> usize {
+        self.rewards.len().checked_div(self.envs).unwrap_or(0)
+    }
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct UpdateStats {
+    pub iteration: u64,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub kl: f64,
+    pub learning_rate: f64,
+    pub grad_norm: f64,
+    pub mean_reward: f64,
+    pub nan_trips: u64,
+    /// This update was skipped by the NaN guard.
+    pub skipped: bool,
+}
+
+pub struct Ppo {
+    pub cfg: PpoConfig,
+    pub model: ActorCritic,
+    optim: ModuleOptimizer,
+    device: Device,
+    pub obs_norm: Normalizer,
+    pub critic_norm: Normalizer,
+    pub rng: ChaCha8Rng,
+    pub lr: f64,
+    pub iteration: u64,
+    pub nan_trips_total: u64,
+    consecutive_trips: usize,
+    pub act_dim: usize,
+}
+
+/// Sums squared gradients of every float parameter.
+struct GradNorm<'a> {
+    grads: &'a GradientsParams,
+    sum: f64,
+}
+
+impl ModuleVisitor for GradNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let s: Vec<f32> = values(g.square().sum());
+            self.sum += s.first().copied().unwrap_or(0.0) as f64;
+        }
+    }
+}
+
+/// Every float parameter's id, in module order.
+struct Ids(Vec<(ParamId, usize)>);
+
+impl ModuleVisitor for Ids {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push((param.id, D));
+    }
+}
+
+/// Whether every parameter is finite.
+struct Finite(bool);
+
+impl ModuleVisitor for Finite {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if self.0 && values(param.val()).iter().any(|v| !v.is_finite()) {
+            self.0 = false;
+        }
+    }
+}
+
+fn scale_grads<M: Module>(module: &M, grads: &mut GradientsParams, k: f64) {
+    let mut ids = Ids(Vec::new());
+    module.visit(&mut ids);
+    for (id, d) in ids.0 {
+        macro_rules! scale {
+            ($d:literal) => {
+                if let Some(g) = grads.remove::<$d>(id) {
+                    grads.register::<$d>(id, g * k);
+                }
+            };
+        }
+        match d {
+            1 => scale!(1),
+            2 => scale!(2),
+            3 => scale!(3),
+            _ => scale!(4),
+        }
+    }
+}
+
+/// Numbers every parameter 1, 2, ... in module order: burn draws random ids, but the
+/// optimizer's saved moments are keyed by id, so a restored model must get the same ones.
+struct RenumberIds(u64);
+
+impl burn::module::ModuleMapper for RenumberIds {
+    fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        self.0 += 1;
+        param.id = ParamId::from(self.0);
+        param
+    }
+}
+
+/// Adam with PyTorch's epsilon (burn defaults to 1e-5).
+fn new_optim() -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(1e-8).init()
+}
+
+pub fn params_finite<M: Module>(m: &M) -> bool {
+    let mut f = Finite(true);
+    m.visit(&mut f);
+    f.0
+}
+
+impl Ppo {
+    pub fn new(cfg: PpoConfig, obs: usize, critic_obs: usize, act: usize, seed: u64) -> Ppo {
+        let device = train_device();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let model = ActorCritic {
+            actor: Actor::new(&cfg.policy, obs, act, &mut rng, &device),
+            critic: Critic::new(critic_obs, &cfg.critic_hidden, &mut rng, &device),
+        }
+        .map(&mut RenumberIds(0));
+        let optim = new_optim();
+        Ppo {
+            lr: cfg.learning_rate,
+            cfg,
+            model,
+            optim,
+            device,
+            obs_norm: Normalizer::new(obs),
+            critic_norm: Normalizer::new(critic_obs),
+            rng,
+            iteration: 0,
+            nan_trips_total: 0,
+            consecutive_trips: 0,
+            act_dim: act,
+        }
+    }
+
+    pub fn optim_save(&self, path: &std::path::Path) -> Result<()> {
+        self.optim
+            .save(path)
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e:?}", path.display()))
+    }
+
+    pub fn optim_load(&mut self, path: &std::path::Path) -> Result<()> {
+        self.optim = new_optim()
+            .load(path)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e:?}", path.display()))?;
+        Ok(())
+    }
+
+    /// A throwaway model for `mem::replace` while the real one is mapped.
+    pub fn placeholder(&self) -> ActorCritic {
+        self.model.clone()
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    fn normalized(&self, norm: &Normalizer, obs: &[f32]) -> Vec<f32> {
+        let mut v = obs.to_vec();
+        if self.cfg.normalize_obs {
+            norm.apply(&mut v);
+        }
+        v
+    }
+
+    /// Stochastic actions and their log-probabilities for a batch of actor observations.
+    pub fn act(&mut self, actor_obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let d = self.obs_norm.dim();
+        let n = actor_obs.len() / d.max(1);
+        let obs = matrix(
+            self.normalized(&self.obs_norm, actor_obs),
+            n,
+            d,
+            &self.device,
+        );
+        let z = noise(&mut self.rng, n, self.act_dim, &self.device);
+        let model = self.model.valid();
+        let a = model.actor.act(obs.clone(), z, self.cfg.temperature);
+        let a_vals = values(a.clone());
+        let (lp, _) = model.actor.log_prob(obs, a);
+        (a_vals, values(lp))
+    }
+
+    /// Deterministic actions (the Gaussian mean, the flow at z = 0).
+    pub fn act_deterministic(&self, actor_obs: &[f32]) -> Vec<f32> {
+        let d = self.obs_norm.dim();
+        let n = actor_obs.len() / d.max(1);
+        let obs = matrix(
+            self.normalized(&self.obs_norm, actor_obs),
+            n,
+            d,
+            &self.device,
+        );
+        let z = Tensor::zeros([n, self.act_dim], &self.device);
+        values(self.model.valid().actor.act(obs, z, 1.0))
+    }
+
+    pub fn values(&self, critic_obs: &[f32]) -> Vec<f32> {
+        let d = self.critic_norm.dim();
+        let n = critic_obs.len() / d.max(1);
+        let obs = matrix(
+            self.normalized(&self.critic_norm, critic_obs),
+            n,
+            d,
+            &self.device,
+        );
+        values(self.model.valid().critic.value(obs))
+    }
+
+    /// Folds a rollout's observations into the normalizers (call before `update`, after
+    /// the rollout was collected with the old statistics).
+    pub fn observe_rollout(&mut self, r: &Rollout) {
+        if self.cfg.normalize_obs {
+            self.obs_norm.update(&r.actor_obs);
+            self.critic_norm.update(&r.critic_obs);
+        }
+    }
+
+    /// GAE advantages and returns; timeouts bootstrap through the value of their state.
+    pub fn advantages(&self, r: &Rollout, last_values: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let (t_max, n) = (r.steps(), r.envs);
+        let (g, l) = (self.cfg.gamma, self.cfg.lam);
+        let mut adv = vec![0.0f32; t_max * n];
+        let mut ret = vec![0.0f32; t_max * n];
+        for (e, last) in last_values.iter().enumerate().take(n) {
+            let mut next_adv = 0.0f64;
+            for t in (0..t_max).rev() {
+                let k = t * n + e;
+                let v = r.values[k] as f64;
+                let next_v = if t + 1 < t_max {
+                    r.values[k + n] as f64
+                } else {
+                    *last as f64
+                };
+                let mut rew = r.rewards[k] as f64;
+                if r.timeouts[k] {
+                    rew += g * v;
+                }
+                let not_done = if r.dones[k] { 0.0 } else { 1.0 };
+                let delta = rew + g * next_v * not_done - v;
+                next_adv = delta + g * l * not_done * next_adv;
+                adv[k] = next_adv as f32;
+                ret[k] = (next_adv + v) as f32;
+            }
+        }
+        (adv, ret)
+    }
+
+    /// One PPO update on a rollout (whose observations are raw; they are normalized here
+    /// with the current statistics, as at acting time).
+    pub fn update(&mut self, r: &Rollout, last_values: &[f32]) -> Result<UpdateStats> {
+        let (adv, ret) = self.advantages(r, last_values);
+        let b = adv.len();
+        let (od, cd, ad) = (self.obs_norm.dim(), self.critic_norm.dim(), self.act_dim);
+        let mean_adv = adv.iter().map(|v| *v as f64).sum::<f64>() / b.max(1) as f64;
+        let std_adv = (adv
+            .iter()
+            .map(|v| (*v as f64 - mean_adv).powi(2))
+            .sum::<f64>()
+            / b.max(1) as f64)
+            .sqrt()
+            + 1e-8;
+        let adv: Vec<f32> = adv
+            .iter()
+            .map(|v| ((*v as f64 - mean_adv) / std_adv) as f32)
+            .collect();
+        let obs_all = self.normalized(&self.obs_norm, &r.actor_obs);
+        let cobs_all = self.normalized(&self.critic_norm, &r.critic_obs);
+        let mb = (b / self.cfg.minibatches.max(1)).max(1);
+        let mut stats = UpdateStats {
+            iteration: self.iteration,
+            mean_reward: r.rewards.iter().map(|v| *v as f64).sum::<f64>() / b.max(1) as f64,
+            ..Default::default()
+        };
+        let mut n_mb = 0.0;
+        let last_good = (self.model.clone(), self.optim.into_bytes()?);
+        'epochs: for _ in 0..self.cfg.epochs {
+            // Fisher-Yates from our stream: the same permutation on every machine.
+            let mut perm: Vec<usize> = (0..b).collect();
+            for i in (1..b).rev() {
+                let j = (self.rng.next_u64() % (i as u64 + 1)) as usize;
+                perm.swap(i, j);
+            }
+            for chunk in perm.chunks(mb) {
+                let m = chunk.len();
+                let gather = |src: &[f32], d: usize| -> Vec<f32> {
+                    let mut v = Vec::with_capacity(m * d);
+                    for &i in chunk {
+                        v.extend_from_slice(&src[i * d..(i + 1) * d]);
+                    }
+                    v
+                };
+                let pick = |src: &[f32]| -> Vec<f32> { chunk.iter().map(|&i| src[i]).collect() };
+                let dev = &self.device;
+                let obs = matrix(gather(&obs_all, od), m, od, dev);
+                let cobs = matrix(gather(&cobs_all, cd), m, cd, dev);
+                let act = matrix(gather(&r.actions, ad), m, ad, dev);
+                let old_lp = vector(pick(&r.log_probs), dev);
+                let old_v = vector(pick(&r.values), dev);
+                let a_t = vector(pick(&adv), dev);
+                let ret_t = vector(pick(&ret), dev);
+
+                let (lp, ent) = self.model.actor.log_prob(obs, act);
+                let log_ratio = lp - old_lp;
+                let ratio = log_ratio.clone().exp();
+                let s1 = ratio.clone() * a_t.clone();
+                let s2 = ratio
+                    .clone()
+                    .clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip)
+                    * a_t;
+                let policy_loss = s1.min_pair(s2).mean() * (-1.0);
+                let v = self.model.critic.value(cobs);
+                let v_clipped =
+                    old_v.clone() + (v.clone() - old_v).clamp(-self.cfg.clip, self.cfg.clip);
+                let vl = (v - ret_t.clone())
+                    .square()
+                    .max_pair((v_clipped - ret_t).square())
+                    .mean();
+                let entropy = ent.mean();
+                let mut loss = policy_loss.clone() + vl.clone() * self.cfg.value_coef;
+                if !self.model.actor.is_flow() && self.cfg.entropy_coef != 0.0 {
+                    loss = loss - entropy.clone() * self.cfg.entropy_coef;
+                }
+                // Approximate KL (k3 estimator), for the adaptive schedule and the logs.
+                let kl = values(
+                    ((ratio.clone() - 1.0) - log_ratio)
+                        .mean()
+                        .without_autodiff(),
+                )[0] as f64;
+                let loss_v = values(loss.clone().without_autodiff())[0] as f64;
+                let gradients = loss.backward();
+                let mut grads = GradientsParams::from_grads(gradients, &self.model);
+                let mut gn = GradNorm {
+                    grads: &grads,
+                    sum: 0.0,
+                };
+                self.model.visit(&mut gn);
+                let grad_norm = gn.sum.sqrt();
+                if !loss_v.is_finite() || !grad_norm.is_finite() || !kl.is_finite() {
+                    self.trip(&mut stats, &last_good)?;
+                    break 'epochs;
+                }
+                if grad_norm > self.cfg.max_grad_norm {
+                    scale_grads(&self.model, &mut grads, self.cfg.max_grad_norm / grad_norm);
+                }
+                if self.cfg.schedule == Schedule::Adaptive && self.cfg.desired_kl > 0.0 {
+                    if kl > 2.0 * self.cfg.desired_kl {
+                        self.lr = (self.lr / 1.5).max(1e-5);
+                    } else if kl < self.cfg.desired_kl / 2.0 && kl > 0.0 {
+                        self.lr = (self.lr * 1.5).min(1e-2);
+                    }
+                }
+                let model = std::mem::replace(&mut self.model, last_good.0.clone());
+                self.model = self.optim.step(self.lr, model, grads);
+                stats.policy_loss += values(policy_loss.without_autodiff())[0] as f64;
+                stats.value_loss += values(vl.without_autodiff())[0] as f64;
+                stats.entropy += values(entropy.without_autodiff())[0] as f64;
+                stats.kl += kl;
+                stats.grad_norm += grad_norm;
+                n_mb += 1.0;
+            }
+        }
+        if !stats.skipped && !params_finite(&self.model) {
+            self.trip(&mut stats, &last_good)?;
+        }
+        if !stats.skipped {
+            self.consecutive_trips = 0;
+        }
+        if n_mb > 0.0 {
+            stats.policy_loss /= n_mb;
+            stats.value_loss /= n_mb;
+            stats.entropy /= n_mb;
+            stats.kl /= n_mb;
+            stats.grad_norm /= n_mb;
+        }
+        stats.learning_rate = self.lr;
+        stats.nan_trips = self.nan_trips_total;
+        self.iteration += 1;
+        Ok(stats)
+    }
+
+    /// The NaN guard: restore the last good state, count, and fail when it repeats.
+    fn trip(
+        &mut self,
+        stats: &mut UpdateStats,
+        last_good: &(ActorCritic, burn::tensor::Bytes),
+    ) -> Result<()> {
+        self.model = last_good.0.clone();
+        self.optim = new_optim()
+            .from_bytes(last_good.1.clone())
+            .map_err(|e| anyhow::anyhow!("cannot restore the optimizer state: {e:?}"))?;
+        stats.skipped = true;
+        self.nan_trips_total += 1;
+        self.consecutive_trips += 1;
+        tracing::warn!(
+            "iteration {}: non-finite loss, gradient or weights; update skipped, last good state restored ({} in a row)",
+            self.iteration,
+            self.consecutive_trips
+        );
+        if self.consecutive_trips >= self.cfg.max_nan_trips.max(1) {
+            bail!(
+                "training diverged: {} updates in a row gave non-finite values (iteration {}); \
+                 the last good weights are kept — lower the learning rate or bound the flow's scale",
+                self.consecutive_trips,
+                self.iteration
+            );
+        }
+        Ok(())
+    }
+}

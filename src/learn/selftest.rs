@@ -1,0 +1,470 @@
+//! `hwcpipe selftest`: small problems that prove a build's learning code learns.
+//!
+//! - `ppo-control`: a 2D point mass pushed to a random target (dense reward); both
+//!   policy families must reach a stated score.
+//! - `gridworld`: NFPO 5.3 / Figure 6 — sparse reward at either of two goals placed
+//!   symmetrically about the start (training spawns anywhere near it, like FPO's grey
+//!   cells); from the start the flow must use both goals, the Gaussian only one.
+//! - `resume-exact`: N updates straight equal N/2 + save + restore + N/2, byte for byte.
+//! - `nan-guard`: an unbounded flow (`scale_bound = none`) with a huge learning rate trips
+//!   the guard, which restores the last good weights and never writes NaN.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Result, bail};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use serde::Serialize;
+use serde_json::{Value, json};
+
+use super::nn::uniform;
+use super::policy::{PolicySpec, ScaleBound};
+use super::ppo::{Ppo, PpoConfig, Rollout, Schedule};
+
+pub const NAMES: &[&str] = &["ppo-control", "gridworld", "resume-exact", "nan-guard"];
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Outcome {
+    pub name: String,
+    pub passed: bool,
+    pub figures: BTreeMap<String, Value>,
+}
+
+/// A batch of simple continuous tasks (`envs` copies).
+trait Task {
+    fn obs_dim(&self) -> usize;
+    fn act_dim(&self) -> usize;
+    fn reset(&mut self, env: usize, rng: &mut ChaCha8Rng);
+    fn observe(&self, env: usize, out: &mut [f32]);
+    /// (reward, done, timeout)
+    fn step(&mut self, env: usize, action: &[f32]) -> (f32, bool, bool);
+}
+
+/// Point mass: position and velocity in 2D, force actions, reward exp(-|d|^2 / 0.1).
+struct PointMass {
+    state: Vec<[f64; 6]>,
+    t: Vec<usize>,
+    horizon: usize,
+}
+
+impl Task for PointMass {
+    fn obs_dim(&self) -> usize {
+        4
+    }
+    fn act_dim(&self) -> usize {
+        2
+    }
+    fn reset(&mut self, env: usize, rng: &mut ChaCha8Rng) {
+        let mut u = || 2.0 * uniform(rng) - 1.0;
+        self.state[env] = [u(), u(), 0.0, 0.0, u(), u()];
+        self.t[env] = 0;
+    }
+    fn observe(&self, env: usize, out: &mut [f32]) {
+        let s = &self.state[env];
+        out.copy_from_slice(&[
+            (s[0] - s[4]) as f32,
+            (s[1] - s[5]) as f32,
+            s[2] as f32,
+            s[3] as f32,
+        ]);
+    }
+    fn step(&mut self, env: usize, a: &[f32]) -> (f32, bool, bool) {
+        let s = &mut self.state[env];
+        let dt = 0.1;
+        for i in 0..2 {
+            let f = (a[i] as f64).clamp(-1.0, 1.0);
+            s[2 + i] = 0.9 * s[2 + i] + f * dt * 3.0;
+            s[i] += s[2 + i] * dt;
+        }
+        let d2 = (s[0] - s[4]).powi(2) + (s[1] - s[5]).powi(2);
+        self.t[env] += 1;
+        let timeout = self.t[env] >= self.horizon;
+        ((-d2 / 0.1).exp() as f32, false, timeout)
+    }
+}
+
+/// Two goals at (+-1, 0), start at the origin; reward 1 on entering a goal (radius 0.3),
+/// which ends the episode; steps of at most 0.2 per axis.
+struct TwoGoals {
+    pos: Vec<[f64; 2]>,
+    t: Vec<usize>,
+    horizon: usize,
+    /// The goal the episode ended in: -1 left, +1 right, 0 none.
+    pub last_goal: Vec<i32>,
+    /// Training starts anywhere in [-s, s] x [-s/2, s/2] (FPO's grey cells); 0: the origin.
+    pub spawn: f64,
+}
+
+impl Task for TwoGoals {
+    fn obs_dim(&self) -> usize {
+        3
+    }
+    fn act_dim(&self) -> usize {
+        2
+    }
+    fn reset(&mut self, env: usize, rng: &mut ChaCha8Rng) {
+        let s = self.spawn;
+        self.pos[env] = [
+            s * (2.0 * uniform(rng) - 1.0),
+            0.5 * s * (2.0 * uniform(rng) - 1.0),
+        ];
+        self.t[env] = 0;
+    }
+    fn observe(&self, env: usize, out: &mut [f32]) {
+        let p = self.pos[env];
+        out.copy_from_slice(&[
+            p[0] as f32,
+            p[1] as f32,
+            self.t[env] as f32 / self.horizon as f32,
+        ]);
+    }
+    fn step(&mut self, env: usize, a: &[f32]) -> (f32, bool, bool) {
+        let p = &mut self.pos[env];
+        for i in 0..2 {
+            p[i] += (a[i] as f64).clamp(-1.0, 1.0) * 0.2;
+        }
+        self.t[env] += 1;
+        for (g, x) in [(-1, -1.0), (1, 1.0)] {
+            if ((p[0] - x).powi(2) + p[1].powi(2)).sqrt() < 0.3 {
+                self.last_goal[env] = g;
+                return (1.0, true, false);
+            }
+        }
+        let timeout = self.t[env] >= self.horizon;
+        if timeout {
+            self.last_goal[env] = 0;
+        }
+        (0.0, false, timeout)
+    }
+}
+
+/// Collects `steps` steps from every env with the current policy.
+fn collect(
+    ppo: &mut Ppo,
+    task: &mut dyn Task,
+    envs: usize,
+    steps: usize,
+    rng: &mut ChaCha8Rng,
+) -> Rollout {
+    let (od, ad) = (task.obs_dim(), task.act_dim());
+    let mut r = Rollout {
+        envs,
+        ..Default::default()
+    };
+    let mut obs = vec![0.0f32; envs * od];
+    for t in 0..steps {
+        for e in 0..envs {
+            task.observe(e, &mut obs[e * od..(e + 1) * od]);
+        }
+        let (act, lp) = ppo.act(&obs);
+        let v = ppo.values(&obs);
+        r.actor_obs.extend_from_slice(&obs);
+        r.critic_obs.extend_from_slice(&obs);
+        r.actions.extend_from_slice(&act);
+        r.log_probs.extend_from_slice(&lp);
+        r.values.extend_from_slice(&v);
+        for e in 0..envs {
+            let (rew, done, timeout) = task.step(e, &act[e * ad..(e + 1) * ad]);
+            r.rewards.push(rew);
+            r.dones.push(done || timeout);
+            r.timeouts.push(timeout);
+            if done || timeout {
+                task.reset(e, rng);
+            }
+        }
+        let _ = t;
+    }
+    r
+}
+
+fn train(
+    ppo: &mut Ppo,
+    task: &mut dyn Task,
+    envs: usize,
+    iterations: usize,
+    rng: &mut ChaCha8Rng,
+) -> Result<Vec<f64>> {
+    let od = task.obs_dim();
+    let mut curve = Vec::new();
+    for _ in 0..iterations {
+        let r = collect(ppo, task, envs, ppo.cfg.steps_per_env, rng);
+        let mut last = vec![0.0f32; envs * od];
+        for e in 0..envs {
+            task.observe(e, &mut last[e * od..(e + 1) * od]);
+        }
+        let lv = ppo.values(&last);
+        ppo.observe_rollout(&r);
+        let s = ppo.update(&r, &lv)?;
+        curve.push(s.mean_reward);
+    }
+    Ok(curve)
+}
+
+fn small(policy: PolicySpec, lr: f64) -> PpoConfig {
+    PpoConfig {
+        critic_hidden: vec![64, 64],
+        learning_rate: lr,
+        steps_per_env: 32,
+        ..PpoConfig::nfpo(policy)
+    }
+}
+
+fn gaussian() -> PolicySpec {
+    PolicySpec::Gaussian {
+        hidden: vec![64, 64],
+        init_std: 1.0,
+    }
+}
+
+fn flow(bound: ScaleBound) -> PolicySpec {
+    PolicySpec::Flow {
+        layers: 4,
+        hidden: vec![64],
+        scale_limit: 0.5,
+        scale_bound: bound,
+    }
+}
+
+/// Mean per-step reward of the deterministic policy over fresh episodes.
+fn evaluate_point_mass(ppo: &Ppo, seed: u64) -> f64 {
+    let envs = 64;
+    let mut task = PointMass {
+        state: vec![[0.0; 6]; envs],
+        t: vec![0; envs],
+        horizon: 50,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for e in 0..envs {
+        task.reset(e, &mut rng);
+    }
+    let mut obs = vec![0.0f32; envs * 4];
+    let mut sum = 0.0;
+    for _ in 0..50 {
+        for e in 0..envs {
+            task.observe(e, &mut obs[e * 4..(e + 1) * 4]);
+        }
+        let a = ppo.act_deterministic(&obs);
+        for e in 0..envs {
+            sum += task.step(e, &a[e * 2..(e + 1) * 2]).0 as f64;
+        }
+    }
+    sum / (envs * 50) as f64
+}
+
+fn ppo_control() -> Result<Outcome> {
+    let mut figures = BTreeMap::new();
+    let mut passed = true;
+    // A policy that does nothing scores about this; the threshold asks for real control.
+    let threshold = 0.45;
+    for (name, spec) in [("gaussian", gaussian()), ("flow", flow(ScaleBound::Tanh))] {
+        let envs = 64;
+        let mut ppo = Ppo::new(small(spec, 1e-3), 4, 4, 2, 1);
+        let mut task = PointMass {
+            state: vec![[0.0; 6]; envs],
+            t: vec![0; envs],
+            horizon: 50,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for e in 0..envs {
+            task.reset(e, &mut rng);
+        }
+        let before = evaluate_point_mass(&ppo, 99);
+        train(&mut ppo, &mut task, envs, 60, &mut rng)?;
+        let after = evaluate_point_mass(&ppo, 99);
+        figures.insert(format!("{name}_score_before"), json!(before));
+        figures.insert(format!("{name}_score_after"), json!(after));
+        passed &= after >= threshold && after > before + 0.1;
+    }
+    figures.insert("threshold".into(), json!(threshold));
+    Ok(Outcome {
+        name: "ppo-control".into(),
+        passed,
+        figures,
+    })
+}
+
+/// Fractions of 100 stochastic rollouts from the start that end in the left and right goal.
+fn goal_fractions(ppo: &mut Ppo) -> (f64, f64) {
+    let envs = 100;
+    let mut task = TwoGoals {
+        pos: vec![[0.0; 2]; envs],
+        t: vec![0; envs],
+        horizon: 20,
+        last_goal: vec![0; envs],
+        spawn: 0.0,
+    };
+    let mut ended = vec![false; envs];
+    let mut obs = vec![0.0f32; envs * 3];
+    for _ in 0..20 {
+        for e in 0..envs {
+            task.observe(e, &mut obs[e * 3..(e + 1) * 3]);
+        }
+        let (a, _) = ppo.act(&obs);
+        for e in 0..envs {
+            if !ended[e] {
+                let (_, done, timeout) = task.step(e, &a[e * 2..(e + 1) * 2]);
+                ended[e] = done || timeout;
+            }
+        }
+    }
+    let left = task.last_goal.iter().filter(|g| **g == -1).count() as f64 / envs as f64;
+    let right = task.last_goal.iter().filter(|g| **g == 1).count() as f64 / envs as f64;
+    (left, right)
+}
+
+fn gridworld() -> Result<Outcome> {
+    let mut figures = BTreeMap::new();
+    let mut results = BTreeMap::new();
+    for (name, spec) in [("flow", flow(ScaleBound::Tanh)), ("gaussian", gaussian())] {
+        let envs = 64;
+        let mut cfg = small(spec, 3e-4);
+        // Positions start at exactly 0: running normalization would blow the first
+        // observations up; the raw ones are already of order 1.
+        cfg.normalize_obs = false;
+        let iters = 150;
+        let mut ppo = Ppo::new(cfg, 3, 3, 2, 3);
+        let mut task = TwoGoals {
+            pos: vec![[0.0; 2]; envs],
+            t: vec![0; envs],
+            horizon: 20,
+            last_goal: vec![0; envs],
+            spawn: 0.6,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for e in 0..envs {
+            task.reset(e, &mut rng);
+        }
+        train(&mut ppo, &mut task, envs, iters, &mut rng)?;
+        let (l, r) = goal_fractions(&mut ppo);
+        figures.insert(format!("{name}_goal_fractions"), json!([l, r]));
+        figures.insert(format!("{name}_success_rate"), json!(l + r));
+        results.insert(name, (l, r));
+    }
+    let (fl, fr) = results["flow"];
+    let (gl, gr) = results["gaussian"];
+    let passed = fl + fr >= 0.8 && fl.min(fr) >= 0.2 && gl + gr >= 0.8 && gl.min(gr) < 0.1;
+    Ok(Outcome {
+        name: "gridworld".into(),
+        passed,
+        figures,
+    })
+}
+
+fn weights(ppo: &Ppo, dir: &std::path::Path) -> Result<Vec<u8>> {
+    super::checkpoint::save(ppo, dir)?;
+    Ok(std::fs::read(dir.join("weights.safetensors"))?)
+}
+
+fn resume_exact() -> Result<Outcome> {
+    let tmp = tempfile::tempdir()?;
+    let run = |split: Option<usize>| -> Result<Vec<u8>> {
+        let envs = 16;
+        let mut ppo = Ppo::new(small(flow(ScaleBound::Tanh), 1e-3), 4, 4, 2, 5);
+        let mut task = PointMass {
+            state: vec![[0.0; 6]; envs],
+            t: vec![0; envs],
+            horizon: 50,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        for e in 0..envs {
+            task.reset(e, &mut rng);
+        }
+        let total = 6;
+        match split {
+            None => {
+                train(&mut ppo, &mut task, envs, total, &mut rng)?;
+            }
+            Some(k) => {
+                train(&mut ppo, &mut task, envs, k, &mut rng)?;
+                let dir = tmp.path().join("ckpt");
+                super::checkpoint::save(&ppo, &dir)?;
+                drop(ppo);
+                // The task's own state and stream continue in memory; the learner restarts.
+                let mut restored = super::checkpoint::load(&dir)?;
+                train(&mut restored, &mut task, envs, total - k, &mut rng)?;
+                ppo = restored;
+            }
+        }
+        weights(&ppo, &tmp.path().join(format!("w{split:?}")))
+    };
+    let straight = run(None)?;
+    let resumed = run(Some(3))?;
+    let mut figures = BTreeMap::new();
+    figures.insert("weight_bytes".into(), json!(straight.len()));
+    figures.insert(
+        "straight_blake3".into(),
+        json!(blake3::hash(&straight).to_hex().to_string()),
+    );
+    figures.insert(
+        "resumed_blake3".into(),
+        json!(blake3::hash(&resumed).to_hex().to_string()),
+    );
+    Ok(Outcome {
+        name: "resume-exact".into(),
+        passed: straight == resumed,
+        figures,
+    })
+}
+
+fn nan_guard() -> Result<Outcome> {
+    let envs = 16;
+    let mut cfg = small(flow(ScaleBound::None), 50.0);
+    cfg.schedule = Schedule::Fixed;
+    cfg.max_grad_norm = 1e9;
+    cfg.max_nan_trips = 1000;
+    let mut ppo = Ppo::new(cfg, 4, 4, 2, 7);
+    let mut task = PointMass {
+        state: vec![[0.0; 6]; envs],
+        t: vec![0; envs],
+        horizon: 50,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    for e in 0..envs {
+        task.reset(e, &mut rng);
+    }
+    let mut trips = 0;
+    let mut finite = true;
+    for _ in 0..20 {
+        let r = collect(&mut ppo, &mut task, envs, 16, &mut rng);
+        let lv = vec![0.0f32; envs];
+        ppo.observe_rollout(&r);
+        let s = ppo.update(&r, &lv)?;
+        trips = s.nan_trips;
+        finite &= super::ppo::params_finite(&ppo.model);
+    }
+    // And the repeat limit fails training clearly.
+    let mut strict_cfg = small(flow(ScaleBound::None), 50.0);
+    strict_cfg.schedule = Schedule::Fixed;
+    strict_cfg.max_grad_norm = 1e9;
+    strict_cfg.max_nan_trips = 1;
+    let mut strict = Ppo::new(strict_cfg, 4, 4, 2, 7);
+    let mut failed_clearly = false;
+    for _ in 0..20 {
+        let r = collect(&mut strict, &mut task, envs, 16, &mut rng);
+        strict.observe_rollout(&r);
+        if let Err(e) = strict.update(&r, &vec![0.0; envs]) {
+            failed_clearly = format!("{e}").contains("training diverged");
+            break;
+        }
+    }
+    let mut figures = BTreeMap::new();
+    figures.insert("nan_trips".into(), json!(trips));
+    figures.insert("weights_finite".into(), json!(finite));
+    figures.insert("repeat_fails_clearly".into(), json!(failed_clearly));
+    Ok(Outcome {
+        name: "nan-guard".into(),
+        passed: trips > 0 && finite && failed_clearly,
+        figures,
+    })
+}
+
+/// Runs one check by name.
+pub fn run(name: &str) -> Result<Outcome> {
+    match name {
+        "ppo-control" => ppo_control(),
+        "gridworld" => gridworld(),
+        "resume-exact" => resume_exact(),
+        "nan-guard" => nan_guard(),
+        other => bail!("unknown selftest `{other}` (known: {})", NAMES.join(", ")),
+    }
+}
