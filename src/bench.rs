@@ -4,6 +4,8 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
+use rand_chacha::rand_core::SeedableRng;
+
 use anyhow::{Context, Result, bail};
 use serde_json::json;
 
@@ -160,6 +162,114 @@ pub fn env(
             physics / threads_used as f64,
             100.0 * r.fell_fraction
         );
+    }
+    Ok(0)
+}
+
+/// PPO update throughput for HWC-LoCo's Table 10 networks (Gaussian, obs 65 -> 19 actions)
+/// and NFPO's URG flow (4 couplings x [64], obs 47 -> 12), one minibatch of `batch`
+/// samples per update, on 1 and 2 threads; and actor inference latency for 64 observations.
+pub fn learn(batch: usize, repeat: usize, json_out: bool) -> Result<i32> {
+    use crate::learn::policy::{PolicySpec, ScaleBound};
+    use crate::learn::ppo::{Ppo, PpoConfig, Rollout};
+    let configs = [
+        (
+            "hwcloco_gaussian_512_256_128",
+            PolicySpec::Gaussian {
+                hidden: vec![512, 256, 128],
+                init_std: 1.0,
+            },
+            vec![512, 256, 128],
+            65,
+            19,
+        ),
+        (
+            "nfpo_flow_4x64",
+            PolicySpec::Flow {
+                layers: 4,
+                hidden: vec![64],
+                scale_limit: 0.5,
+                scale_bound: ScaleBound::Tanh,
+            },
+            vec![32],
+            47,
+            12,
+        ),
+    ];
+    let mut rows = Vec::new();
+    for (name, spec, critic, obs, act) in configs {
+        for threads in [1usize, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()?;
+            let row = pool.install(|| -> Result<serde_json::Value> {
+                let cfg = PpoConfig {
+                    policy: spec.clone(),
+                    critic_hidden: critic.clone(),
+                    epochs: 1,
+                    minibatches: 1,
+                    normalize_obs: false,
+                    ..PpoConfig::default()
+                };
+                let mut ppo = Ppo::new(cfg, obs, obs, act, 0);
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+                let mut r = Rollout {
+                    envs: batch,
+                    ..Default::default()
+                };
+                r.actor_obs = (0..batch * obs)
+                    .map(|_| crate::learn::nn::normal(&mut rng) as f32)
+                    .collect();
+                r.critic_obs = r.actor_obs.clone();
+                let (a, lp) = ppo.act(&r.actor_obs);
+                r.actions = a;
+                r.log_probs = lp;
+                r.values = ppo.values(&r.critic_obs);
+                r.rewards = (0..batch)
+                    .map(|_| crate::learn::nn::normal(&mut rng) as f32)
+                    .collect();
+                r.dones = vec![false; batch];
+                r.timeouts = vec![false; batch];
+                let last = vec![0.0f32; batch];
+                ppo.update(&r, &last)?; // warm-up
+                let mut times = Vec::with_capacity(repeat);
+                for _ in 0..repeat.max(1) {
+                    let t = Instant::now();
+                    ppo.update(&r, &last)?;
+                    times.push(t.elapsed().as_secs_f64());
+                }
+                times.sort_by(f64::total_cmp);
+                let median = times[times.len() / 2];
+                let probe = r.actor_obs[..64 * obs].to_vec();
+                let mut lat = Vec::with_capacity(100);
+                for _ in 0..100 {
+                    let t = Instant::now();
+                    let _ = ppo.act_deterministic(&probe);
+                    lat.push(t.elapsed().as_secs_f64());
+                }
+                lat.sort_by(f64::total_cmp);
+                Ok(json!({
+                    "config": name, "threads": threads, "batch": batch,
+                    "update_s": median, "samples_per_s": batch as f64 / median,
+                    "inference_64_ms": lat[50] * 1e3,
+                }))
+            })?;
+            rows.push(row);
+        }
+    }
+    if json_out {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        for r in &rows {
+            println!(
+                "{:<30} {} thread(s): {:>9.0} samples/s per PPO minibatch of {}; actor on 64 obs {:.3} ms",
+                r["config"].as_str().unwrap_or(""),
+                r["threads"],
+                r["samples_per_s"].as_f64().unwrap_or(0.0),
+                r["batch"],
+                r["inference_64_ms"].as_f64().unwrap_or(0.0)
+            );
+        }
     }
     Ok(0)
 }

@@ -219,6 +219,17 @@ enum MotionCmd {
 
 #[derive(Subcommand)]
 enum BenchCmd {
+    /// PPO update throughput (samples/s) and actor inference latency.
+    Learn {
+        /// Minibatch size.
+        #[arg(long, default_value_t = 8192)]
+        batch: usize,
+        /// Timed minibatch updates per configuration.
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulation throughput: env steps/s and physics steps/s of the stand controller.
     Env {
         #[arg(long, default_value = "h1")]
@@ -424,6 +435,11 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 repeat,
                 json,
             } => hwcpipe::bench::engine_cached(stages, repeat, json),
+            BenchCmd::Learn {
+                batch,
+                repeat,
+                json,
+            } => hwcpipe::bench::learn(batch, repeat, json),
             BenchCmd::Env {
                 robot,
                 terrain,

@@ -75,3 +75,45 @@ fn selftest_cli_lists_and_reports_json() {
         bad.stderr
     );
 }
+
+#[test]
+fn double_dqn_solves_the_chain_optimally() {
+    let o = selftest::run("dqn-chain").expect("selftest");
+    assert!(o.passed, "{:?}", o.figures);
+}
+
+#[test]
+fn the_wgan_critic_separates_expert_from_policy_with_unit_gradients() {
+    let o = selftest::run("discriminator").expect("selftest");
+    assert!(o.passed, "{:?}", o.figures);
+}
+
+#[test]
+fn the_explicit_input_gradient_matches_finite_differences() {
+    use hwcpipe::learn::discriminator::forward_with_input_grad;
+    use hwcpipe::learn::nn::{Mlp, matrix, values};
+    use rand_chacha::ChaCha8Rng;
+    use rand_chacha::rand_core::SeedableRng;
+    let device = burn::tensor::Device::flex();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let net = Mlp::new(&mut rng, 5, &[16, 8], 1, 1.0, &device);
+    let x: Vec<f32> = (0..3 * 5)
+        .map(|i| ((i * 37 % 11) as f32 - 5.0) / 4.0)
+        .collect();
+    let (_, g) = forward_with_input_grad(&net, matrix(x.clone(), 3, 5, &device));
+    let g = values(g);
+    let f = |x: &[f32]| values(net.forward(matrix(x.to_vec(), 3, 5, &device)));
+    let h = 1e-2f32;
+    for k in 0..x.len() {
+        let (mut up, mut down) = (x.clone(), x.clone());
+        up[k] += h;
+        down[k] -= h;
+        let row = k / 5;
+        let fd = (f(&up)[row] - f(&down)[row]) / (2.0 * h);
+        assert!(
+            (fd - g[k]).abs() < 2e-3 * (1.0 + fd.abs()),
+            "d f / d x[{k}]: explicit {} vs finite difference {fd}",
+            g[k]
+        );
+    }
+}

@@ -3,6 +3,8 @@
 //! self-tests that prove it learns.
 
 pub mod checkpoint;
+pub mod discriminator;
+pub mod dqn;
 pub mod nn;
 pub mod normalizer;
 pub mod policy;

@@ -226,6 +226,17 @@ fn new_optim() -> ModuleOptimizer {
     AdamConfig::new().with_epsilon(1e-8).init()
 }
 
+/// The global L2 norm of the gradients, and rescales them to `max_norm` when above it.
+pub fn clip_grad_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f64) -> f64 {
+    let mut gn = GradNorm { grads, sum: 0.0 };
+    module.visit(&mut gn);
+    let norm = gn.sum.sqrt();
+    if norm.is_finite() && norm > max_norm {
+        scale_grads(module, grads, max_norm / norm);
+    }
+    norm
+}
+
 pub fn params_finite<M: Module>(m: &M) -> bool {
     let mut f = Finite(true);
     m.visit(&mut f);
@@ -455,18 +466,10 @@ impl Ppo {
                 let loss_v = values(loss.clone().without_autodiff())[0] as f64;
                 let gradients = loss.backward();
                 let mut grads = GradientsParams::from_grads(gradients, &self.model);
-                let mut gn = GradNorm {
-                    grads: &grads,
-                    sum: 0.0,
-                };
-                self.model.visit(&mut gn);
-                let grad_norm = gn.sum.sqrt();
+                let grad_norm = clip_grad_norm(&self.model, &mut grads, self.cfg.max_grad_norm);
                 if !loss_v.is_finite() || !grad_norm.is_finite() || !kl.is_finite() {
                     self.trip(&mut stats, &last_good)?;
                     break 'epochs;
-                }
-                if grad_norm > self.cfg.max_grad_norm {
-                    scale_grads(&self.model, &mut grads, self.cfg.max_grad_norm / grad_norm);
                 }
                 if self.cfg.schedule == Schedule::Adaptive && self.cfg.desired_kl > 0.0 {
                     if kl > 2.0 * self.cfg.desired_kl {

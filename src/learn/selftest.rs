@@ -5,6 +5,10 @@
 //! - `gridworld`: NFPO 5.3 / Figure 6 — sparse reward at either of two goals placed
 //!   symmetrically about the start (training spawns anywhere near it, like FPO's grey
 //!   cells); from the start the flow must use both goals, the Gaussian only one.
+//! - `dqn-chain`: Double DQN on a chain MDP (a small reward for stepping left at the
+//!   start, a large one at the far right end) must find the optimal return.
+//! - `discriminator`: the WGAN-GP critic separates expert from policy samples (two
+//!   Gaussians 2.8 apart in W1) and keeps its gradient norm on interpolates near 1.
 //! - `resume-exact`: N updates straight equal N/2 + save + restore + N/2, byte for byte.
 //! - `nan-guard`: an unbounded flow (`scale_bound = none`) with a huge learning rate trips
 //!   the guard, which restores the last good weights and never writes NaN.
@@ -21,7 +25,14 @@ use super::nn::uniform;
 use super::policy::{PolicySpec, ScaleBound};
 use super::ppo::{Ppo, PpoConfig, Rollout, Schedule};
 
-pub const NAMES: &[&str] = &["ppo-control", "gridworld", "resume-exact", "nan-guard"];
+pub const NAMES: &[&str] = &[
+    "ppo-control",
+    "gridworld",
+    "dqn-chain",
+    "discriminator",
+    "resume-exact",
+    "nan-guard",
+];
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Outcome {
@@ -458,11 +469,120 @@ fn nan_guard() -> Result<Outcome> {
     })
 }
 
+/// Chain of `n` states; action 1 moves right, 0 left. Stepping left in state 0 pays 0.05
+/// and ends; reaching state n-1 pays 1 and ends. Optimal: always right, return
+/// gamma^(n-2).
+fn dqn_chain() -> Result<Outcome> {
+    use super::dqn::{Dqn, DqnConfig};
+    let n = 8;
+    let cfg = DqnConfig {
+        batch_size: 64,
+        learning_rate: 1e-3,
+        target_update: 50,
+        // The chain needs exploration; the selector's defaults (Table 4) start at 0.1.
+        epsilon: 1.0,
+        epsilon_decay: 0.97,
+        epsilon_min: 0.01,
+        switch_penalty: 0.0,
+        ..DqnConfig::default()
+    };
+    let gamma = cfg.gamma;
+    let mut dqn = Dqn::new(cfg, n, 9);
+    let onehot =
+        |s: usize| -> Vec<f32> { (0..n).map(|i| if i == s { 1.0 } else { 0.0 }).collect() };
+    let step = |s: usize, a: usize| -> (usize, f64, bool) {
+        match (s, a) {
+            (0, 0) => (0, 0.05, true),
+            (_, 0) => (s - 1, 0.0, false),
+            (s, _) if s + 1 == n - 1 => (s + 1, 1.0, true),
+            (s, _) => (s + 1, 0.0, false),
+        }
+    };
+    for _episode in 0..200 {
+        let mut s = 0;
+        for _ in 0..3 * n {
+            let a = dqn.select(&onehot(s), true)[0];
+            let (s2, r, done) = step(s, a);
+            dqn.push(&onehot(s), a, r, None, &onehot(s2), done);
+            dqn.learn()?;
+            s = s2;
+            if done {
+                break;
+            }
+        }
+        dqn.end_episode();
+    }
+    // Greedy return from the start.
+    let (mut s, mut ret, mut discount, mut steps) = (0, 0.0, 1.0, 0);
+    loop {
+        let a = dqn.select(&onehot(s), false)[0];
+        let (s2, r, done) = step(s, a);
+        ret += discount * r;
+        discount *= gamma;
+        steps += 1;
+        s = s2;
+        if done || steps >= 3 * n {
+            break;
+        }
+    }
+    let optimal = gamma.powi(n as i32 - 2);
+    let mut figures = BTreeMap::new();
+    figures.insert("greedy_return".into(), json!(ret));
+    figures.insert("optimal_return".into(), json!(optimal));
+    figures.insert("greedy_steps".into(), json!(steps));
+    figures.insert("updates".into(), json!(dqn.updates));
+    Ok(Outcome {
+        name: "dqn-chain".into(),
+        passed: (ret - optimal).abs() < 1e-9,
+        figures,
+    })
+}
+
+fn discriminator() -> Result<Outcome> {
+    use super::discriminator::{Discriminator, DiscriminatorConfig};
+    use super::nn::normal;
+    let d = 8;
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    let draw = |shift: f64, n: usize, rng: &mut ChaCha8Rng| -> Vec<f32> {
+        (0..n * d).map(|_| (normal(rng) + shift) as f32).collect()
+    };
+    let expert = draw(0.5, 4096, &mut rng);
+    let cfg = DiscriminatorConfig {
+        hidden: vec![64, 64],
+        batch_size: 256,
+        expert_fetch: 256,
+        learning_rate: 1e-3,
+        gradient_penalty: 10.0,
+        ..DiscriminatorConfig::default()
+    };
+    let mut disc = Discriminator::new(cfg, d, expert, 11);
+    disc.push_policy(&draw(-0.5, 4096, &mut rng));
+    let mut last = Default::default();
+    for _ in 0..300 {
+        last = disc.update()?;
+    }
+    let (e, p) = (draw(0.5, 1000, &mut rng), draw(-0.5, 1000, &mut rng));
+    let mean = |v: Vec<f32>| v.iter().map(|x| *x as f64).sum::<f64>() / v.len() as f64;
+    let gap = mean(disc.reward(&e)) - mean(disc.reward(&p));
+    let mut figures = BTreeMap::new();
+    figures.insert("expert_minus_policy".into(), json!(gap));
+    figures.insert("true_w1".into(), json!((d as f64).sqrt()));
+    figures.insert("interpolate_grad_norm".into(), json!(last.grad_norm));
+    figures.insert("gradient_penalty".into(), json!(last.gradient_penalty));
+    Ok(Outcome {
+        name: "discriminator".into(),
+        passed: gap > 1.0 && (last.grad_norm - 1.0).abs() < 0.3,
+        figures,
+    })
+}
+
 /// Runs one check by name.
 pub fn run(name: &str) -> Result<Outcome> {
     match name {
         "ppo-control" => ppo_control(),
         "gridworld" => gridworld(),
+        "dqn-chain" => dqn_chain(),
+        "discriminator" => discriminator(),
         "resume-exact" => resume_exact(),
         "nan-guard" => nan_guard(),
         other => bail!("unknown selftest `{other}` (known: {})", NAMES.join(", ")),

@@ -1,0 +1,223 @@
+//! The Wasserstein motion prior (HWC-LoCo eq. 7, 9; Table 11): a critic f_d on the
+//! discriminator input s^d, trained to score expert motion above policy motion with a
+//! gradient penalty on interpolates, and the style reward lambda * f_d(s^d).
+//!
+//! The penalty needs grad_x f_d(x) inside the loss. Instead of double backward, the input
+//! gradient of the MLP is written out with differentiable ops — for
+//! f = W_L^T s(z_{L-1}), z_k = W_k^T h_{k-1} + b_k: grad = W_1 diag(s'(z_1)) ... W_L — so
+//! one ordinary backward pass reaches the weights through it.
+
+use anyhow::Result;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::elu;
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::nn::{Mlp, matrix, train_device, uniform, values};
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DiscriminatorConfig {
+    pub hidden: Vec<usize>,
+    pub replay_size: usize,
+    pub expert_buffer: usize,
+    /// Expert samples drawn per update.
+    pub expert_fetch: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// beta of eq. (7).
+    pub gradient_penalty: f64,
+    /// lambda of eq. (9).
+    pub reward_scale: f64,
+}
+
+impl Default for DiscriminatorConfig {
+    /// HWC-LoCo Table 11.
+    fn default() -> Self {
+        DiscriminatorConfig {
+            hidden: vec![1024, 512],
+            replay_size: 500_000,
+            expert_buffer: 200_000,
+            expert_fetch: 512,
+            batch_size: 4096,
+            learning_rate: 2e-5,
+            gradient_penalty: 1.0,
+            reward_scale: 1.0,
+        }
+    }
+}
+
+/// f_d(x) ([N]) and its gradient with respect to x ([N, in]), both differentiable.
+pub fn forward_with_input_grad(net: &Mlp, x: Tensor<2>) -> (Tensor<1>, Tensor<2>) {
+    let n = net.layers.len();
+    let mut h = x;
+    let mut slopes = Vec::with_capacity(n);
+    for (i, l) in net.layers.iter().enumerate() {
+        let z = l.forward(h);
+        if i + 1 < n {
+            // ELU'(z) = 1 for z > 0, exp(z) otherwise (= elu(z) + 1 there).
+            let positive = z.clone().greater_elem(0.0);
+            let slope = (elu(z.clone(), 1.0) + 1.0).mask_fill(positive, 1.0);
+            slopes.push(slope);
+            h = elu(z, 1.0);
+        } else {
+            h = z;
+        }
+    }
+    let out = h.squeeze_dim::<1>(1);
+    // Back through the layers: g_{k-1} = (g_k * s'(z_k)) W_k^T.
+    let [rows, _] = out.clone().unsqueeze_dim::<2>(1).dims();
+    let last = &net.layers[n - 1];
+    let w_last = last.weight.val(); // [h, 1]
+    let mut g = w_last
+        .transpose()
+        .expand([rows, last.weight.val().dims()[0]]);
+    for k in (0..n - 1).rev() {
+        g = g * slopes[k].clone();
+        g = g.matmul(net.layers[k].weight.val().transpose());
+    }
+    (out, g)
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct DiscriminatorStats {
+    /// E_expert[f] - E_policy[f]: the Wasserstein estimate.
+    pub wasserstein: f64,
+    pub gradient_penalty: f64,
+    /// Mean ||grad f|| on the interpolates (near 1 when the penalty holds).
+    pub grad_norm: f64,
+    pub loss: f64,
+}
+
+pub struct Discriminator {
+    pub cfg: DiscriminatorConfig,
+    pub net: Mlp,
+    optim: ModuleOptimizer,
+    device: Device,
+    pub dim: usize,
+    /// Policy samples (ring buffer, rows of `dim`).
+    replay: Vec<f32>,
+    replay_next: usize,
+    pub expert: Vec<f32>,
+    pub rng: ChaCha8Rng,
+}
+
+impl Discriminator {
+    pub fn new(cfg: DiscriminatorConfig, dim: usize, expert: Vec<f32>, seed: u64) -> Discriminator {
+        let device = train_device();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let net = Mlp::new(&mut rng, dim, &cfg.hidden, 1, 1.0, &device);
+        // The expert buffer keeps at most `expert_buffer` rows, spread over the data.
+        let rows = expert.len() / dim.max(1);
+        let keep = rows.min(cfg.expert_buffer.max(1));
+        let expert = if keep < rows {
+            (0..keep)
+                .flat_map(|i| {
+                    let r = i * rows / keep;
+                    expert[r * dim..(r + 1) * dim].to_vec()
+                })
+                .collect()
+        } else {
+            expert
+        };
+        Discriminator {
+            net,
+            optim: AdamConfig::new().with_epsilon(1e-8).init(),
+            device,
+            dim,
+            replay: Vec::new(),
+            replay_next: 0,
+            expert,
+            rng,
+            cfg,
+        }
+    }
+
+    /// Adds policy samples to the replay.
+    pub fn push_policy(&mut self, rows: &[f32]) {
+        let cap = self.cfg.replay_size.max(1) * self.dim;
+        for r in rows.chunks(self.dim) {
+            if self.replay.len() < cap {
+                self.replay.extend_from_slice(r);
+            } else {
+                let at = self.replay_next * self.dim;
+                self.replay[at..at + self.dim].copy_from_slice(r);
+                self.replay_next = (self.replay_next + 1) % (cap / self.dim);
+            }
+        }
+    }
+
+    fn sample(&mut self, from_expert: bool, n: usize) -> Vec<f32> {
+        let src = if from_expert {
+            &self.expert
+        } else {
+            &self.replay
+        };
+        let rows = src.len() / self.dim;
+        let mut out = Vec::with_capacity(n * self.dim);
+        for _ in 0..n {
+            let r = (self.rng.next_u64() % rows.max(1) as u64) as usize;
+            out.extend_from_slice(&src[r * self.dim..(r + 1) * self.dim]);
+        }
+        out
+    }
+
+    /// One critic update: policy and expert batches, the penalty on random interpolates.
+    pub fn update(&mut self) -> Result<DiscriminatorStats> {
+        anyhow::ensure!(
+            !self.replay.is_empty() && !self.expert.is_empty(),
+            "the discriminator needs policy and expert samples"
+        );
+        let n = self.cfg.batch_size.min(self.cfg.expert_fetch.max(1));
+        let d = self.dim;
+        let p = self.sample(false, n);
+        let e = self.sample(true, n);
+        let eps: Vec<f32> = (0..n).map(|_| uniform(&mut self.rng) as f32).collect();
+        let mut mix = Vec::with_capacity(n * d);
+        for (i, w) in eps.iter().enumerate() {
+            for j in 0..d {
+                let k = i * d + j;
+                mix.push(w * e[k] + (1.0 - w) * p[k]);
+            }
+        }
+        let dev = &self.device;
+        let fp = self.net.forward(matrix(p, n, d, dev)).mean();
+        let fe = self.net.forward(matrix(e, n, d, dev)).mean();
+        let (_, g) = forward_with_input_grad(&self.net, matrix(mix, n, d, dev));
+        let norms = g.square().sum_dim(1).add_scalar(1e-12).sqrt();
+        let gp = (norms.clone() - 1.0).square().mean();
+        let loss = fp.clone() - fe.clone() + gp.clone() * self.cfg.gradient_penalty;
+        let stats = DiscriminatorStats {
+            wasserstein: (values(fe.without_autodiff())[0] - values(fp.without_autodiff())[0])
+                as f64,
+            gradient_penalty: values(gp.without_autodiff())[0] as f64,
+            grad_norm: values(norms.mean().without_autodiff())[0] as f64,
+            loss: values(loss.clone().without_autodiff())[0] as f64,
+        };
+        anyhow::ensure!(
+            stats.loss.is_finite(),
+            "the discriminator loss is not finite"
+        );
+        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+        let net = self.net.clone();
+        self.net = self.optim.step(self.cfg.learning_rate, net, grads);
+        Ok(stats)
+    }
+
+    /// The style reward lambda * f_d(s^d) for rows of `dim` (eq. 9 with f_d oriented to
+    /// score expert motion high).
+    pub fn reward(&self, rows: &[f32]) -> Vec<f32> {
+        let n = rows.len() / self.dim.max(1);
+        let f = values(
+            self.net
+                .valid()
+                .forward(matrix(rows.to_vec(), n, self.dim, &self.device)),
+        );
+        f.iter()
+            .map(|v| (*v as f64 * self.cfg.reward_scale) as f32)
+            .collect()
+    }
+}

@@ -1,0 +1,248 @@
+//! Double DQN for the high-level selector (HWC-LoCo Algorithm 1, Table 4 defaults, the
+//! Table 5 network): epsilon-greedy acting, a replay buffer, the online network choosing
+//! a' and the target network valuing it, MSE loss, grad-norm clipping, periodic target
+//! sync, and the switch penalty hook.
+
+use anyhow::Result;
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::nn::{linear, matrix, train_device, uniform, values, vector};
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DqnConfig {
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    pub gamma: f64,
+    pub max_grad_norm: f64,
+    pub replay_capacity: usize,
+    /// Subtracted from the reward when the action differs from the previous one.
+    pub switch_penalty: f64,
+    /// Gradient updates between target-network syncs.
+    pub target_update: u64,
+    pub epsilon: f64,
+    pub epsilon_min: f64,
+    /// Applied once per episode.
+    pub epsilon_decay: f64,
+    pub actions: usize,
+}
+
+impl Default for DqnConfig {
+    /// HWC-LoCo Table 4.
+    fn default() -> Self {
+        DqnConfig {
+            batch_size: 128,
+            learning_rate: 1e-4,
+            gamma: 0.99,
+            max_grad_norm: 1.0,
+            replay_capacity: 2_000_000,
+            switch_penalty: 0.001,
+            target_update: 50,
+            epsilon: 0.1,
+            epsilon_min: 0.001,
+            epsilon_decay: 0.999,
+            actions: 2,
+        }
+    }
+}
+
+/// Table 5: [in, 256], ReLU, (dropout), [256, 128], [128, 64], ReLU, [64, out].
+/// Dropout's rate is not given; it is left out (rate 0) so Q-values are deterministic.
+#[derive(Module, Debug)]
+pub struct QNet {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub l3: Linear,
+    pub l4: Linear,
+}
+
+impl QNet {
+    pub fn new(input: usize, output: usize, rng: &mut ChaCha8Rng, device: &Device) -> QNet {
+        QNet {
+            l1: linear(rng, input, 256, 1.0, device),
+            l2: linear(rng, 256, 128, 1.0, device),
+            l3: linear(rng, 128, 64, 1.0, device),
+            l4: linear(rng, 64, output, 1.0, device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let x = relu(self.l1.forward(x));
+        let x = self.l3.forward(self.l2.forward(x));
+        self.l4.forward(relu(x))
+    }
+}
+
+struct Transition {
+    s: Vec<f32>,
+    a: usize,
+    r: f32,
+    s2: Vec<f32>,
+    done: bool,
+}
+
+pub struct Dqn {
+    pub cfg: DqnConfig,
+    pub online: QNet,
+    target: QNet,
+    optim: ModuleOptimizer,
+    device: Device,
+    replay: Vec<Transition>,
+    next_slot: usize,
+    pub rng: ChaCha8Rng,
+    pub epsilon: f64,
+    pub updates: u64,
+    obs_dim: usize,
+}
+
+impl Dqn {
+    pub fn new(cfg: DqnConfig, obs_dim: usize, seed: u64) -> Dqn {
+        let device = train_device();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let online = QNet::new(obs_dim, cfg.actions, &mut rng, &device);
+        Dqn {
+            target: online.clone(),
+            online,
+            optim: AdamConfig::new().with_epsilon(1e-8).init(),
+            device,
+            replay: Vec::new(),
+            next_slot: 0,
+            rng,
+            epsilon: cfg.epsilon,
+            updates: 0,
+            obs_dim,
+            cfg,
+        }
+    }
+
+    /// Q-values for a batch of observations (`[n x obs_dim]` -> `[n x actions]`).
+    pub fn q_values(&self, obs: &[f32]) -> Vec<f32> {
+        let n = obs.len() / self.obs_dim.max(1);
+        values(
+            self.online
+                .valid()
+                .forward(matrix(obs.to_vec(), n, self.obs_dim, &self.device)),
+        )
+    }
+
+    fn argmax(q: &[f32]) -> usize {
+        let mut best = 0;
+        for (i, v) in q.iter().enumerate() {
+            if *v > q[best] {
+                best = i;
+            }
+        }
+        best
+    }
+
+    /// Epsilon-greedy actions (greedy when `explore` is false).
+    pub fn select(&mut self, obs: &[f32], explore: bool) -> Vec<usize> {
+        let q = self.q_values(obs);
+        let k = self.cfg.actions;
+        q.chunks(k)
+            .map(|row| {
+                if explore && uniform(&mut self.rng) < self.epsilon {
+                    (self.rng.next_u64() % k as u64) as usize
+                } else {
+                    Self::argmax(row)
+                }
+            })
+            .collect()
+    }
+
+    /// Stores a transition; `previous` is the action before `a` (the switch penalty).
+    pub fn push(
+        &mut self,
+        s: &[f32],
+        a: usize,
+        r: f64,
+        previous: Option<usize>,
+        s2: &[f32],
+        done: bool,
+    ) {
+        let penalty = if previous.is_some_and(|p| p != a) {
+            self.cfg.switch_penalty
+        } else {
+            0.0
+        };
+        let t = Transition {
+            s: s.to_vec(),
+            a,
+            r: (r - penalty) as f32,
+            s2: s2.to_vec(),
+            done,
+        };
+        if self.replay.len() < self.cfg.replay_capacity.max(1) {
+            self.replay.push(t);
+        } else {
+            self.replay[self.next_slot] = t;
+            self.next_slot = (self.next_slot + 1) % self.replay.len();
+        }
+    }
+
+    pub fn end_episode(&mut self) {
+        self.epsilon = (self.epsilon * self.cfg.epsilon_decay).max(self.cfg.epsilon_min);
+    }
+
+    /// One gradient step on a sampled batch; None until the buffer holds a batch.
+    pub fn learn(&mut self) -> Result<Option<f64>> {
+        let b = self.cfg.batch_size;
+        if self.replay.len() < b {
+            return Ok(None);
+        }
+        let (d, k) = (self.obs_dim, self.cfg.actions);
+        let idx: Vec<usize> = (0..b)
+            .map(|_| (self.rng.next_u64() % self.replay.len() as u64) as usize)
+            .collect();
+        let mut s = Vec::with_capacity(b * d);
+        let mut s2 = Vec::with_capacity(b * d);
+        for &i in &idx {
+            s.extend_from_slice(&self.replay[i].s);
+            s2.extend_from_slice(&self.replay[i].s2);
+        }
+        // Double DQN: the online network picks a', the target network values it.
+        let q_next_online = self.q_values(&s2);
+        let q_next_target = values(self.target.valid().forward(matrix(s2, b, d, &self.device)));
+        let mut y = Vec::with_capacity(b);
+        let mut onehot = vec![0.0f32; b * k];
+        for (j, &i) in idx.iter().enumerate() {
+            let t = &self.replay[i];
+            let a2 = Self::argmax(&q_next_online[j * k..(j + 1) * k]);
+            let next = if t.done {
+                0.0
+            } else {
+                q_next_target[j * k + a2] as f64
+            };
+            y.push((t.r as f64 + self.cfg.gamma * next) as f32);
+            onehot[j * k + t.a] = 1.0;
+        }
+        let q = self.online.forward(matrix(s, b, d, &self.device));
+        let q_sa = (q * matrix(onehot, b, k, &self.device))
+            .sum_dim(1)
+            .squeeze_dim::<1>(1);
+        let loss = (q_sa - vector(y, &self.device)).square().mean();
+        let loss_v = values(loss.clone().without_autodiff())[0] as f64;
+        if !loss_v.is_finite() {
+            anyhow::bail!(
+                "the selector's loss is not finite at update {}",
+                self.updates
+            );
+        }
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.online);
+        super::ppo::clip_grad_norm(&self.online, &mut grads, self.cfg.max_grad_norm);
+        let online = self.online.clone();
+        self.online = self.optim.step(self.cfg.learning_rate, online, grads);
+        self.updates += 1;
+        if self.updates.is_multiple_of(self.cfg.target_update.max(1)) {
+            self.target = self.online.clone();
+        }
+        Ok(Some(loss_v))
+    }
+}
