@@ -58,7 +58,15 @@ fn selftest_cli_lists_and_reports_json() {
     let ws = common::Ws::new();
     let list = ws.hw(&["selftest", "--list"]);
     assert_eq!(list.code, 0);
-    for n in ["ppo-control", "gridworld", "resume-exact", "nan-guard"] {
+    for n in [
+        "ppo-control",
+        "gridworld",
+        "dqn-chain",
+        "discriminator",
+        "estimator",
+        "resume-exact",
+        "nan-guard",
+    ] {
         assert!(list.stdout.lines().any(|l| l == n), "{}", list.stdout);
     }
     let r = ws.hw(&["selftest", "resume-exact", "--json"]);
@@ -115,5 +123,30 @@ fn the_explicit_input_gradient_matches_finite_differences() {
             "d f / d x[{k}]: explicit {} vs finite difference {fd}",
             g[k]
         );
+    }
+}
+
+#[test]
+fn the_estimator_pools_a_noisy_history_into_a_velocity_estimate() {
+    let o = selftest::run("estimator").expect("selftest");
+    assert!(o.passed, "{:?}", o.figures);
+    let mae = o.figures["velocity_mae"].as_f64().unwrap();
+    let single = o.figures["single_frame_mae"].as_f64().unwrap();
+    assert!(mae < 0.6 * single, "{mae} vs one frame {single}");
+}
+
+#[test]
+fn fourier_encoding_has_sin_and_cos_per_band() {
+    let e = hwcpipe::learn::estimator::fourier_encode(&[0.25], 3);
+    let expect = [
+        (std::f32::consts::PI * 0.25).sin(),
+        (std::f32::consts::PI * 0.25).cos(),
+        (std::f32::consts::PI * 0.5).sin(),
+        (std::f32::consts::PI * 0.5).cos(),
+        (std::f32::consts::PI).sin(),
+        (std::f32::consts::PI).cos(),
+    ];
+    for (a, b) in e.iter().zip(expect) {
+        assert!((a - b).abs() < 1e-6, "{e:?}");
     }
 }

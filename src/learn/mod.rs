@@ -5,6 +5,8 @@
 pub mod checkpoint;
 pub mod discriminator;
 pub mod dqn;
+pub mod estimator;
+pub mod lagrangian;
 pub mod nn;
 pub mod normalizer;
 pub mod policy;

@@ -9,6 +9,8 @@
 //!   start, a large one at the far right end) must find the optimal return.
 //! - `discriminator`: the WGAN-GP critic separates expert from policy samples (two
 //!   Gaussians 2.8 apart in W1) and keeps its gradient norm on interpolates near 1.
+//! - `estimator`: the VAE estimator recovers a hidden base velocity from a 5-frame history
+//!   of readings too noisy to use alone (0.2 m/s error each) to below 0.12 m/s.
 //! - `resume-exact`: N updates straight equal N/2 + save + restore + N/2, byte for byte.
 //! - `nan-guard`: an unbounded flow (`scale_bound = none`) with a huge learning rate trips
 //!   the guard, which restores the last good weights and never writes NaN.
@@ -30,6 +32,7 @@ pub const NAMES: &[&str] = &[
     "gridworld",
     "dqn-chain",
     "discriminator",
+    "estimator",
     "resume-exact",
     "nan-guard",
 ];
@@ -576,6 +579,66 @@ fn discriminator() -> Result<Outcome> {
     })
 }
 
+fn estimator() -> Result<Outcome> {
+    use super::estimator::{Estimator, EstimatorConfig};
+    use super::nn::normal;
+    let frames = 5;
+    // Each frame carries the hidden velocity under heavy sensor noise (sigma 0.25, about
+    // 0.2 m/s mean absolute error from one frame); the estimator must pool the history.
+    // phi = 0.1 |v_xy| stands in for the ZMP feature.
+    let batch = |rng: &mut ChaCha8Rng, n: usize| {
+        let (mut hist, mut obs, mut next, mut explicit) = (vec![], vec![], vec![], vec![]);
+        for _ in 0..n {
+            let v: Vec<f64> = (0..3).map(|_| 2.0 * uniform(rng) - 1.0).collect();
+            for k in 0..frames {
+                for vi in &v {
+                    let x = (vi + 0.25 * normal(rng)) as f32;
+                    hist.push(x);
+                    if k == 0 {
+                        obs.push(x);
+                    }
+                }
+            }
+            next.extend(v.iter().map(|vi| (vi + 0.25 * normal(rng)) as f32));
+            explicit.extend(v.iter().map(|x| *x as f32));
+            explicit.push((0.1 * (v[0] * v[0] + v[1] * v[1]).sqrt()) as f32);
+        }
+        (hist, obs, next, explicit)
+    };
+    let cfg = EstimatorConfig {
+        hidden: vec![64, 64],
+        latent: 4,
+        ..EstimatorConfig::default()
+    };
+    let mut est = Estimator::new(cfg, 3 * frames, 3, 4, 12);
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    for _ in 0..600 {
+        let (h, o, n, e) = batch(&mut rng, 256);
+        est.update(&h, &o, &n, &e)?;
+    }
+    let (h, _, _, e) = batch(&mut rng, 1000);
+    let (pred, _) = est.estimate(&h);
+    let mut err = 0.0;
+    for i in 0..1000 {
+        for j in 0..3 {
+            err += (pred[i * 4 + j] - e[i * 4 + j]).abs() as f64;
+        }
+    }
+    let mae = err / 3000.0;
+    let mut figures = BTreeMap::new();
+    figures.insert("velocity_mae".into(), json!(mae));
+    figures.insert("bound".into(), json!(0.12));
+    figures.insert(
+        "single_frame_mae".into(),
+        json!(0.25 * (2.0f64 / std::f64::consts::PI).sqrt()),
+    );
+    Ok(Outcome {
+        name: "estimator".into(),
+        passed: mae < 0.12,
+        figures,
+    })
+}
+
 /// Runs one check by name.
 pub fn run(name: &str) -> Result<Outcome> {
     match name {
@@ -583,6 +646,7 @@ pub fn run(name: &str) -> Result<Outcome> {
         "gridworld" => gridworld(),
         "dqn-chain" => dqn_chain(),
         "discriminator" => discriminator(),
+        "estimator" => estimator(),
         "resume-exact" => resume_exact(),
         "nan-guard" => nan_guard(),
         other => bail!("unknown selftest `{other}` (known: {})", NAMES.join(", ")),
