@@ -9,6 +9,7 @@ pub mod estimator;
 pub mod lagrangian;
 pub mod nn;
 pub mod normalizer;
+pub mod onnx;
 pub mod policy;
 pub mod ppo;
 pub mod selftest;

@@ -1,0 +1,341 @@
+//! Export of a trained actor's deterministic action (observation -> action, with the
+//! observation normalizer folded in) to ONNX, for deployment outside Rust.
+//!
+//! The few ONNX messages needed are declared here with their field numbers from
+//! onnx.proto3 and encoded with prost (opset 17, IR version 8).
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use prost::Message;
+
+use super::nn::{Mlp, values};
+use super::policy::{Actor, ScaleBound};
+use super::ppo::Ppo;
+
+#[derive(Clone, PartialEq, Message)]
+struct ModelProto {
+    #[prost(int64, tag = "1")]
+    ir_version: i64,
+    #[prost(string, tag = "2")]
+    producer_name: String,
+    #[prost(message, optional, tag = "7")]
+    graph: Option<GraphProto>,
+    #[prost(message, repeated, tag = "8")]
+    opset_import: Vec<OperatorSetIdProto>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct OperatorSetIdProto {
+    #[prost(string, tag = "1")]
+    domain: String,
+    #[prost(int64, tag = "2")]
+    version: i64,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct GraphProto {
+    #[prost(message, repeated, tag = "1")]
+    node: Vec<NodeProto>,
+    #[prost(string, tag = "2")]
+    name: String,
+    #[prost(message, repeated, tag = "5")]
+    initializer: Vec<TensorProto>,
+    #[prost(message, repeated, tag = "11")]
+    input: Vec<ValueInfoProto>,
+    #[prost(message, repeated, tag = "12")]
+    output: Vec<ValueInfoProto>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct NodeProto {
+    #[prost(string, repeated, tag = "1")]
+    input: Vec<String>,
+    #[prost(string, repeated, tag = "2")]
+    output: Vec<String>,
+    #[prost(string, tag = "3")]
+    name: String,
+    #[prost(string, tag = "4")]
+    op_type: String,
+    #[prost(message, repeated, tag = "5")]
+    attribute: Vec<AttributeProto>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct AttributeProto {
+    #[prost(string, tag = "1")]
+    name: String,
+    #[prost(float, tag = "2")]
+    f: f32,
+    #[prost(int64, tag = "3")]
+    i: i64,
+    /// FLOAT = 1, INT = 2.
+    #[prost(int32, tag = "20")]
+    r#type: i32,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct TensorProto {
+    #[prost(int64, repeated, tag = "1")]
+    dims: Vec<i64>,
+    /// FLOAT = 1, INT64 = 7.
+    #[prost(int32, tag = "2")]
+    data_type: i32,
+    #[prost(float, repeated, tag = "4")]
+    float_data: Vec<f32>,
+    #[prost(int64, repeated, tag = "7")]
+    int64_data: Vec<i64>,
+    #[prost(string, tag = "8")]
+    name: String,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct ValueInfoProto {
+    #[prost(string, tag = "1")]
+    name: String,
+    #[prost(message, optional, tag = "2")]
+    r#type: Option<TypeProto>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct TypeProto {
+    #[prost(message, optional, tag = "1")]
+    tensor_type: Option<TensorTypeProto>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct TensorTypeProto {
+    #[prost(int32, tag = "1")]
+    elem_type: i32,
+    #[prost(message, optional, tag = "2")]
+    shape: Option<TensorShapeProto>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct TensorShapeProto {
+    #[prost(message, repeated, tag = "1")]
+    dim: Vec<Dimension>,
+}
+
+#[derive(Clone, PartialEq, Message)]
+struct Dimension {
+    #[prost(int64, optional, tag = "1")]
+    dim_value: Option<i64>,
+    #[prost(string, optional, tag = "2")]
+    dim_param: Option<String>,
+}
+
+/// Builds the graph node by node, naming intermediate values.
+#[derive(Default)]
+struct Builder {
+    nodes: Vec<NodeProto>,
+    inits: Vec<TensorProto>,
+    n: usize,
+}
+
+impl Builder {
+    fn fresh(&mut self, stem: &str) -> String {
+        self.n += 1;
+        format!("{stem}_{}", self.n)
+    }
+
+    fn constant(&mut self, stem: &str, dims: &[usize], data: Vec<f32>) -> String {
+        let name = self.fresh(stem);
+        self.inits.push(TensorProto {
+            dims: dims.iter().map(|d| *d as i64).collect(),
+            data_type: 1,
+            float_data: data,
+            int64_data: vec![],
+            name: name.clone(),
+        });
+        name
+    }
+
+    fn ints(&mut self, stem: &str, data: Vec<i64>) -> String {
+        let name = self.fresh(stem);
+        self.inits.push(TensorProto {
+            dims: vec![data.len() as i64],
+            data_type: 7,
+            float_data: vec![],
+            int64_data: data,
+            name: name.clone(),
+        });
+        name
+    }
+
+    fn op(&mut self, op: &str, inputs: &[&str], attrs: Vec<AttributeProto>) -> String {
+        let out = self.fresh(&op.to_lowercase());
+        self.nodes.push(NodeProto {
+            input: inputs.iter().map(|s| s.to_string()).collect(),
+            output: vec![out.clone()],
+            name: out.clone(),
+            op_type: op.into(),
+            attribute: attrs,
+        });
+        out
+    }
+
+    fn mlp(&mut self, net: &Mlp, x: &str) -> String {
+        let n = net.layers.len();
+        let mut h = x.to_string();
+        for (i, l) in net.layers.iter().enumerate() {
+            let w = l.weight.val();
+            let dims = w.dims();
+            let wn = self.constant("w", &dims, values(w));
+            let b = l
+                .bias
+                .as_ref()
+                .map(|b| values(b.val()))
+                .unwrap_or_else(|| vec![0.0; dims[1]]);
+            let bn = self.constant("b", &[dims[1]], b);
+            h = self.op("Gemm", &[&h, &wn, &bn], vec![]);
+            if i + 1 < n {
+                h = self.op(
+                    "Elu",
+                    &[&h],
+                    vec![AttributeProto {
+                        name: "alpha".into(),
+                        f: 1.0,
+                        i: 0,
+                        r#type: 1,
+                    }],
+                );
+            }
+        }
+        h
+    }
+
+    /// Columns [from, from + len) of a [N, C] value.
+    fn columns(&mut self, x: &str, from: usize, len: usize) -> String {
+        let s = self.ints("starts", vec![from as i64]);
+        let e = self.ints("ends", vec![(from + len) as i64]);
+        let a = self.ints("axes", vec![1]);
+        self.op("Slice", &[x, &s, &e, &a], vec![])
+    }
+}
+
+fn value_info(name: &str, cols: usize) -> ValueInfoProto {
+    ValueInfoProto {
+        name: name.into(),
+        r#type: Some(TypeProto {
+            tensor_type: Some(TensorTypeProto {
+                elem_type: 1,
+                shape: Some(TensorShapeProto {
+                    dim: vec![
+                        Dimension {
+                            dim_value: None,
+                            dim_param: Some("batch".into()),
+                        },
+                        Dimension {
+                            dim_value: Some(cols as i64),
+                            dim_param: None,
+                        },
+                    ],
+                }),
+            }),
+        }),
+    }
+}
+
+/// Writes `path`: input `obs` [batch, obs_dim] (raw, as the env gives it), output
+/// `action` [batch, act_dim], equal to `Ppo::act_deterministic`.
+pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
+    let (od, ad) = (ppo.obs_norm.dim(), ppo.act_dim);
+    let mut g = Builder::default();
+    // The running normalizer, folded in: clip((x - mean) / std, -5, 5).
+    let mut x = "obs".to_string();
+    if ppo.cfg.normalize_obs && ppo.obs_norm.count >= 2.0 {
+        let n = &ppo.obs_norm;
+        let mean: Vec<f32> = n.mean.iter().map(|m| *m as f32).collect();
+        let inv: Vec<f32> =
+            n.m2.iter()
+                .map(|s| (1.0 / (s / n.count + 1e-8).sqrt()) as f32)
+                .collect();
+        let m = g.constant("mean", &[od], mean);
+        let k = g.constant("inv_std", &[od], inv);
+        let lo = g.constant("lo", &[], vec![-n.clip as f32]);
+        let hi = g.constant("hi", &[], vec![n.clip as f32]);
+        let c = g.op("Sub", &[&x, &m], vec![]);
+        let c = g.op("Mul", &[&c, &k], vec![]);
+        x = g.op("Clip", &[&c, &lo, &hi], vec![]);
+    }
+    let model = ppo.model.valid();
+    let out = match &model.actor {
+        Actor::Gaussian(a) => g.mlp(&a.mean, &x),
+        Actor::Flow(f) => {
+            // z = 0, then the couplings inverted in reverse order.
+            let zeros = g.constant("zeros", &[od, ad], vec![0.0; od * ad]);
+            let mut a = g.op("MatMul", &[&x, &zeros], vec![]);
+            for c in f.couplings.iter().rev() {
+                let mask = values(c.mask.clone());
+                let free: Vec<f32> = mask.iter().map(|m| 1.0 - m).collect();
+                let mn = g.constant("mask", &[ad], mask);
+                let fr = g.constant("free", &[ad], free);
+                let kept = g.op("Mul", &[&a, &mn], vec![]);
+                let inp = g.op(
+                    "Concat",
+                    &[&kept, &x],
+                    vec![AttributeProto {
+                        name: "axis".into(),
+                        f: 0.0,
+                        i: 1,
+                        r#type: 2,
+                    }],
+                );
+                let o = g.mlp(&c.net, &inp);
+                let s = g.columns(&o, 0, ad);
+                let t = g.columns(&o, ad, ad);
+                let l = f.limit as f32;
+                let s = match f.bound {
+                    ScaleBound::None => s,
+                    ScaleBound::Clip => {
+                        let lo = g.constant("lo", &[], vec![-l]);
+                        let hi = g.constant("hi", &[], vec![l]);
+                        g.op("Clip", &[&s, &lo, &hi], vec![])
+                    }
+                    ScaleBound::Tanh => {
+                        let th = g.op("Tanh", &[&s], vec![]);
+                        let k = g.constant("limit", &[], vec![l]);
+                        g.op("Mul", &[&th, &k], vec![])
+                    }
+                    ScaleBound::NoScale => {
+                        let z = g.constant("zero", &[], vec![0.0]);
+                        g.op("Mul", &[&s, &z], vec![])
+                    }
+                };
+                let s = g.op("Mul", &[&s, &fr], vec![]);
+                let t = g.op("Mul", &[&t, &fr], vec![]);
+                let d = g.op("Sub", &[&a, &t], vec![]);
+                let ns = g.op("Neg", &[&s], vec![]);
+                let e = g.op("Exp", &[&ns], vec![]);
+                a = g.op("Mul", &[&d, &e], vec![]);
+            }
+            a
+        }
+    };
+    let last = g.op("Identity", &[&out], vec![]);
+    if let Some(n) = g.nodes.last_mut() {
+        n.output = vec!["action".into()];
+    } else {
+        bail!("empty graph");
+    }
+    let _ = last;
+    let model = ModelProto {
+        ir_version: 8,
+        producer_name: "hwcpipe".into(),
+        graph: Some(GraphProto {
+            node: g.nodes,
+            name: "actor".into(),
+            initializer: g.inits,
+            input: vec![value_info("obs", od)],
+            output: vec![value_info("action", ad)],
+        }),
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: 17,
+        }],
+    };
+    std::fs::write(path, model.encode_to_vec())
+        .with_context(|| format!("cannot write {}", path.display()))
+}

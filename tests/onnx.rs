@@ -1,0 +1,92 @@
+//! ONNX export: onnxruntime (Python) loads the file and gives the Rust actions.
+
+use hwcpipe::learn::policy::{PolicySpec, ScaleBound};
+use hwcpipe::learn::ppo::{Ppo, PpoConfig};
+
+fn onnxruntime_actions(model: &std::path::Path, obs: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let script = r#"
+import json, sys
+import numpy as np
+import onnxruntime as ort
+obs = np.array(json.loads(sys.argv[2]), dtype=np.float32).reshape(int(sys.argv[3]), int(sys.argv[4]))
+s = ort.InferenceSession(sys.argv[1], providers=["CPUExecutionProvider"])
+print(json.dumps(s.run(["action"], {"obs": obs})[0].reshape(-1).tolist()))
+"#;
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(model)
+        .arg(serde_json::to_string(obs).expect("json"))
+        .arg(rows.to_string())
+        .arg(cols.to_string())
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "onnxruntime failed (pip install onnxruntime; .ci/run installs it):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("actions")
+}
+
+#[test]
+fn exported_actors_give_the_rust_actions_in_onnxruntime() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let specs = [
+        (
+            "gaussian",
+            PolicySpec::Gaussian {
+                hidden: vec![32, 16],
+                init_std: 1.0,
+            },
+        ),
+        (
+            "flow",
+            PolicySpec::Flow {
+                layers: 4,
+                hidden: vec![16],
+                scale_limit: 0.5,
+                scale_bound: ScaleBound::Tanh,
+            },
+        ),
+        (
+            "flow_clip",
+            PolicySpec::Flow {
+                layers: 2,
+                hidden: vec![8],
+                scale_limit: 0.5,
+                scale_bound: ScaleBound::Clip,
+            },
+        ),
+    ];
+    for (name, spec) in specs {
+        let (od, ad, rows) = (7, 3, 5);
+        let mut ppo = Ppo::new(
+            PpoConfig {
+                policy: spec,
+                critic_hidden: vec![8],
+                ..PpoConfig::default()
+            },
+            od,
+            od,
+            ad,
+            1,
+        );
+        // Non-trivial normalizer statistics and weights away from their initial values.
+        let obs: Vec<f32> = (0..rows * od)
+            .map(|i| ((i * 7919 % 97) as f32 - 48.0) / 10.0)
+            .collect();
+        ppo.obs_norm.update(&obs);
+        let path = dir.path().join(format!("{name}.onnx"));
+        hwcpipe::learn::onnx::export_actor(&ppo, &path).expect("export");
+        let rust = ppo.act_deterministic(&obs);
+        let ort = onnxruntime_actions(&path, &obs, rows, od);
+        assert_eq!(rust.len(), ort.len(), "{name}");
+        for (a, b) in rust.iter().zip(&ort) {
+            assert!(
+                (a - b).abs() < 1e-4 * (1.0 + a.abs()),
+                "{name}: {rust:?} vs {ort:?}"
+            );
+        }
+    }
+}
