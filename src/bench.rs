@@ -211,7 +211,7 @@ pub fn learn(batch: usize, repeat: usize, json_out: bool) -> Result<i32> {
                     normalize_obs: false,
                     ..PpoConfig::default()
                 };
-                let mut ppo = Ppo::new(cfg, obs, obs, act, 0);
+                let mut ppo = Ppo::new(cfg, obs, obs, act, 0)?;
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
                 let mut r = Rollout {
                     envs: batch,

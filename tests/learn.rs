@@ -150,3 +150,21 @@ fn fourier_encoding_has_sin_and_cos_per_band() {
         assert!((a - b).abs() < 1e-6, "{e:?}");
     }
 }
+
+#[test]
+fn a_history_spec_that_does_not_fit_the_observation_is_an_error() {
+    use hwcpipe::learn::ppo::{HistorySpec, Ppo, PpoConfig};
+    let cfg = PpoConfig {
+        history: Some(HistorySpec {
+            frames: 5,
+            encoder: vec![32],
+            merger: vec![16],
+        }),
+        ..PpoConfig::default()
+    };
+    let err = Ppo::new(cfg.clone(), 68 * 5 + 1, 10, 19, 0)
+        .err()
+        .expect("an error");
+    assert!(format!("{err}").contains("history.frames = 5"), "{err}");
+    assert!(Ppo::new(cfg, 68 * 5, 10, 19, 0).is_ok());
+}

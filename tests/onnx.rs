@@ -1,7 +1,7 @@
 //! ONNX export: onnxruntime (Python) loads the file and gives the Rust actions.
 
 use hwcpipe::learn::policy::{PolicySpec, ScaleBound};
-use hwcpipe::learn::ppo::{Ppo, PpoConfig};
+use hwcpipe::learn::ppo::{HistorySpec, Ppo, PpoConfig};
 
 fn onnxruntime_actions(model: &std::path::Path, obs: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     let script = r#"
@@ -59,19 +59,43 @@ fn exported_actors_give_the_rust_actions_in_onnxruntime() {
             },
         ),
     ];
-    for (name, spec) in specs {
-        let (od, ad, rows) = (7, 3, 5);
+    let with_history = |spec: PolicySpec| (spec, true);
+    let cases = specs
+        .iter()
+        .cloned()
+        .map(|(n, s)| (n.to_string(), s, false))
+        .chain(
+            [
+                ("gaussian_history", specs[0].1.clone()),
+                ("flow_history", specs[1].1.clone()),
+            ]
+            .into_iter()
+            .map(|(n, s)| {
+                let (s, h) = with_history(s);
+                (n.to_string(), s, h)
+            }),
+        )
+        .collect::<Vec<_>>();
+    for (name, spec, history) in cases {
+        // 7 values per frame; with the A.5 encoder the input is 3 frames.
+        let (od, ad, rows) = (if history { 21 } else { 7 }, 3, 5);
         let mut ppo = Ppo::new(
             PpoConfig {
                 policy: spec,
                 critic_hidden: vec![8],
+                history: history.then(|| HistorySpec {
+                    frames: 3,
+                    encoder: vec![16, 8],
+                    merger: vec![12],
+                }),
                 ..PpoConfig::default()
             },
             od,
             od,
             ad,
             1,
-        );
+        )
+        .expect("ppo");
         // Non-trivial normalizer statistics and weights away from their initial values.
         let obs: Vec<f32> = (0..rows * od)
             .map(|i| ((i * 7919 % 97) as f32 - 48.0) / 10.0)

@@ -129,7 +129,7 @@ pub fn load(dir: &Path) -> Result<Ppo> {
         );
     }
     let [obs, cobs, act] = state.dims;
-    let mut ppo = Ppo::new(state.config, obs, cobs, act, 0);
+    let mut ppo = Ppo::new(state.config, obs, cobs, act, 0)?;
     let wpath = dir.join("weights.safetensors");
     let raw = std::fs::read(&wpath).with_context(|| format!("cannot read {}", wpath.display()))?;
     let st = safetensors::SafeTensors::deserialize(&raw)

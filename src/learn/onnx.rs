@@ -261,11 +261,44 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
         x = g.op("Clip", &[&c, &lo, &hi], vec![]);
     }
     let model = ppo.model.valid();
+    // HWC-LoCo A.5's history encoder and merger, when the actor has one.
+    let mut feat_dim = od;
+    if let Some(h) = &model.history {
+        let frame = od / h.frames.max(1);
+        let enc_out = h
+            .encoder
+            .layers
+            .last()
+            .map_or(0, |l| l.weight.val().dims()[1]);
+        let merged_out = h
+            .merger
+            .layers
+            .last()
+            .map_or(0, |l| l.weight.val().dims()[1]);
+        let per = g.ints("shape", vec![-1, frame as i64]);
+        let frames = g.op("Reshape", &[&x, &per], vec![]);
+        let enc = g.mlp(&h.encoder, &frames);
+        let all = g.ints("shape", vec![-1, (h.frames * enc_out) as i64]);
+        let flat = g.op("Reshape", &[&enc, &all], vec![]);
+        let merged = g.mlp(&h.merger, &flat);
+        let current = g.columns(&x, 0, frame);
+        x = g.op(
+            "Concat",
+            &[&current, &merged],
+            vec![AttributeProto {
+                name: "axis".into(),
+                f: 0.0,
+                i: 1,
+                r#type: 2,
+            }],
+        );
+        feat_dim = frame + merged_out;
+    }
     let out = match &model.actor {
         Actor::Gaussian(a) => g.mlp(&a.mean, &x),
         Actor::Flow(f) => {
             // z = 0, then the couplings inverted in reverse order.
-            let zeros = g.constant("zeros", &[od, ad], vec![0.0; od * ad]);
+            let zeros = g.constant("zeros", &[feat_dim, ad], vec![0.0; feat_dim * ad]);
             let mut a = g.op("MatMul", &[&x, &zeros], vec![]);
             for c in f.couplings.iter().rev() {
                 let mask = values(c.mask.clone());

@@ -13,6 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
+use super::nn::Mlp;
 use super::nn::{matrix, train_device, values, vector};
 use super::normalizer::Normalizer;
 use super::policy::{Actor, Critic, PolicySpec, noise};
@@ -42,6 +43,21 @@ pub struct PpoConfig {
     /// Consecutive non-finite updates before training fails.
     pub max_nan_trips: usize,
     pub normalize_obs: bool,
+    /// HWC-LoCo A.5: encode each history frame, merge the encodings, and feed the merged
+    /// features with the current frame to the actor. None: the actor sees the flat input.
+    pub history: Option<HistorySpec>,
+}
+
+/// The actor's history encoder and merger (HWC-LoCo A.5; the paper gives no sizes).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct HistorySpec {
+    /// Frames in the actor input (the current one first).
+    pub frames: usize,
+    /// Encoder widths per frame; the last is the encoding size.
+    pub encoder: Vec<usize>,
+    /// Merger widths; the last is the merged feature size.
+    pub merger: Vec<usize>,
 }
 
 #[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
@@ -76,6 +92,7 @@ impl Default for PpoConfig {
             temperature: 1.0,
             max_nan_trips: 3,
             normalize_obs: true,
+            history: None,
         }
     }
 }
@@ -98,10 +115,37 @@ impl PpoConfig {
     }
 }
 
+/// Per-frame encoder and the merger over all frames' encodings.
+#[derive(Module, Debug)]
+pub struct HistoryNet {
+    pub encoder: Mlp,
+    pub merger: Mlp,
+    #[module(skip)]
+    pub frames: usize,
+}
+
 #[derive(Module, Debug)]
 pub struct ActorCritic {
+    pub history: Option<HistoryNet>,
     pub actor: Actor,
     pub critic: Critic,
+}
+
+impl ActorCritic {
+    /// The actor's input: the observation itself, or [current frame, merged history].
+    pub fn actor_features(&self, obs: Tensor<2>) -> Tensor<2> {
+        let Some(h) = &self.history else {
+            return obs;
+        };
+        let [n, d] = obs.dims();
+        let frame = d / h.frames;
+        let per_frame = h
+            .encoder
+            .forward(obs.clone().reshape([n * h.frames, frame]));
+        let [_, e] = per_frame.dims();
+        let merged = h.merger.forward(per_frame.reshape([n, h.frames * e]));
+        Tensor::cat(vec![obs.narrow(1, 0, frame), merged], 1)
+    }
 }
 
 /// One rollout: `steps` x `envs`, row-major by step.
@@ -244,16 +288,56 @@ pub fn params_finite<M: Module>(m: &M) -> bool {
 }
 
 impl Ppo {
-    pub fn new(cfg: PpoConfig, obs: usize, critic_obs: usize, act: usize, seed: u64) -> Ppo {
+    /// A fresh learner; errors name the config key that does not fit the sizes.
+    pub fn new(
+        cfg: PpoConfig,
+        obs: usize,
+        critic_obs: usize,
+        act: usize,
+        seed: u64,
+    ) -> Result<Ppo> {
+        if let Some(h) = &cfg.history {
+            if h.frames == 0 || !obs.is_multiple_of(h.frames) {
+                bail!(
+                    "history.frames = {}: the actor observation ({obs} values) is not a whole number of frames",
+                    h.frames
+                );
+            }
+            if h.encoder.is_empty() || h.merger.is_empty() {
+                bail!("history.encoder and history.merger need at least their output size");
+            }
+        }
         let device = train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (history, actor_in) = match &cfg.history {
+            Some(h) => {
+                let frame = obs / h.frames;
+                let (e_hidden, e_out) = h.encoder.split_at(h.encoder.len() - 1);
+                let (m_hidden, m_out) = h.merger.split_at(h.merger.len() - 1);
+                let net = HistoryNet {
+                    encoder: Mlp::new(&mut rng, frame, e_hidden, e_out[0], 1.0, &device),
+                    merger: Mlp::new(
+                        &mut rng,
+                        h.frames * e_out[0],
+                        m_hidden,
+                        m_out[0],
+                        1.0,
+                        &device,
+                    ),
+                    frames: h.frames,
+                };
+                (Some(net), frame + m_out[0])
+            }
+            None => (None, obs),
+        };
         let model = ActorCritic {
-            actor: Actor::new(&cfg.policy, obs, act, &mut rng, &device),
+            history,
+            actor: Actor::new(&cfg.policy, actor_in, act, &mut rng, &device),
             critic: Critic::new(critic_obs, &cfg.critic_hidden, &mut rng, &device),
         }
         .map(&mut RenumberIds(0));
         let optim = new_optim();
-        Ppo {
+        Ok(Ppo {
             lr: cfg.learning_rate,
             cfg,
             model,
@@ -266,7 +350,7 @@ impl Ppo {
             nan_trips_total: 0,
             consecutive_trips: 0,
             act_dim: act,
-        }
+        })
     }
 
     pub fn optim_save(&self, path: &std::path::Path) -> Result<()> {
@@ -311,9 +395,10 @@ impl Ppo {
         );
         let z = noise(&mut self.rng, n, self.act_dim, &self.device);
         let model = self.model.valid();
-        let a = model.actor.act(obs.clone(), z, self.cfg.temperature);
+        let feats = model.actor_features(obs);
+        let a = model.actor.act(feats.clone(), z, self.cfg.temperature);
         let a_vals = values(a.clone());
-        let (lp, _) = model.actor.log_prob(obs, a);
+        let (lp, _) = model.actor.log_prob(feats, a);
         (a_vals, values(lp))
     }
 
@@ -328,7 +413,8 @@ impl Ppo {
             &self.device,
         );
         let z = Tensor::zeros([n, self.act_dim], &self.device);
-        values(self.model.valid().actor.act(obs, z, 1.0))
+        let model = self.model.valid();
+        values(model.actor.act(model.actor_features(obs), z, 1.0))
     }
 
     pub fn values(&self, critic_obs: &[f32]) -> Vec<f32> {
@@ -436,7 +522,8 @@ impl Ppo {
                 let a_t = vector(pick(&adv), dev);
                 let ret_t = vector(pick(&ret), dev);
 
-                let (lp, ent) = self.model.actor.log_prob(obs, act);
+                let feats = self.model.actor_features(obs);
+                let (lp, ent) = self.model.actor.log_prob(feats, act);
                 let log_ratio = lp - old_lp;
                 let ratio = log_ratio.clone().exp();
                 let s1 = ratio.clone() * a_t.clone();

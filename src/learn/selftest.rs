@@ -272,7 +272,7 @@ fn ppo_control() -> Result<Outcome> {
     let threshold = 0.45;
     for (name, spec) in [("gaussian", gaussian()), ("flow", flow(ScaleBound::Tanh))] {
         let envs = 64;
-        let mut ppo = Ppo::new(small(spec, 1e-3), 4, 4, 2, 1);
+        let mut ppo = Ppo::new(small(spec, 1e-3), 4, 4, 2, 1)?;
         let mut task = PointMass {
             state: vec![[0.0; 6]; envs],
             t: vec![0; envs],
@@ -336,7 +336,7 @@ fn gridworld() -> Result<Outcome> {
         // observations up; the raw ones are already of order 1.
         cfg.normalize_obs = false;
         let iters = 150;
-        let mut ppo = Ppo::new(cfg, 3, 3, 2, 3);
+        let mut ppo = Ppo::new(cfg, 3, 3, 2, 3)?;
         let mut task = TwoGoals {
             pos: vec![[0.0; 2]; envs],
             t: vec![0; envs],
@@ -373,7 +373,7 @@ fn resume_exact() -> Result<Outcome> {
     let tmp = tempfile::tempdir()?;
     let run = |split: Option<usize>| -> Result<Vec<u8>> {
         let envs = 16;
-        let mut ppo = Ppo::new(small(flow(ScaleBound::Tanh), 1e-3), 4, 4, 2, 5);
+        let mut ppo = Ppo::new(small(flow(ScaleBound::Tanh), 1e-3), 4, 4, 2, 5)?;
         let mut task = PointMass {
             state: vec![[0.0; 6]; envs],
             t: vec![0; envs],
@@ -426,7 +426,7 @@ fn nan_guard() -> Result<Outcome> {
     cfg.schedule = Schedule::Fixed;
     cfg.max_grad_norm = 1e9;
     cfg.max_nan_trips = 1000;
-    let mut ppo = Ppo::new(cfg, 4, 4, 2, 7);
+    let mut ppo = Ppo::new(cfg, 4, 4, 2, 7)?;
     let mut task = PointMass {
         state: vec![[0.0; 6]; envs],
         t: vec![0; envs],
@@ -451,7 +451,7 @@ fn nan_guard() -> Result<Outcome> {
     strict_cfg.schedule = Schedule::Fixed;
     strict_cfg.max_grad_norm = 1e9;
     strict_cfg.max_nan_trips = 1;
-    let mut strict = Ppo::new(strict_cfg, 4, 4, 2, 7);
+    let mut strict = Ppo::new(strict_cfg, 4, 4, 2, 7)?;
     let mut failed_clearly = false;
     for _ in 0..20 {
         let r = collect(&mut strict, &mut task, envs, 16, &mut rng);
