@@ -143,7 +143,8 @@ enum Cmd {
         /// no randomization.
         #[arg(long, value_name = "ENV.toml")]
         env: Option<PathBuf>,
-        /// stand (PD to the default pose) or zero (no joint torque).
+        /// stand (PD to the default pose), zero (no joint torque), or a policy checkpoint
+        /// directory.
         #[arg(long, default_value = "stand")]
         controller: String,
         #[arg(long, default_value_t = 10.0)]

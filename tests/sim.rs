@@ -210,3 +210,57 @@ fn a_recorded_rollout_reads_back_with_foxglove_schemas_and_every_channel() {
         assert_eq!((got.0.as_str(), got.1), (schema, n), "{topic}");
     }
 }
+
+#[test]
+fn rollout_drives_the_env_with_a_policy_checkpoint() {
+    use hwcpipe::env::config::EnvConfig;
+    use hwcpipe::env::locomotion::EnvShared;
+    use hwcpipe::learn::ppo::{Ppo, PpoConfig};
+    let robot = spec::load(&root(), "h1").expect("h1");
+    let shared = EnvShared::new(
+        robot,
+        hwcpipe::sim::terrain::Terrain::flat(),
+        EnvConfig::nominal(),
+        SimOptions::default(),
+        hwcpipe::sim::world::Drive::Pd,
+        None,
+    )
+    .expect("env");
+    // An untrained policy of the env's sizes: its small initial actions keep H1 near
+    // its default pose.
+    let cfg = PpoConfig {
+        critic_hidden: vec![16],
+        ..PpoConfig::default()
+    };
+    let ppo = Ppo::new(cfg, shared.actor_dim, shared.critic_dim, shared.dofs(), 0).expect("ppo");
+    let ws = common::Ws::new();
+    let dir = ws.root().join("policy");
+    hwcpipe::learn::checkpoint::save(&ppo, &dir).expect("save");
+    let args = |robot: &str| {
+        vec![
+            "--root".to_string(),
+            root().to_str().expect("utf8").to_string(),
+            "rollout".into(),
+            "--robot".into(),
+            robot.into(),
+            "--controller".into(),
+            dir.to_str().expect("utf8").into(),
+            "--envs".into(),
+            "2".into(),
+            "--seconds".into(),
+            "0.3".into(),
+            "--json".into(),
+        ]
+    };
+    let a = args("h1");
+    let r = ws.hw(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let v: serde_json::Value = serde_json::from_str(&r.stdout).expect("json");
+    assert_eq!(v["control_steps"], 30);
+    assert_eq!(v["nan_resets"], 0);
+    // The same policy on G1 (23 DoF) is refused with both sizes named.
+    let g = args("g1");
+    let bad = ws.hw(&g.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_ne!(bad.code, 0);
+    assert!(bad.stderr.contains("gives 19 actions"), "{}", bad.stderr);
+}

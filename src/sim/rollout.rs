@@ -15,10 +15,13 @@ use crate::env::locomotion::{EnvFrame, EnvShared};
 use crate::env::vec_env::VecEnv;
 use crate::robot::spec::Robot;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Controller {
     Stand,
     Zero,
+    /// A trained policy: a PPO checkpoint directory (`state.json`, `weights.safetensors`,
+    /// `optimizer.bpk`), acting deterministically on the env's actor observation.
+    Policy(std::path::PathBuf),
 }
 
 impl std::str::FromStr for Controller {
@@ -27,7 +30,13 @@ impl std::str::FromStr for Controller {
         match s {
             "stand" => Ok(Controller::Stand),
             "zero" => Ok(Controller::Zero),
-            other => bail!("unknown controller `{other}` (scripted controllers: stand, zero)"),
+            other if std::path::Path::new(other).join("state.json").is_file() => {
+                Ok(Controller::Policy(other.into()))
+            }
+            other => bail!(
+                "unknown controller `{other}` (scripted controllers: stand, zero; or a policy \
+                 checkpoint directory holding state.json)"
+            ),
         }
     }
 }
@@ -86,7 +95,7 @@ pub fn standing_height(robot: &Robot, q: &[f64]) -> f64 {
     -lowest
 }
 
-/// Runs a scripted controller on `opts.envs` envs for `opts.seconds`.
+/// Runs a controller on `opts.envs` envs for `opts.seconds`.
 pub fn rollout(
     robot: &Robot,
     controller: Controller,
@@ -103,10 +112,13 @@ pub fn rollout(
     }
     let steps = (opts.seconds * ctl.control_hz).round() as u64;
     let mut cfg = opts.env.clone();
-    // Scripted controllers stand: zero commands, and no timeout inside the run.
-    cfg.commands.vx = [0.0, 0.0];
-    cfg.commands.vy = [0.0, 0.0];
-    cfg.commands.wz = [0.0, 0.0];
+    // Scripted controllers stand: zero commands; a policy follows the env's commands.
+    // No timeout inside the run either way.
+    if !matches!(controller, Controller::Policy(_)) {
+        cfg.commands.vx = [0.0, 0.0];
+        cfg.commands.vy = [0.0, 0.0];
+        cfg.commands.wz = [0.0, 0.0];
+    }
     cfg.episode_s = cfg.episode_s.max(opts.seconds + 1.0);
     if opts.push_n > 0.0 {
         cfg.disturbances = Disturbances {
@@ -117,9 +129,10 @@ pub fn rollout(
             bodies: DisturbedBodies::Base,
         };
     }
-    let (drive, gains) = match controller {
+    let (drive, gains) = match &controller {
         Controller::Zero => (Drive::Limp, None),
         Controller::Stand => (Drive::Pd, ctl.stand_gains.clone()),
+        Controller::Policy(_) => (Drive::Pd, None),
     };
     let shared = EnvShared::new(
         robot.clone(),
@@ -130,13 +143,34 @@ pub fn rollout(
         gains,
     )?;
     let mut batch = VecEnv::new(shared, opts.envs, opts.seed, opts.threads)?;
-    let actions = vec![0.0f32; opts.envs * batch.shared.dofs()];
+    let policy = match &controller {
+        Controller::Policy(dir) => {
+            let p = crate::learn::checkpoint::load(dir)?;
+            let (a, d) = (batch.shared.actor_dim, batch.shared.dofs());
+            if p.obs_norm.dim() != a || p.act_dim != d {
+                bail!(
+                    "{}: the policy takes {} observations and gives {} actions; robot {} in this env \
+                     gives {a} and takes {d}",
+                    dir.display(),
+                    p.obs_norm.dim(),
+                    p.act_dim,
+                    robot.name
+                );
+            }
+            Some(p)
+        }
+        _ => None,
+    };
+    let mut actions = vec![0.0f32; opts.envs * batch.shared.dofs()];
     let mut fell = vec![false; opts.envs];
     let (mut h_min, mut h_max, mut h_sum) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
     let (mut speed_sum, mut force_sum) = (0.0, 0.0);
     let (mut phi_sum, mut phi_max, mut phi_n) = (0.0, 0.0f64, 0u64);
     let mut frames = Vec::new();
     for t in 0..steps {
+        if let Some(p) = &policy {
+            actions = p.act_deterministic(&batch.actor_obs);
+        }
         batch.step(&actions)?;
         for (k, info) in batch.infos.iter().enumerate() {
             if info.nan {
