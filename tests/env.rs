@@ -258,3 +258,23 @@ fn an_env_file_with_a_bad_key_names_file_line_and_key() {
         "{msg}"
     );
 }
+
+#[test]
+fn an_env_file_with_a_bad_value_names_file_line_and_key() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let p = dir.path().join("env.toml");
+    std::fs::write(
+        &p,
+        "history = 0\n\n[randomization]\nfriction = [2.0, 0.6]\n",
+    )
+    .expect("write");
+    let msg = format!("{:#}", EnvConfig::load(&p).expect_err("an error"));
+    assert!(
+        msg.contains("env.toml:1:") && msg.contains("history"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("env.toml:4:") && msg.contains("randomization.friction"),
+        "{msg}"
+    );
+}

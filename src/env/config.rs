@@ -77,8 +77,111 @@ impl EnvConfig {
     /// Reads an env file (the keys of this struct at the top level); errors name the
     /// file, line and key.
     pub fn load(path: &std::path::Path) -> anyhow::Result<EnvConfig> {
-        let (cfg, _doc): (EnvConfig, _) = crate::pipeline::value::Document::load(path)?;
-        Ok(cfg)
+        let (cfg, doc): (EnvConfig, crate::pipeline::value::Document) =
+            crate::pipeline::value::Document::load(path)?;
+        let errors: Vec<_> = cfg
+            .problems()
+            .into_iter()
+            .map(|(key, msg)| doc.error_at(&key, msg))
+            .collect();
+        if errors.is_empty() {
+            Ok(cfg)
+        } else {
+            Err(crate::pipeline::diag::Diagnostics(errors).into())
+        }
+    }
+
+    /// Values out of range, as (key path, message).
+    pub fn problems(&self) -> Vec<(Vec<&'static str>, String)> {
+        let mut out = Vec::new();
+        let mut need = |ok: bool, key: &[&'static str], msg: &str| {
+            if !ok {
+                out.push((key.to_vec(), msg.to_string()));
+            }
+        };
+        let pos = |v: f64| v > 0.0 && v.is_finite();
+        let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
+        need(
+            pos(self.episode_s),
+            &["episode_s"],
+            "must be a positive duration (s)",
+        );
+        need(
+            self.history >= 1,
+            &["history"],
+            "must be at least 1 (the current frame)",
+        );
+        need(pos(self.action_clip), &["action_clip"], "must be positive");
+        for (k, r) in [
+            ("vx", self.commands.vx),
+            ("vy", self.commands.vy),
+            ("wz", self.commands.wz),
+        ] {
+            need(
+                ordered(r),
+                &["commands", k],
+                "a range is [low, high] with low <= high",
+            );
+        }
+        need(
+            pos(self.commands.resample_s),
+            &["commands", "resample_s"],
+            "must be positive (s)",
+        );
+        need(
+            pos(self.commands.malicious_hz),
+            &["commands", "malicious_hz"],
+            "must be positive (Hz)",
+        );
+        need(
+            pos(self.rewards.sigma_lin),
+            &["rewards", "sigma_lin"],
+            "must be positive",
+        );
+        need(
+            pos(self.rewards.sigma_ang),
+            &["rewards", "sigma_ang"],
+            "must be positive",
+        );
+        let dr = &self.randomization;
+        for (k, r) in [
+            ("friction", dr.friction),
+            ("base_mass", dr.base_mass),
+            ("motor_strength", dr.motor_strength),
+            ("link_mass", dr.link_mass),
+        ] {
+            need(
+                ordered(r),
+                &["randomization", k],
+                "a range is [low, high] with low <= high",
+            );
+        }
+        need(
+            dr.friction[0] >= 0.0 && dr.link_mass[0] > 0.0 && dr.motor_strength[0] >= 0.0,
+            &["randomization"],
+            "friction, link_mass and motor_strength must stay positive",
+        );
+        need(
+            dr.action_delay[0] <= dr.action_delay[1],
+            &["randomization", "action_delay"],
+            "a range is [low, high] with low <= high",
+        );
+        need(
+            self.disturbances.hz >= 0.0 && self.disturbances.hz.is_finite(),
+            &["disturbances", "hz"],
+            "must be >= 0 (Hz)",
+        );
+        need(
+            (0.0..=1.0).contains(&self.init.extreme_probability),
+            &["init", "extreme_probability"],
+            "a probability lies in [0, 1]",
+        );
+        need(
+            self.height_samples.spacing > 0.0,
+            &["height_samples", "spacing"],
+            "must be positive (m)",
+        );
+        out
     }
 
     /// A quiet env for scripted checks: no noise, no randomization, no disturbances.

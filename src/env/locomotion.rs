@@ -66,11 +66,9 @@ impl EnvShared {
             );
         };
         let rewards = RewardSet::new(&cfg.rewards)?;
-        if cfg.history == 0 {
-            bail!("env.history must be at least 1 (the current frame)");
-        }
-        if cfg.episode_s.is_nan() || cfg.episode_s <= 0.0 {
-            bail!("env.episode_s must be positive");
+        // Configs built in code get the same checks as files (which also name the line).
+        if let Some((key, msg)) = cfg.problems().into_iter().next() {
+            bail!("env.{}: {msg}", key.join("."));
         }
         let m = &robot.model;
         let n = m.dof_count();
@@ -540,19 +538,20 @@ impl LocoEnv {
         }
 
         // Sensors.
-        let base = self.world.base_pose();
+        let BaseState {
+            pose: base,
+            world_lin_vel: v_w,
+            lin_vel,
+            ang_vel,
+            gravity,
+        } = self.base_state();
         let rot = base.rotation;
-        let (v_w, w_w) = self.world.base_velocity();
-        let lin_vel = rot.inverse() * v_w;
-        let ang_vel = rot.inverse() * w_w;
-        let gravity = rot.inverse() * Vector3::new(0.0, 0.0, -1.0);
         let (q, qd) = self.world.joint_state();
         let mut forces = std::mem::take(&mut self.scratch_forces);
         self.world.contact_forces(&mut forces);
         let foot_bodies = self.world.foot_bodies();
-        let feet: Vec<FootState> = self
-            .world
-            .foot_states()
+        let foot_states = self.world.foot_states();
+        let feet: Vec<FootState> = foot_states
             .iter()
             .zip(&foot_bodies)
             .map(|((p, v), b)| FootState {
@@ -578,7 +577,7 @@ impl LocoEnv {
             .map(|d| (kp[d] * (targets[d] - q[d]) - kd[d] * qd[d]).clamp(-tau[d], tau[d]))
             .collect();
         let (com, com_v) = self.world.com();
-        let soles: Vec<Vector3<f64>> = self.world.foot_states().iter().map(|s| s.0).collect();
+        let soles: Vec<Vector3<f64>> = foot_states.iter().map(|s| s.0).collect();
         let foot_forces: Vec<Vector3<f64>> = foot_bodies.iter().map(|b| forces[*b]).collect();
         let z = self
             .zmp
@@ -730,13 +729,14 @@ impl LocoEnv {
     pub fn observe(&mut self, shared: &EnvShared, actor: &mut [f32], critic: &mut [f32]) {
         let cfg = &shared.cfg;
         let s = &cfg.obs_scales;
-        let base = self.world.base_pose();
-        let rot = base.rotation;
-        let (v_w, w_w) = self.world.base_velocity();
-        let lin_vel = rot.inverse() * v_w;
-        let ang_vel = rot.inverse() * w_w;
-        let gravity = rot.inverse() * Vector3::new(0.0, 0.0, -1.0);
-        let (roll, pitch, yaw) = rot.euler_angles();
+        let BaseState {
+            pose: base,
+            lin_vel,
+            ang_vel,
+            gravity,
+            ..
+        } = self.base_state();
+        let (roll, pitch, yaw) = base.rotation.euler_angles();
         let (q, qd) = self.world.joint_state();
         let period = cfg.rewards.gait_period.max(1e-3);
         let phase = std::f64::consts::TAU * (self.phase_t % period) / period;
@@ -837,6 +837,20 @@ impl LocoEnv {
         }
     }
 
+    /// The base pose and its velocities and gravity in the base frame.
+    fn base_state(&self) -> BaseState {
+        let pose = self.world.base_pose();
+        let inv = pose.rotation.inverse();
+        let (v, w) = self.world.base_velocity();
+        BaseState {
+            pose,
+            world_lin_vel: v,
+            lin_vel: inv * v,
+            ang_vel: inv * w,
+            gravity: inv * Vector3::new(0.0, 0.0, -1.0),
+        }
+    }
+
     /// What a recording shows of this env now.
     pub fn frame(&self) -> EnvFrame {
         let force = self.wrenches.first().map(|w| w.0).unwrap_or_default()
@@ -860,6 +874,14 @@ impl LocoEnv {
             zmp_offset: self.last_zmp.1,
         }
     }
+}
+
+struct BaseState {
+    pose: Isometry3<f64>,
+    world_lin_vel: Vector3<f64>,
+    lin_vel: Vector3<f64>,
+    ang_vel: Vector3<f64>,
+    gravity: Vector3<f64>,
 }
 
 /// One recorded instant of an env.

@@ -22,9 +22,10 @@ pub struct VecEnv {
 }
 
 impl VecEnv {
+    /// `threads = 0` uses one thread per core.
     pub fn new(shared: Arc<EnvShared>, envs: usize, seed: u64, threads: usize) -> Result<VecEnv> {
         let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads.max(1))
+            .num_threads(threads)
             .build()?;
         let s = &shared;
         let list: Vec<Result<LocoEnv>> = pool.install(|| {

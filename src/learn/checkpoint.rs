@@ -151,9 +151,7 @@ pub fn load(dir: &Path) -> Result<Ppo> {
         next: 0,
         error: None,
     };
-    let placeholder = ppo.placeholder();
-    let model = std::mem::replace(&mut ppo.model, placeholder);
-    ppo.model = model.map(&mut r);
+    ppo.model = ppo.model.clone().map(&mut r);
     if let Some(e) = r.error {
         bail!("{}: {e}", wpath.display());
     }

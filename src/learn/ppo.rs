@@ -366,11 +366,6 @@ impl Ppo {
         Ok(())
     }
 
-    /// A throwaway model for `mem::replace` while the real one is mapped.
-    pub fn placeholder(&self) -> ActorCritic {
-        self.model.clone()
-    }
-
     pub fn device(&self) -> &Device {
         &self.device
     }
@@ -565,8 +560,8 @@ impl Ppo {
                         self.lr = (self.lr * 1.5).min(1e-2);
                     }
                 }
-                let model = std::mem::replace(&mut self.model, last_good.0.clone());
-                self.model = self.optim.step(self.lr, model, grads);
+                // Module clones share their tensors: this moves no weights.
+                self.model = self.optim.step(self.lr, self.model.clone(), grads);
                 stats.policy_loss += values(policy_loss.without_autodiff())[0] as f64;
                 stats.value_loss += values(vl.without_autodiff())[0] as f64;
                 stats.entropy += values(entropy.without_autodiff())[0] as f64;

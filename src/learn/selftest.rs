@@ -61,6 +61,23 @@ struct PointMass {
     horizon: usize,
 }
 
+impl PointMass {
+    /// `envs` point masses with 50-step episodes, reset from a stream seeded `seed`
+    /// (returned, so training continues the same stream).
+    fn started(envs: usize, seed: u64) -> (PointMass, ChaCha8Rng) {
+        let mut task = PointMass {
+            state: vec![[0.0; 6]; envs],
+            t: vec![0; envs],
+            horizon: 50,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        for e in 0..envs {
+            task.reset(e, &mut rng);
+        }
+        (task, rng)
+    }
+}
+
 impl Task for PointMass {
     fn obs_dim(&self) -> usize {
         4
@@ -242,15 +259,7 @@ fn flow(bound: ScaleBound) -> PolicySpec {
 /// Mean per-step reward of the deterministic policy over fresh episodes.
 fn evaluate_point_mass(ppo: &Ppo, seed: u64) -> f64 {
     let envs = 64;
-    let mut task = PointMass {
-        state: vec![[0.0; 6]; envs],
-        t: vec![0; envs],
-        horizon: 50,
-    };
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for e in 0..envs {
-        task.reset(e, &mut rng);
-    }
+    let (mut task, _) = PointMass::started(envs, seed);
     let mut obs = vec![0.0f32; envs * 4];
     let mut sum = 0.0;
     for _ in 0..50 {
@@ -273,15 +282,7 @@ fn ppo_control() -> Result<Outcome> {
     for (name, spec) in [("gaussian", gaussian()), ("flow", flow(ScaleBound::Tanh))] {
         let envs = 64;
         let mut ppo = Ppo::new(small(spec, 1e-3), 4, 4, 2, 1)?;
-        let mut task = PointMass {
-            state: vec![[0.0; 6]; envs],
-            t: vec![0; envs],
-            horizon: 50,
-        };
-        let mut rng = ChaCha8Rng::seed_from_u64(2);
-        for e in 0..envs {
-            task.reset(e, &mut rng);
-        }
+        let (mut task, mut rng) = PointMass::started(envs, 2);
         let before = evaluate_point_mass(&ppo, 99);
         train(&mut ppo, &mut task, envs, 60, &mut rng)?;
         let after = evaluate_point_mass(&ppo, 99);
@@ -374,15 +375,7 @@ fn resume_exact() -> Result<Outcome> {
     let run = |split: Option<usize>| -> Result<Vec<u8>> {
         let envs = 16;
         let mut ppo = Ppo::new(small(flow(ScaleBound::Tanh), 1e-3), 4, 4, 2, 5)?;
-        let mut task = PointMass {
-            state: vec![[0.0; 6]; envs],
-            t: vec![0; envs],
-            horizon: 50,
-        };
-        let mut rng = ChaCha8Rng::seed_from_u64(6);
-        for e in 0..envs {
-            task.reset(e, &mut rng);
-        }
+        let (mut task, mut rng) = PointMass::started(envs, 6);
         let total = 6;
         match split {
             None => {
@@ -427,15 +420,7 @@ fn nan_guard() -> Result<Outcome> {
     cfg.max_grad_norm = 1e9;
     cfg.max_nan_trips = 1000;
     let mut ppo = Ppo::new(cfg, 4, 4, 2, 7)?;
-    let mut task = PointMass {
-        state: vec![[0.0; 6]; envs],
-        t: vec![0; envs],
-        horizon: 50,
-    };
-    let mut rng = ChaCha8Rng::seed_from_u64(8);
-    for e in 0..envs {
-        task.reset(e, &mut rng);
-    }
+    let (mut task, mut rng) = PointMass::started(envs, 8);
     let mut trips = 0;
     let mut finite = true;
     for _ in 0..20 {

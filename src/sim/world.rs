@@ -392,17 +392,21 @@ impl RobotWorld {
         Ok(world_)
     }
 
-    /// Moves the joints to `q` (at rest), keeping the root where it is.
-    fn set_joint_positions(&mut self, q: &[f64]) -> Result<()> {
-        let ids: Vec<usize> = self
-            .dof_joints
+    /// Per dof: its index in the multibody's generalized coordinates.
+    fn dof_assembly_ids(&self) -> Vec<usize> {
+        self.dof_joints
             .iter()
             .filter_map(|&h| {
                 self.multibody_joints
                     .get(h)
                     .and_then(|(mb, l)| mb.link(l).map(|k| k.assembly_id()))
             })
-            .collect();
+            .collect()
+    }
+
+    /// Moves the joints to `q` (at rest), keeping the root where it is.
+    fn set_joint_positions(&mut self, q: &[f64]) -> Result<()> {
+        let ids = self.dof_assembly_ids();
         let first = *self
             .dof_joints
             .first()
@@ -647,15 +651,7 @@ impl RobotWorld {
     /// Sets the root's linear and angular velocity (world frame) and the joint velocities,
     /// e.g. for extreme initial states (HWC-LoCo Table 9).
     pub fn set_velocities(&mut self, lin: Vector3<f64>, ang: Vector3<f64>, qd: &[f64]) {
-        let ids: Vec<usize> = self
-            .dof_joints
-            .iter()
-            .filter_map(|&h| {
-                self.multibody_joints
-                    .get(h)
-                    .and_then(|(mb, l)| mb.link(l).map(|k| k.assembly_id()))
-            })
-            .collect();
+        let ids = self.dof_assembly_ids();
         let Some(&first) = self.dof_joints.first() else {
             return;
         };
