@@ -7,6 +7,7 @@
 pub mod bench;
 pub mod commands;
 pub mod env;
+pub mod eval;
 pub mod learn;
 pub mod motion;
 pub mod pipeline;
@@ -14,3 +15,4 @@ pub mod record;
 pub mod robot;
 pub mod sim;
 pub mod stages;
+pub mod train;

@@ -157,6 +157,8 @@ pub struct StepInfo {
     pub nan: bool,
     pub base_height: f64,
     pub speed: f64,
+    /// Base-frame (v_x, v_y, w_z) minus the command this step followed.
+    pub vel_error: [f64; 3],
     pub phi: f64,
     pub feet_in_contact: usize,
     /// Total vertical ground force on the feet over the robot's weight.
@@ -227,12 +229,14 @@ impl LocoEnv {
             &format!("env/{index}"),
         ));
         let terrain = &shared.terrain;
-        let column = (index as usize) % terrain.columns;
+        // Without a curriculum, consecutive envs take consecutive levels, so even a small
+        // batch covers every difficulty (evaluation relies on this).
+        let column = (index as usize / terrain.levels.max(1)) % terrain.columns;
         let level = if shared.cfg.curriculum.enabled && terrain.levels > 1 {
             (rng.next_u64() as usize)
                 % (shared.cfg.curriculum.max_init_level.min(terrain.levels - 1) + 1)
         } else {
-            (index as usize / terrain.columns) % terrain.levels
+            (index as usize) % terrain.levels
         };
         let n = shared.dofs();
         let base = Isometry3::translation(0.0, 0.0, 1.0);
@@ -280,6 +284,31 @@ impl LocoEnv {
 
     pub fn world(&self) -> &RobotWorld {
         &self.world
+    }
+
+    /// A new random stream (from `seed` and `epoch`) and a fresh episode, on the same
+    /// terrain level: training restarts every env this way at each checkpoint, so a
+    /// resumed run needs only the levels to continue exactly.
+    pub fn restart(&mut self, shared: &EnvShared, seed: u64, epoch: u64) -> Result<()> {
+        self.rng = ChaCha8Rng::seed_from_u64(crate::pipeline::hash::derive_seed(
+            seed,
+            &format!("env/{}/epoch/{epoch}", self.index),
+        ));
+        self.reset(shared)
+    }
+
+    /// This env's row of the discriminator input s^d (`motion::features`).
+    pub fn motion_features(&self, shared: &EnvShared, out: &mut Vec<f32>) {
+        let b = self.base_state();
+        let (q, _) = self.world.joint_state();
+        crate::motion::features::robot_row(
+            &shared.robot,
+            &b.pose.rotation,
+            &q,
+            &b.lin_vel,
+            &b.ang_vel,
+            out,
+        );
     }
 
     /// A fresh episode: new dynamics, a new start state on the env's tile, a new command.
@@ -663,6 +692,11 @@ impl LocoEnv {
             nan: false,
             base_height,
             speed: (v_w.x * v_w.x + v_w.y * v_w.y).sqrt(),
+            vel_error: [
+                lin_vel.x - self.command[0],
+                lin_vel.y - self.command[1],
+                ang_vel.z - self.command[2],
+            ],
             phi: z.phi,
             feet_in_contact: z.feet_in_contact,
             foot_force_over_weight: foot_forces.iter().map(|f| f.z).sum::<f64>()

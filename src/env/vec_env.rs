@@ -100,6 +100,51 @@ impl VecEnv {
         results.into_iter().collect()
     }
 
+    /// Restarts every env (see `LocoEnv::restart`) on the given levels.
+    pub fn restart(&mut self, seed: u64, epoch: u64, levels: Option<&[usize]>) -> Result<()> {
+        if let Some(l) = levels {
+            anyhow::ensure!(
+                l.len() == self.envs.len(),
+                "{} levels for {} envs",
+                l.len(),
+                self.envs.len()
+            );
+            for (e, &lv) in self.envs.iter_mut().zip(l) {
+                e.level = lv.min(self.shared.terrain.levels.saturating_sub(1));
+            }
+        }
+        let s = &self.shared;
+        let envs = &mut self.envs;
+        let results: Vec<Result<()>> = self.pool.install(|| {
+            envs.par_iter_mut()
+                .map(|e| e.restart(s, seed, epoch))
+                .collect()
+        });
+        results.into_iter().collect::<Result<()>>()?;
+        self.observe_all();
+        Ok(())
+    }
+
+    /// The discriminator input s^d of every env, `[envs x dim]` in env order.
+    pub fn motion_features(&self) -> Vec<f32> {
+        let s = &self.shared;
+        let rows: Vec<Vec<f32>> = self.pool.install(|| {
+            self.envs
+                .par_iter()
+                .map(|e| {
+                    let mut v = Vec::new();
+                    e.motion_features(s, &mut v);
+                    v
+                })
+                .collect()
+        });
+        rows.concat()
+    }
+
+    pub fn levels(&self) -> Vec<usize> {
+        self.envs.iter().map(|e| e.level).collect()
+    }
+
     /// Mean terrain level over the batch as a fraction of the last level.
     pub fn curriculum_progress(&self) -> f64 {
         let levels = self.shared.terrain.levels;

@@ -56,8 +56,15 @@ impl ModuleMapper for Restore {
                 .get_or_insert_with(|| format!("the checkpoint has no tensor p{k:03}"));
             return param;
         };
+        let error = &mut self.error;
         param.map(|old| {
             if old.dims().to_vec() != shape {
+                error.get_or_insert_with(|| {
+                    format!(
+                        "tensor p{k:03} has shape {shape:?}, the model wants {:?}",
+                        old.dims()
+                    )
+                });
                 return old;
             }
             let grad = old.is_require_grad();
@@ -67,11 +74,11 @@ impl ModuleMapper for Restore {
     }
 }
 
-/// Writes the training state into `dir` (created if needed).
-pub fn save(ppo: &Ppo, dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+/// Writes a module's float parameters as safetensors, named `p000`, `p001`, ... in
+/// module order.
+pub fn save_params<M: Module>(module: &M, path: &Path) -> Result<()> {
     let mut c = Collect(Vec::new());
-    ppo.model.visit(&mut c);
+    module.visit(&mut c);
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> =
         c.0.iter()
             .enumerate()
@@ -92,7 +99,52 @@ pub fn save(ppo: &Ppo, dir: &Path) -> Result<()> {
             ))
         })
         .collect::<Result<_>>()?;
-    safetensors::serialize_to_file(views, None, &dir.join("weights.safetensors"))?;
+    safetensors::serialize_to_file(views, None, path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// Loads parameters written by [`save_params`] into a module of the same architecture.
+pub fn load_params<M: Module>(module: M, path: &Path) -> Result<M> {
+    let raw = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let st = safetensors::SafeTensors::deserialize(&raw)
+        .with_context(|| format!("{}: not safetensors", path.display()))?;
+    let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
+    names.sort();
+    let mut tensors = Vec::with_capacity(names.len());
+    for n in &names {
+        let t = st.tensor(n)?;
+        let data: Vec<f32> = t
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        tensors.push((t.shape().to_vec(), data));
+    }
+    let mut r = Restore {
+        tensors,
+        next: 0,
+        error: None,
+    };
+    let module = module.map(&mut r);
+    if let Some(e) = r.error {
+        bail!("{}: {e}", path.display());
+    }
+    if r.next != r.tensors.len() {
+        bail!(
+            "{}: {} tensors for a model of {}",
+            path.display(),
+            r.tensors.len(),
+            r.next
+        );
+    }
+    Ok(module)
+}
+
+/// Writes the training state into `dir` (created if needed).
+pub fn save(ppo: &Ppo, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    save_params(&ppo.model, &dir.join("weights.safetensors"))?;
     ppo.optim_save(&dir.join("optimizer.bpk"))?;
     let state = State {
         format: 1,
@@ -130,39 +182,7 @@ pub fn load(dir: &Path) -> Result<Ppo> {
     }
     let [obs, cobs, act] = state.dims;
     let mut ppo = Ppo::new(state.config, obs, cobs, act, 0)?;
-    let wpath = dir.join("weights.safetensors");
-    let raw = std::fs::read(&wpath).with_context(|| format!("cannot read {}", wpath.display()))?;
-    let st = safetensors::SafeTensors::deserialize(&raw)
-        .with_context(|| format!("{}: not safetensors", wpath.display()))?;
-    let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
-    names.sort();
-    let mut tensors = Vec::with_capacity(names.len());
-    for n in &names {
-        let t = st.tensor(n)?;
-        let data: Vec<f32> = t
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
-        tensors.push((t.shape().to_vec(), data));
-    }
-    let mut r = Restore {
-        tensors,
-        next: 0,
-        error: None,
-    };
-    ppo.model = ppo.model.clone().map(&mut r);
-    if let Some(e) = r.error {
-        bail!("{}: {e}", wpath.display());
-    }
-    if r.next != r.tensors.len() {
-        bail!(
-            "{}: {} tensors for a model of {}",
-            wpath.display(),
-            r.tensors.len(),
-            r.next
-        );
-    }
+    ppo.model = load_params(ppo.model.clone(), &dir.join("weights.safetensors"))?;
     ppo.optim_load(&dir.join("optimizer.bpk"))?;
     ppo.iteration = state.iteration;
     ppo.lr = state.learning_rate;

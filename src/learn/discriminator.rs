@@ -92,6 +92,17 @@ pub struct DiscriminatorStats {
     pub loss: f64,
 }
 
+#[derive(Serialize, Deserialize)]
+struct DiscriminatorState {
+    format: u32,
+    config: DiscriminatorConfig,
+    dim: usize,
+    replay_next: usize,
+    rng_seed: [u8; 32],
+    rng_stream: u64,
+    rng_word_pos: u128,
+}
+
 pub struct Discriminator {
     pub cfg: DiscriminatorConfig,
     pub net: Mlp,
@@ -134,6 +145,63 @@ impl Discriminator {
             rng,
             cfg,
         }
+    }
+
+    /// Writes the critic, its Adam state, the replay and the RNG position into `dir`
+    /// (the expert data is an input and is not copied).
+    pub fn save(&self, dir: &std::path::Path) -> Result<()> {
+        std::fs::create_dir_all(dir)?;
+        super::checkpoint::save_params(&self.net, &dir.join("weights.safetensors"))?;
+        let opt = dir.join("optimizer.bpk");
+        self.optim
+            .save(&opt)
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e:?}", opt.display()))?;
+        let replay: Vec<u8> = self.replay.iter().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(dir.join("replay.f32"), replay)?;
+        let state = DiscriminatorState {
+            format: 1,
+            config: self.cfg.clone(),
+            dim: self.dim,
+            replay_next: self.replay_next,
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos(),
+        };
+        std::fs::write(
+            dir.join("state.json"),
+            serde_json::to_string_pretty(&state)?,
+        )?;
+        Ok(())
+    }
+
+    /// Restores a discriminator written by `save`, with the same expert rows.
+    pub fn load(dir: &std::path::Path, expert: Vec<f32>) -> Result<Discriminator> {
+        let path = dir.join("state.json");
+        let state: DiscriminatorState = serde_json::from_str(
+            &std::fs::read_to_string(&path)
+                .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?,
+        )
+        .map_err(|e| anyhow::anyhow!("{}: not a discriminator state: {e}", path.display()))?;
+        anyhow::ensure!(state.format == 1, "{}: unknown format", path.display());
+        let mut d = Discriminator::new(state.config, state.dim, expert, 0);
+        d.net = super::checkpoint::load_params(d.net.clone(), &dir.join("weights.safetensors"))?;
+        let opt = dir.join("optimizer.bpk");
+        d.optim = AdamConfig::new()
+            .with_epsilon(1e-8)
+            .init()
+            .load(&opt)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e:?}", opt.display()))?;
+        let raw = std::fs::read(dir.join("replay.f32"))?;
+        d.replay = raw
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        d.replay_next = state.replay_next;
+        let mut rng = ChaCha8Rng::from_seed(state.rng_seed);
+        rng.set_stream(state.rng_stream);
+        rng.set_word_pos(state.rng_word_pos);
+        d.rng = rng;
+        Ok(d)
     }
 
     /// Adds policy samples to the replay.

@@ -3,6 +3,7 @@
 
 pub mod amc;
 pub mod asf;
+pub mod features;
 pub mod fetch;
 pub mod manifest;
 pub mod retarget;

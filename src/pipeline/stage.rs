@@ -53,6 +53,36 @@ impl Params<'_> {
         self.value.decode(self.sources, &self.prefix)
     }
 
+    /// Decodes the table at `key` as overrides of `base` (a preset): keys it sets win,
+    /// the rest keep the preset's values; keys in `replace_whole` (tagged variants, say)
+    /// replace the preset's entry rather than merging into it. Errors point at the text.
+    pub fn decode_over<T: serde::Serialize + serde::de::DeserializeOwned>(
+        &self,
+        key: &str,
+        base: &T,
+        replace_whole: &[&str],
+    ) -> Result<T, Vec<Diagnostic>> {
+        let k = [Seg::Key(key.into())];
+        let mut base_v = toml::Value::try_from(base)
+            .map_err(|e| vec![self.error(&k, format!("cannot apply the preset: {e}"))])?;
+        let user = self.value.get(key).map(|e| &e.value);
+        if let (Some(u), toml::Value::Table(t)) = (user.and_then(SVal::as_table), &mut base_v) {
+            for r in replace_whole {
+                if u.contains_key(*r) {
+                    t.remove(*r);
+                }
+            }
+        }
+        let origin = user.map_or(&self.value.origin, |u| &u.origin);
+        let mut merged = SVal::from_toml(&base_v, origin);
+        if let Some(u) = user {
+            merged.merge(u.clone());
+        }
+        let mut prefix = self.prefix.clone();
+        prefix.extend_from_slice(&k);
+        merged.decode(self.sources, &prefix)
+    }
+
     /// An error located at `key` (a path inside the stage table).
     pub fn error(&self, key: &[Seg], message: impl Into<String>) -> Diagnostic {
         let mut full = self.prefix.clone();
@@ -153,6 +183,8 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(crate::stages::command::CommandKind),
         Box::new(crate::stages::fetch_motions::FetchMotionsKind),
         Box::new(crate::stages::retarget::RetargetKind),
+        Box::new(crate::stages::train_policy::TrainPolicyKind),
+        Box::new(crate::stages::evaluate::EvaluateKind),
     ]
 }
 

@@ -193,6 +193,33 @@ impl SVal {
         }
     }
 
+    /// A tree for a value that no text wrote (a preset's defaults), every node at `origin`.
+    pub fn from_toml(v: &toml::Value, origin: &Origin) -> SVal {
+        let node = match v {
+            toml::Value::Table(t) => Node::Table(
+                t.iter()
+                    .map(|(k, v)| {
+                        (
+                            k.clone(),
+                            Entry {
+                                key_origin: origin.clone(),
+                                value: SVal::from_toml(v, origin),
+                            },
+                        )
+                    })
+                    .collect(),
+            ),
+            toml::Value::Array(items) => {
+                Node::Array(items.iter().map(|i| SVal::from_toml(i, origin)).collect())
+            }
+            leaf => Node::Leaf(leaf.clone()),
+        };
+        SVal {
+            node,
+            origin: origin.clone(),
+        }
+    }
+
     /// The plain TOML value, without origins.
     pub fn to_toml(&self) -> toml::Value {
         match &self.node {

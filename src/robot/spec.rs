@@ -316,6 +316,15 @@ pub fn load(root: &Path, arg: &str) -> Result<Robot> {
     load_spec(&path)
 }
 
+/// A robot as a stage input: a robot directory (its `robot.toml`) or a robot.toml.
+pub fn load_robot_input(path: &Path) -> Result<Robot> {
+    if path.is_dir() {
+        load_spec(&path.join("robot.toml"))
+    } else {
+        load_spec(path)
+    }
+}
+
 pub fn load_spec(path: &Path) -> Result<Robot> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;

@@ -194,7 +194,7 @@ pub fn rollout(
         }
     }
     if let Some(path) = &opts.record {
-        record(path, robot, &opts.terrain, ctl.control_hz, &frames)?;
+        record(path, robot, &opts.terrain, ctl.control_hz, &frames, None)?;
     }
     let samples = (steps * opts.envs as u64).max(1) as f64;
     Ok(RolloutReport {
@@ -219,13 +219,15 @@ pub fn rollout(
 
 /// Env 0 as MCAP that Foxglove opens: the robot as a skeleton and the terrain around it
 /// (`foxglove.SceneUpdate`), the base frame (`foxglove.FrameTransforms`), and joint states,
-/// commands, foot contacts and the ZMP on JSON channels.
-fn record(
+/// commands, foot contacts and the ZMP on JSON channels; with `active`, the name of the
+/// policy acting at each frame on `/controller/active_policy`.
+pub fn record(
     path: &std::path::Path,
     robot: &Robot,
     terrain: &Terrain,
     hz: f64,
     frames: &[EnvFrame],
+    active: Option<&[String]>,
 ) -> Result<()> {
     use crate::record::{Recorder, scene};
     use serde_json::json;
@@ -267,6 +269,14 @@ fn record(
         &json!({"type": "object", "properties": {
             "phi": {"type": "number"}, "offset_x": {"type": "number"}, "offset_y": {"type": "number"}}}),
     )?;
+    let active_ch = match active {
+        Some(_) => Some(rec.channel(
+            "/controller/active_policy",
+            "hwcpipe.ActivePolicy",
+            &json!({"type": "object", "properties": {"policy": {"type": "string"}}}),
+        )?),
+        None => None,
+    };
     if let Some(first) = frames.first() {
         let c = first.base.translation.vector;
         if terrain.grid.is_some() {
@@ -332,6 +342,11 @@ fn record(
             t,
             &json!({"phi": f.phi, "offset_x": f.zmp_offset[0], "offset_y": f.zmp_offset[1]}),
         )?;
+        if let (Some(ch), Some(names)) = (active_ch, active)
+            && let Some(name) = names.get(k)
+        {
+            rec.write(ch, t, &json!({ "policy": name }))?;
+        }
     }
     rec.finish()
 }

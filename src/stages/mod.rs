@@ -2,5 +2,7 @@
 //! modules (or, for `command`, of the user's own program) and writes the outputs.
 
 pub mod command;
+pub mod evaluate;
 pub mod fetch_motions;
 pub mod retarget;
+pub mod train_policy;

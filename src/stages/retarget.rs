@@ -123,13 +123,7 @@ impl Stage for RetargetStage {
     }
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
-        let robot_path = ctx.input("robot")?;
-        let robot_toml = if robot_path.is_dir() {
-            robot_path.join("robot.toml")
-        } else {
-            robot_path.to_path_buf()
-        };
-        let robot = spec::load_spec(&robot_toml)?;
+        let robot = spec::load_robot_input(ctx.input("robot")?)?;
         let rt = Retargeter::new(&robot).map_err(|e| anyhow!("{e}"))?;
         let dir = ctx.input("motions")?;
         let listing: MotionsJson = serde_json::from_str(

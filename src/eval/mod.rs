@@ -1,0 +1,321 @@
+//! Evaluation of controllers on the env batch (HWC-LoCo 5.1, 5.2): per terrain and
+//! command speed, the success rate, goal tracking (mean r_T per step, as the paper
+//! reports it), velocity errors and human-likeness; under impulse pushes while standing,
+//! the stability retention (Table 3).
+//!
+//! Each env plays one episode of `seconds`; an env that falls is out (its later steps do
+//! not count). Every number is reduced in env order, so results do not depend on the
+//! thread count.
+
+pub mod agent;
+pub mod tables;
+
+use anyhow::{Result, bail};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::env::config::EnvConfig;
+use crate::env::locomotion::{EnvFrame, EnvShared};
+use crate::env::vec_env::VecEnv;
+use crate::motion::features::ExpertSet;
+use crate::robot::spec::Robot;
+use crate::sim::terrain::Terrain;
+use crate::sim::world::SimOptions;
+pub use agent::Agent;
+
+/// Command ranges of the evaluation (HWC-LoCo 5.1), plus `forward` for walking checks
+/// and `stand` for standing still.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum Speed {
+    /// v_x [0, 1], v_y [-0.3, 0.3], w_z [-0.5, 0.5].
+    Low,
+    /// v_x [1, 2], v_y [-0.6, 0.6], w_z [-1, 1].
+    High,
+    /// v_x [0.5, 1], no lateral or turning command.
+    Forward,
+    Stand,
+}
+
+impl Speed {
+    pub fn ranges(self) -> [[f64; 2]; 3] {
+        match self {
+            Speed::Low => [[0.0, 1.0], [-0.3, 0.3], [-0.5, 0.5]],
+            Speed::High => [[1.0, 2.0], [-0.6, 0.6], [-1.0, 1.0]],
+            Speed::Forward => [[0.5, 1.0], [0.0, 0.0], [0.0, 0.0]],
+            Speed::Stand => [[0.0, 0.0]; 3],
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Speed::Low => "low",
+            Speed::High => "high",
+            Speed::Forward => "forward",
+            Speed::Stand => "stand",
+        }
+    }
+}
+
+/// Impulse directions of Table 3, relative to the robot's heading.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum PushKind {
+    Front,
+    Back,
+    Side,
+    Spin,
+}
+
+impl PushKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            PushKind::Front => "front",
+            PushKind::Back => "back",
+            PushKind::Side => "side",
+            PushKind::Spin => "spin",
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PushSpec {
+    pub force_n: f64,
+    pub torque_nm: f64,
+    /// Each push lasts this long (s) ...
+    pub duration_s: f64,
+    /// ... the first comes at `first_s`, then one every `every_s` seconds (0: only one).
+    pub first_s: f64,
+    pub every_s: f64,
+}
+
+impl Default for PushSpec {
+    /// One impulse of A.4's largest magnitude (200 N / 200 N m) for 0.1 s, 1 s in.
+    fn default() -> Self {
+        PushSpec {
+            force_n: 200.0,
+            torque_nm: 200.0,
+            duration_s: 0.1,
+            first_s: 1.0,
+            every_s: 0.0,
+        }
+    }
+}
+
+/// One evaluation setting.
+#[derive(Clone, Debug)]
+pub struct Scenario {
+    /// `flat.low`, `push.front`, ...
+    pub name: String,
+    pub terrain: Terrain,
+    pub speed: Speed,
+    pub push: Option<(PushKind, PushSpec)>,
+}
+
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    pub envs: usize,
+    pub seconds: f64,
+    pub seed: u64,
+    pub threads: usize,
+    /// Keep env 0's frames (for a recording).
+    pub record: bool,
+}
+
+/// What one scenario gives for one controller and seed.
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct ScenarioResult {
+    /// Fraction of envs that did not fall within the episode.
+    pub success_rate: f64,
+    /// Mean r_T per step while up.
+    pub task_reward: f64,
+    /// Mean |v_x - v_x^c|, |v_y - v_y^c|, |w_z - w_z^c| while up.
+    pub vx_abs_error: f64,
+    pub vy_abs_error: f64,
+    pub wz_abs_error: f64,
+    /// Mean squared distance of the robot's s^d to its nearest sampled human frame.
+    pub human_likeness_mse: Option<f64>,
+    /// ZMP feasibility phi (eq. 12), mean while up.
+    pub zmp_phi: f64,
+    /// Fraction of steps (while up) the recovery policy acted; none for flat controllers.
+    pub recovery_fraction: Option<f64>,
+    pub nan_resets: u64,
+}
+
+/// Frames of env 0 with the active policy at each step.
+pub struct Recording {
+    pub frames: Vec<EnvFrame>,
+    pub active: Vec<String>,
+}
+
+/// The env the controller runs in for a scenario: its own settings, with the scenario's
+/// commands, no curriculum (envs spread over the terrain's levels by index), no random
+/// disturbances or malicious commands, normal starts, one episode per env.
+pub fn scenario_env(base: &EnvConfig, sc: &Scenario, seconds: f64) -> EnvConfig {
+    let mut cfg = base.clone();
+    let [vx, vy, wz] = sc.speed.ranges();
+    cfg.commands.vx = vx;
+    cfg.commands.vy = vy;
+    cfg.commands.wz = wz;
+    cfg.commands.malicious = false;
+    cfg.commands.resample_s = seconds + 1.0;
+    cfg.commands.min_speed = 0.0;
+    cfg.curriculum.enabled = false;
+    cfg.disturbances.enabled = false;
+    cfg.init.extreme_probability = 0.0;
+    cfg.episode_s = seconds + 1.0;
+    cfg
+}
+
+/// Runs `agent` on one scenario.
+pub fn run_scenario(
+    robot: &Robot,
+    agent: &mut Agent,
+    sc: &Scenario,
+    opts: &EvalOptions,
+    expert: Option<&ExpertSet>,
+) -> Result<(ScenarioResult, Option<Recording>)> {
+    let Some(ctl) = &robot.control else {
+        bail!("robot {} has no control settings", robot.name);
+    };
+    if opts.envs == 0 || opts.seconds.is_nan() || opts.seconds <= 0.0 {
+        bail!("an evaluation needs envs and a positive duration");
+    }
+    let cfg = scenario_env(agent.env_config(), sc, opts.seconds);
+    let (drive, gains) = agent.drive(ctl);
+    let shared = EnvShared::new(
+        robot.clone(),
+        sc.terrain.clone(),
+        cfg,
+        SimOptions::default(),
+        drive,
+        gains,
+    )?;
+    agent.check(&shared)?;
+    let mut batch = VecEnv::new(shared, opts.envs, opts.seed, opts.threads)?;
+    let steps = (opts.seconds * ctl.control_hz).round() as u64;
+    let n = opts.envs;
+    let mut up = vec![true; n];
+    let (mut task, mut err, mut phi, mut count) = (0.0, [0.0f64; 3], 0.0, 0u64);
+    let (mut recovery_steps, mut nan) = (0u64, 0u64);
+    let mut feats: Vec<f32> = Vec::new();
+    let mut rec = opts.record.then(|| Recording {
+        frames: Vec::new(),
+        active: Vec::new(),
+    });
+    let push_steps = |s: f64| (s * ctl.control_hz).round().max(1.0) as u64;
+    agent.reset(n);
+    for t in 0..steps {
+        if let Some((kind, p)) = &sc.push {
+            let since = t as i64 - push_steps(p.first_s) as i64;
+            let due = since == 0
+                || (since > 0
+                    && p.every_s > 0.0
+                    && (since as u64).is_multiple_of(push_steps(p.every_s)));
+            if due {
+                for e in batch.envs.iter_mut() {
+                    let yaw = e.world().base_pose().rotation.euler_angles().2;
+                    let (fwd, left) = (
+                        Vector3::new(yaw.cos(), yaw.sin(), 0.0),
+                        Vector3::new(-yaw.sin(), yaw.cos(), 0.0),
+                    );
+                    let (f, tq) = match kind {
+                        PushKind::Front => (fwd * p.force_n, Vector3::zeros()),
+                        PushKind::Back => (-fwd * p.force_n, Vector3::zeros()),
+                        PushKind::Side => (left * p.force_n, Vector3::zeros()),
+                        PushKind::Spin => (Vector3::zeros(), Vector3::z() * p.torque_nm),
+                    };
+                    e.push(f, tq, push_steps(p.duration_s));
+                }
+            }
+        }
+        let (actions, active) = agent.act(n, &batch.actor_obs, &batch.critic_obs)?;
+        batch.step(&actions)?;
+        for (k, info) in batch.infos.iter().enumerate() {
+            if !up[k] {
+                continue;
+            }
+            if info.fell || info.nan {
+                up[k] = false;
+                nan += info.nan as u64;
+                agent.env_done(k);
+                continue;
+            }
+            task += info.task_reward;
+            for (a, e) in err.iter_mut().zip(info.vel_error) {
+                *a += e.abs();
+            }
+            phi += info.phi;
+            count += 1;
+            recovery_steps += active.get(k).is_some_and(|a| *a) as u64;
+        }
+        if expert.is_some() && t % 10 == 9 {
+            let rows = batch.motion_features();
+            let d = rows.len() / n;
+            for (k, alive) in up.iter().enumerate() {
+                if *alive {
+                    feats.extend_from_slice(&rows[k * d..(k + 1) * d]);
+                }
+            }
+        }
+        if let Some(r) = rec.as_mut() {
+            r.frames.push(batch.envs[0].frame());
+            r.active
+                .push(agent.active_name(active.first().copied().unwrap_or(false)));
+        }
+    }
+    let c = count.max(1) as f64;
+    let result = ScenarioResult {
+        success_rate: up.iter().filter(|u| **u).count() as f64 / n as f64,
+        task_reward: task / c,
+        vx_abs_error: err[0] / c,
+        vy_abs_error: err[1] / c,
+        wz_abs_error: err[2] / c,
+        human_likeness_mse: expert.map(|e| nearest_mse(&feats, e)),
+        zmp_phi: phi / c,
+        recovery_fraction: agent.is_hierarchical().then(|| recovery_steps as f64 / c),
+        nan_resets: nan,
+    };
+    Ok((result, rec))
+}
+
+/// Mean over the robot's rows of the squared distance (per value) to the nearest of up to
+/// 2048 expert frames drawn evenly from the set.
+pub fn nearest_mse(rows: &[f32], expert: &ExpertSet) -> f64 {
+    let d = expert.dim;
+    let frames = expert.frames();
+    if rows.is_empty() || frames == 0 {
+        return f64::NAN;
+    }
+    let take = frames.min(2048);
+    let sample: Vec<&[f32]> = (0..take)
+        .map(|i| {
+            let r = i * frames / take;
+            &expert.rows[r * d..(r + 1) * d]
+        })
+        .collect();
+    let mut sum = 0.0;
+    let count = rows.len() / d;
+    for row in rows.chunks_exact(d) {
+        let best = sample
+            .iter()
+            .map(|s| {
+                s.iter()
+                    .zip(row)
+                    .map(|(a, b)| ((a - b) as f64).powi(2))
+                    .sum::<f64>()
+            })
+            .fold(f64::INFINITY, f64::min);
+        sum += best / d as f64;
+    }
+    sum / count.max(1) as f64
+}
+
+/// Mean and (population) standard deviation.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
+    (m, var.sqrt())
+}

@@ -1,0 +1,332 @@
+//! `kind = "evaluate"`: controllers side by side on terrains x command speeds and under
+//! impulse pushes while standing (HWC-LoCo Tables 2 and 3), several evaluation seeds.
+//!
+//! Outputs: `metrics.json` (`<controller>.<terrain>_<speed>.<metric>` and
+//! `<controller>.push_<direction>.success_rate`, means and `_std` over seeds),
+//! `tables.md`, `tables.csv`, and `recordings/<controller>_<scenario>.mcap` (env 0 of the
+//! first seed, with the active policy on its own channel).
+
+use std::collections::BTreeMap;
+
+use anyhow::{Result, anyhow};
+use serde::Deserialize;
+
+use crate::eval::tables::{self, Cell};
+use crate::eval::{self, Agent, EvalOptions, PushKind, PushSpec, Scenario, Speed};
+use crate::pipeline::diag::Diagnostic;
+use crate::pipeline::stage::{
+    InputDecl, InputKind, Interrupted, Params, Stage, StageCtx, StageKind,
+};
+use crate::pipeline::value::Seg;
+use crate::robot::spec;
+use crate::sim::terrain::{self, Terrain};
+
+pub struct EvaluateKind;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvalParams {
+    robot: String,
+    /// Label -> `stand`, `zero` or `@stage` (a trained policy or controller).
+    controllers: BTreeMap<String, String>,
+    /// A `retarget` output, for human-likeness.
+    #[serde(default)]
+    expert: Option<String>,
+    #[serde(default = "default_envs")]
+    envs: usize,
+    #[serde(default = "default_seconds")]
+    seconds: f64,
+    #[serde(default = "default_seeds")]
+    seeds: usize,
+    #[serde(default = "default_terrains")]
+    terrains: Vec<String>,
+    #[serde(default = "default_speeds")]
+    speeds: Vec<Speed>,
+    #[serde(default = "default_pushes")]
+    pushes: Vec<PushKind>,
+    #[serde(default)]
+    push: PushSpec,
+    /// Where the pushes happen.
+    #[serde(default = "default_push_terrain")]
+    push_terrain: String,
+    #[serde(default = "default_record")]
+    record: bool,
+}
+
+fn default_envs() -> usize {
+    32
+}
+fn default_seconds() -> f64 {
+    12.0
+}
+fn default_seeds() -> usize {
+    3
+}
+fn default_terrains() -> Vec<String> {
+    ["flat", "obstacles", "slopes", "stairs"]
+        .map(String::from)
+        .to_vec()
+}
+fn default_speeds() -> Vec<Speed> {
+    vec![Speed::Low, Speed::High]
+}
+fn default_pushes() -> Vec<PushKind> {
+    vec![
+        PushKind::Front,
+        PushKind::Back,
+        PushKind::Side,
+        PushKind::Spin,
+    ]
+}
+fn default_push_terrain() -> String {
+    "flat".into()
+}
+fn default_record() -> bool {
+    true
+}
+
+struct EvaluateStage {
+    p: EvalParams,
+}
+
+impl StageKind for EvaluateKind {
+    fn name(&self) -> &'static str {
+        "evaluate"
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn summary(&self) -> &'static str {
+        "evaluates controllers on terrains x speeds and under pushes: success, tracking, human-likeness"
+    }
+
+    fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
+        let p: EvalParams = params.decode()?;
+        let mut errors = Vec::new();
+        let mut need = |ok: bool, key: &str, msg: &str| {
+            if !ok {
+                errors.push(params.error(&[Seg::Key(key.into())], msg));
+            }
+        };
+        need(
+            !p.controllers.is_empty(),
+            "controllers",
+            "name at least one controller",
+        );
+        need(p.envs >= 1, "envs", "need at least one env");
+        need(p.seeds >= 1, "seeds", "need at least one seed");
+        need(
+            p.seconds > 0.0 && p.seconds.is_finite(),
+            "seconds",
+            "must be a positive duration (s)",
+        );
+        let ps = &p.push;
+        need(
+            [
+                ps.force_n,
+                ps.torque_nm,
+                ps.duration_s,
+                ps.every_s,
+                ps.first_s,
+            ]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+                && ps.duration_s > 0.0,
+            "push",
+            "push magnitudes and times must be finite and non-negative, the duration positive",
+        );
+        for (label, spec) in &p.controllers {
+            if !spec.starts_with('@') && spec != "stand" && spec != "zero" {
+                errors.push(params.error(
+                    &[Seg::Key("controllers".into()), Seg::Key(label.clone())],
+                    format!(
+                        "unknown controller `{spec}` (stand, zero, or @stage of a trained policy)"
+                    ),
+                ));
+            }
+            if !label
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            {
+                errors.push(params.error(
+                    &[Seg::Key("controllers".into()), Seg::Key(label.clone())],
+                    "labels are letters, digits, `_` and `-` (they name files and metrics)",
+                ));
+            }
+        }
+        if !errors.is_empty() {
+            return Err(errors);
+        }
+        Ok(Box::new(EvaluateStage { p }))
+    }
+}
+
+impl EvaluateStage {
+    fn terrain_names(&self) -> Vec<String> {
+        let mut v = self.p.terrains.clone();
+        if !self.p.pushes.is_empty() && !v.contains(&self.p.push_terrain) {
+            v.push(self.p.push_terrain.clone());
+        }
+        v
+    }
+}
+
+impl Stage for EvaluateStage {
+    fn inputs(&self) -> Vec<InputDecl> {
+        let mut v = vec![InputDecl {
+            name: "robot".into(),
+            spec: self.p.robot.clone(),
+            key: vec![Seg::Key("robot".into())],
+            kind: InputKind::Robot,
+        }];
+        for (i, t) in self.terrain_names().iter().enumerate() {
+            let key = if i < self.p.terrains.len() {
+                vec![Seg::Key("terrains".into()), Seg::Index(i)]
+            } else {
+                vec![Seg::Key("push_terrain".into())]
+            };
+            v.push(InputDecl {
+                name: format!("terrain_{t}"),
+                spec: t.clone(),
+                key,
+                kind: InputKind::Terrain,
+            });
+        }
+        for (label, spec) in &self.p.controllers {
+            if spec.starts_with('@') {
+                v.push(InputDecl {
+                    name: format!("controller_{label}"),
+                    spec: spec.clone(),
+                    key: vec![Seg::Key("controllers".into()), Seg::Key(label.clone())],
+                    kind: InputKind::Path,
+                });
+            }
+        }
+        if let Some(e) = &self.p.expert {
+            v.push(InputDecl {
+                name: "expert".into(),
+                spec: e.clone(),
+                key: vec![Seg::Key("expert".into())],
+                kind: InputKind::Path,
+            });
+        }
+        v
+    }
+
+    fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
+        let p = &self.p;
+        let robot = spec::load_robot_input(ctx.input("robot")?)?;
+        let hz = robot
+            .control
+            .as_ref()
+            .ok_or_else(|| anyhow!("robot {} has no control settings", robot.name))?
+            .control_hz;
+        let expert = match &p.expert {
+            Some(_) => Some(crate::motion::features::load_expert(
+                ctx.input("expert")?,
+                &robot,
+            )?),
+            None => None,
+        };
+        let mut terrains: BTreeMap<String, Terrain> = BTreeMap::new();
+        for t in self.terrain_names() {
+            let file = terrain::load_file(ctx.input(&format!("terrain_{t}"))?)?;
+            let seed = crate::pipeline::hash::derive_seed(ctx.seed, &format!("terrain/{t}"));
+            terrains.insert(t.clone(), Terrain::build(&file, seed)?);
+        }
+        let mut scenarios = Vec::new();
+        for t in &p.terrains {
+            for s in &p.speeds {
+                scenarios.push(Scenario {
+                    name: format!("{t}_{}", s.name()),
+                    terrain: terrains[t].clone(),
+                    speed: *s,
+                    push: None,
+                });
+            }
+        }
+        for k in &p.pushes {
+            scenarios.push(Scenario {
+                name: format!("push_{}", k.name()),
+                terrain: terrains[&p.push_terrain].clone(),
+                speed: Speed::Stand,
+                push: Some((*k, p.push.clone())),
+            });
+        }
+        let rec_dir = ctx.out_dir.join("recordings");
+        if p.record {
+            std::fs::create_dir_all(&rec_dir)?;
+        }
+        let total = (p.controllers.len() * scenarios.len() * p.seeds) as u64;
+        let mut done = 0u64;
+        let mut cells = Vec::new();
+        for (label, spec) in &p.controllers {
+            let path = if spec.starts_with('@') {
+                Some(ctx.input(&format!("controller_{label}"))?)
+            } else {
+                None
+            };
+            let mut agent = Agent::load(spec, path)?;
+            for (si, sc) in scenarios.iter().enumerate() {
+                let mut seeds = Vec::new();
+                for s in 0..p.seeds {
+                    if ctx.cancelled() {
+                        return Err(Interrupted.into());
+                    }
+                    // The same envs and commands for every controller.
+                    let seed =
+                        crate::pipeline::hash::derive_seed(ctx.seed, &format!("{}/{s}", sc.name));
+                    // Recordings: the first terrain scenario and the first push, seed 0.
+                    let record = p.record
+                        && s == 0
+                        && (si == 0 || (sc.push.is_some() && scenarios[si - 1].push.is_none()));
+                    let opts = EvalOptions {
+                        envs: p.envs,
+                        seconds: p.seconds,
+                        seed,
+                        threads: ctx.threads,
+                        record,
+                    };
+                    let (r, rec) =
+                        eval::run_scenario(&robot, &mut agent, sc, &opts, expert.as_ref())?;
+                    if let Some(rec) = rec {
+                        crate::sim::rollout::record(
+                            &rec_dir.join(format!("{label}_{}.mcap", sc.name)),
+                            &robot,
+                            &sc.terrain,
+                            hz,
+                            &rec.frames,
+                            Some(&rec.active),
+                        )?;
+                    }
+                    tracing::info!(
+                        "{label} {} seed {s}: success {:.3}, r_T {:.3}, vx error {:.3}",
+                        sc.name,
+                        r.success_rate,
+                        r.task_reward,
+                        r.vx_abs_error
+                    );
+                    seeds.push(r);
+                    done += 1;
+                    ctx.set_progress(done, total, &format!("{label} {}", sc.name));
+                }
+                cells.push(Cell {
+                    controller: label.clone(),
+                    scenario: sc.name.clone(),
+                    is_push: sc.push.is_some(),
+                    seeds,
+                });
+            }
+        }
+        let out = &ctx.out_dir;
+        std::fs::write(
+            out.join("metrics.json"),
+            serde_json::to_string_pretty(&tables::metrics(&cells))?,
+        )?;
+        std::fs::write(out.join("tables.md"), tables::markdown(&cells))?;
+        tables::write_csv(&out.join("tables.csv"), &cells)?;
+        Ok(())
+    }
+}

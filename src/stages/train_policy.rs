@@ -1,0 +1,393 @@
+//! `kind = "train_policy"`: PPO on the locomotion env batch (HWC-LoCo 4.1 goal tracking
+//! with the motion prior and the terrain curriculum; 4.2 recovery with the ZMP
+//! constraint), either policy family, resumable from checkpoints.
+//!
+//! Outputs: `policy/` (the full training state, which `hwcpipe rollout --controller` and
+//! `evaluate` load), `actor.onnx` (deterministic actor, normalizer folded in),
+//! `discriminator/` (with a motion prior), `env.toml` (the env as trained), `curves.csv`
+//! (one row per iteration) and `metrics.json`.
+
+use anyhow::{Context, Result, anyhow};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use crate::env::config::EnvConfig;
+use crate::env::locomotion::EnvShared;
+use crate::learn::discriminator::DiscriminatorConfig;
+use crate::learn::lagrangian::LagrangianConfig;
+use crate::learn::ppo::PpoConfig;
+use crate::pipeline::diag::Diagnostic;
+use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
+use crate::pipeline::value::Seg;
+use crate::robot::spec;
+use crate::sim::terrain::{self, Terrain};
+use crate::sim::world::{Drive, SimOptions};
+use crate::train::{self, Constraint, CostSignal, CurveRow, Hooks, MotionPrior, TrainSpec};
+
+pub struct TrainPolicyKind;
+
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    GoalTracking,
+    Recovery,
+}
+
+/// The env and learner presets a stage starts from before its own overrides.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// HWC-LoCo: A.2 observations and rewards, Table 10 PPO.
+    #[default]
+    Hwcloco,
+    /// NFPO's URG task: unitree_rl_gym rewards and observations, NFPO Table S1 PPO.
+    Urg,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrainParams {
+    role: Role,
+    robot: String,
+    #[serde(default = "default_terrain")]
+    terrain: String,
+    /// A `retarget` output: the expert clips of the motion prior. None: no prior.
+    #[serde(default)]
+    expert: Option<String>,
+    #[serde(default)]
+    preset: Preset,
+    #[serde(default = "default_envs")]
+    envs: usize,
+    iterations: u64,
+    #[serde(default = "default_checkpoint_every")]
+    checkpoint_every: u64,
+    /// Discriminator steps per PPO iteration.
+    #[serde(default = "default_disc_updates")]
+    discriminator_updates: usize,
+    /// Overrides of the preset's env, PPO, discriminator and constraint settings, decoded
+    /// against the preset by `Params::decode_over` (declared here so the keys are known).
+    #[serde(default)]
+    #[allow(dead_code)]
+    env: Option<toml::Value>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    ppo: Option<toml::Value>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    discriminator: Option<toml::Value>,
+    #[serde(default)]
+    constraint: Option<toml::Value>,
+}
+
+fn default_terrain() -> String {
+    "flat".into()
+}
+fn default_envs() -> usize {
+    64
+}
+fn default_checkpoint_every() -> u64 {
+    50
+}
+fn default_disc_updates() -> usize {
+    1
+}
+
+/// HWC-LoCo eq. (12): the recovery policy keeps the ZMP near the support centre.
+fn default_constraint() -> LagrangianConfig {
+    LagrangianConfig {
+        cost_limit: 0.05,
+        learning_rate: 0.05,
+        max_multiplier: 100.0,
+        initial: 0.0,
+    }
+}
+
+/// The value, or its errors added to `errors`.
+fn take<T>(r: Result<T, Vec<Diagnostic>>, errors: &mut Vec<Diagnostic>) -> Option<T> {
+    match r {
+        Ok(v) => Some(v),
+        Err(e) => {
+            errors.extend(e);
+            None
+        }
+    }
+}
+
+struct TrainPolicyStage {
+    role: Role,
+    robot: String,
+    terrain: String,
+    expert: Option<String>,
+    envs: usize,
+    iterations: u64,
+    checkpoint_every: u64,
+    discriminator_updates: usize,
+    env: EnvConfig,
+    ppo: PpoConfig,
+    discriminator: DiscriminatorConfig,
+    constraint: Option<LagrangianConfig>,
+}
+
+impl StageKind for TrainPolicyKind {
+    fn name(&self) -> &'static str {
+        "train_policy"
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn summary(&self) -> &'static str {
+        "trains a locomotion policy with PPO (goal tracking with the motion prior, or recovery under the ZMP constraint)"
+    }
+
+    fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
+        let p: TrainParams = params.decode()?;
+        let (env_base, ppo_base) = match p.preset {
+            Preset::Hwcloco => (EnvConfig::default(), PpoConfig::default()),
+            Preset::Urg => (
+                EnvConfig::urg(),
+                PpoConfig::nfpo(PpoConfig::default().policy),
+            ),
+        };
+        let mut errors = Vec::new();
+        let env = params.decode_over("env", &env_base, &[]);
+        let ppo = params.decode_over("ppo", &ppo_base, &["policy"]);
+        let disc = params.decode_over("discriminator", &DiscriminatorConfig::default(), &[]);
+        let constraint = match (p.role, &p.constraint) {
+            (Role::Recovery, _) | (_, Some(_)) => {
+                Some(params.decode_over("constraint", &default_constraint(), &[]))
+            }
+            _ => None,
+        };
+        let mut need = |ok: bool, key: &str, msg: &str| {
+            if !ok {
+                errors.push(params.error(&[Seg::Key(key.into())], msg));
+            }
+        };
+        need(p.envs >= 1, "envs", "need at least one env");
+        need(
+            p.iterations >= 1,
+            "iterations",
+            "need at least one iteration",
+        );
+        need(
+            p.checkpoint_every >= 1,
+            "checkpoint_every",
+            "must be at least 1",
+        );
+        let env: Option<EnvConfig> = take(env, &mut errors);
+        let ppo: Option<PpoConfig> = take(ppo, &mut errors);
+        let disc: Option<DiscriminatorConfig> = take(disc, &mut errors);
+        let constraint = constraint.map(|c| take(c, &mut errors));
+        if let Some(e) = &env {
+            for (key, msg) in e.problems() {
+                let mut k = vec![Seg::Key("env".into())];
+                k.extend(key.iter().map(|s| Seg::Key((*s).into())));
+                errors.push(params.error(&k, msg));
+            }
+        }
+        if !errors.is_empty() {
+            return Err(errors);
+        }
+        let (Some(env), Some(ppo), Some(discriminator)) = (env, ppo, disc) else {
+            return Err(errors);
+        };
+        Ok(Box::new(TrainPolicyStage {
+            role: p.role,
+            robot: p.robot,
+            terrain: p.terrain,
+            expert: p.expert,
+            envs: p.envs,
+            iterations: p.iterations,
+            checkpoint_every: p.checkpoint_every,
+            discriminator_updates: p.discriminator_updates,
+            env,
+            ppo,
+            discriminator,
+            constraint: constraint.flatten(),
+        }))
+    }
+}
+
+impl Stage for TrainPolicyStage {
+    fn inputs(&self) -> Vec<InputDecl> {
+        let mut v = vec![
+            InputDecl {
+                name: "robot".into(),
+                spec: self.robot.clone(),
+                key: vec![Seg::Key("robot".into())],
+                kind: InputKind::Robot,
+            },
+            InputDecl {
+                name: "terrain".into(),
+                spec: self.terrain.clone(),
+                key: vec![Seg::Key("terrain".into())],
+                kind: InputKind::Terrain,
+            },
+        ];
+        if let Some(e) = &self.expert {
+            v.push(InputDecl {
+                name: "expert".into(),
+                spec: e.clone(),
+                key: vec![Seg::Key("expert".into())],
+                kind: InputKind::Path,
+            });
+        }
+        v
+    }
+
+    fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
+        let robot = spec::load_robot_input(ctx.input("robot")?)?;
+        let terrain_file = terrain::load_file(ctx.input("terrain")?)?;
+        let terrain = Terrain::build(
+            &terrain_file,
+            crate::pipeline::hash::derive_seed(ctx.seed, "terrain"),
+        )?;
+        let prior = match &self.expert {
+            Some(_) => {
+                let set = crate::motion::features::load_expert(ctx.input("expert")?, &robot)?;
+                tracing::info!(
+                    "motion prior: {} clips, {} frames of {} values",
+                    set.clips,
+                    set.frames(),
+                    set.dim
+                );
+                Some(MotionPrior {
+                    config: self.discriminator.clone(),
+                    dim: set.dim,
+                    expert: set.rows,
+                    updates_per_iteration: self.discriminator_updates,
+                })
+            }
+            None => None,
+        };
+        let shared = EnvShared::new(
+            robot.clone(),
+            terrain,
+            self.env.clone(),
+            SimOptions::default(),
+            Drive::Pd,
+            None,
+        )?;
+        let spec = TrainSpec {
+            shared: shared.clone(),
+            envs: self.envs,
+            iterations: self.iterations,
+            checkpoint_every: self.checkpoint_every,
+            ppo: self.ppo.clone(),
+            prior,
+            constraint: self.constraint.clone().map(|config| Constraint {
+                signal: CostSignal::ZmpPhi,
+                config,
+            }),
+            seed: ctx.seed,
+            threads: ctx.threads,
+        };
+        let started = std::time::Instant::now();
+        let progress = |done: u64, total: u64, row: &CurveRow| {
+            ctx.set_progress(
+                done,
+                total,
+                &format!(
+                    "reward {:.3} r_T {:.3} episode {:.1} s",
+                    row.reward,
+                    row.task_reward,
+                    row.episode_s.unwrap_or(f64::NAN)
+                ),
+            );
+            if done.is_multiple_of(10) || done == total {
+                tracing::info!(
+                    "iteration {done}/{total}: reward {:.4}, r_T {:.4}, episode {:.2} s, falls {:.2}, \
+                     tracking {:.2}, level {:.2}, W {:.3}, kl {:.4}, {:.0} s",
+                    row.reward,
+                    row.task_reward,
+                    row.episode_s.unwrap_or(f64::NAN),
+                    row.fall_rate.unwrap_or(f64::NAN),
+                    row.tracking_ratio.unwrap_or(f64::NAN),
+                    row.terrain_level,
+                    row.wasserstein.unwrap_or(f64::NAN),
+                    row.kl,
+                    started.elapsed().as_secs_f64()
+                );
+            }
+        };
+        let hooks = Hooks {
+            checkpoint_dir: &ctx.checkpoint_dir,
+            cancel: ctx.cancel,
+            progress: &progress,
+        };
+        let trained = ctx.pool()?.install(|| train::train(&spec, &hooks))?;
+        if let Some(it) = trained.resumed_from {
+            tracing::info!("resumed from the checkpoint of iteration {it}");
+        }
+        let out = &ctx.out_dir;
+        crate::learn::checkpoint::save(&trained.ppo, &out.join("policy"))?;
+        crate::learn::onnx::export_actor(&trained.ppo, &out.join("actor.onnx"))?;
+        if let Some(d) = &trained.discriminator {
+            d.save(&out.join("discriminator"))?;
+        }
+        std::fs::write(
+            out.join("env.toml"),
+            toml::to_string(&self.env).context("env.toml")?,
+        )?;
+        train::curves::write_csv(&out.join("curves.csv"), &trained.curves)?;
+        let metrics = metrics(self, &robot.name, &shared, &trained);
+        std::fs::write(
+            out.join("metrics.json"),
+            serde_json::to_string_pretty(&metrics)?,
+        )?;
+        Ok(())
+    }
+}
+
+/// Means over the last tenth of the iterations (at least one).
+fn metrics(
+    stage: &TrainPolicyStage,
+    robot: &str,
+    shared: &EnvShared,
+    trained: &train::Trained,
+) -> serde_json::Value {
+    let rows = &trained.curves;
+    let tail = &rows[rows.len() - (rows.len() / 10).max(1).min(rows.len())..];
+    let mean = |f: &dyn Fn(&CurveRow) -> Option<f64>| {
+        let v: Vec<f64> = tail.iter().filter_map(f).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    let first = |f: &dyn Fn(&CurveRow) -> Option<f64>| rows.iter().find_map(f);
+    json!({
+        "role": stage.role,
+        "robot": robot,
+        "terrain": shared.terrain.name,
+        "policy_family": if trained.ppo.model.actor.is_flow() { "flow" } else { "gaussian" },
+        "envs": stage.envs,
+        "iterations": rows.len(),
+        "samples": rows.last().map_or(0, |r| r.samples),
+        "actor_obs": shared.actor_dim,
+        "critic_obs": shared.critic_dim,
+        "actions": shared.dofs(),
+        "final_reward": mean(&|r| Some(r.reward)),
+        "final_task_reward": mean(&|r| Some(r.task_reward)),
+        "first_task_reward": first(&|r| Some(r.task_reward)),
+        "final_episode_s": mean(&|r| r.episode_s),
+        "final_fall_rate": mean(&|r| r.fall_rate),
+        "final_tracking_ratio": mean(&|r| r.tracking_ratio),
+        "final_terrain_level": mean(&|r| Some(r.terrain_level)),
+        "final_wasserstein": mean(&|r| r.wasserstein),
+        "first_wasserstein": first(&|r| r.wasserstein),
+        "final_disc_grad_norm": mean(&|r| r.disc_grad_norm),
+        "final_zmp_cost": mean(&|r| r.cost),
+        "final_multiplier": mean(&|r| r.multiplier),
+        "nan_trips": trained.ppo.nan_trips_total,
+        "nan_resets": rows.iter().map(|r| r.nan_resets).sum::<u64>(),
+    })
+}
+
+/// Loads a `train_policy` output for rollouts and evaluation: the learner and the env it
+/// was trained in.
+pub fn load_trained(dir: &std::path::Path) -> Result<(crate::learn::ppo::Ppo, EnvConfig)> {
+    let ppo = crate::learn::checkpoint::load(&dir.join("policy"))?;
+    let env_path = dir.join("env.toml");
+    let env = EnvConfig::load(&env_path).map_err(|e| anyhow!("{}: {e}", env_path.display()))?;
+    Ok((ppo, env))
+}

@@ -1,0 +1,327 @@
+//! Training a locomotion policy on the env batch: PPO (either policy family), with the
+//! Wasserstein motion prior of HWC-LoCo eq. (7, 9) trained alternately on retargeted
+//! expert clips, an optional Lagrangian cost, and the env's terrain curriculum.
+//!
+//! Resumable exactly: every `checkpoint_every` iterations the learner, the discriminator,
+//! the curves and the envs' terrain levels are saved, and every env is restarted from a
+//! stream derived from (seed, epoch). A resumed run therefore needs no physics state to
+//! continue bit-identically, and the cut episodes count as timeouts (bootstrapped).
+
+pub mod curves;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::env::locomotion::EnvShared;
+use crate::env::vec_env::VecEnv;
+use crate::learn::checkpoint;
+use crate::learn::discriminator::{Discriminator, DiscriminatorConfig};
+use crate::learn::lagrangian::{Lagrangian, LagrangianConfig};
+use crate::learn::ppo::{Ppo, PpoConfig, Rollout};
+use crate::pipeline::stage::Interrupted;
+pub use curves::CurveRow;
+
+/// The motion prior: expert s^d rows and the discriminator's settings.
+pub struct MotionPrior {
+    pub config: DiscriminatorConfig,
+    pub expert: Vec<f32>,
+    pub dim: usize,
+    /// Discriminator steps after each PPO rollout.
+    pub updates_per_iteration: usize,
+}
+
+/// What a step costs, for the Lagrangian constraint E[cost] <= limit.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum CostSignal {
+    /// The ZMP feasibility phi (eq. 12): distance of the ZMP from the support centre (m).
+    ZmpPhi,
+}
+
+pub struct Constraint {
+    pub signal: CostSignal,
+    pub config: LagrangianConfig,
+}
+
+pub struct TrainSpec {
+    pub shared: Arc<EnvShared>,
+    pub envs: usize,
+    pub iterations: u64,
+    pub checkpoint_every: u64,
+    pub ppo: PpoConfig,
+    pub prior: Option<MotionPrior>,
+    pub constraint: Option<Constraint>,
+    pub seed: u64,
+    pub threads: usize,
+}
+
+/// Where training keeps its checkpoints and how it reports.
+pub struct Hooks<'a> {
+    pub checkpoint_dir: &'a Path,
+    pub cancel: &'a AtomicBool,
+    pub progress: &'a (dyn Fn(u64, u64, &CurveRow) + Sync),
+}
+
+pub struct Trained {
+    pub ppo: Ppo,
+    pub discriminator: Option<Discriminator>,
+    pub lagrangian: Option<Lagrangian>,
+    pub curves: Vec<CurveRow>,
+    /// The iteration a checkpoint was resumed from, if any.
+    pub resumed_from: Option<u64>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct TrainerState {
+    format: u32,
+    iteration: u64,
+    levels: Vec<usize>,
+    curves: Vec<CurveRow>,
+    lagrangian: Option<Lagrangian>,
+}
+
+fn checkpoint_name(iteration: u64) -> String {
+    format!("iter_{iteration:07}")
+}
+
+/// The newest complete checkpoint (written to a temporary name, then renamed).
+fn latest_checkpoint(dir: &Path) -> Option<(u64, PathBuf)> {
+    let entries = std::fs::read_dir(dir).ok()?;
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            let it = name.strip_prefix("iter_")?.parse::<u64>().ok()?;
+            e.path()
+                .join("trainer.json")
+                .is_file()
+                .then(|| (it, e.path()))
+        })
+        .max_by_key(|(it, _)| *it)
+}
+
+fn save_checkpoint(
+    dir: &Path,
+    state: &TrainerState,
+    ppo: &Ppo,
+    disc: Option<&Discriminator>,
+) -> Result<()> {
+    let tmp = dir.join("incomplete");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)?;
+    }
+    std::fs::create_dir_all(&tmp)?;
+    checkpoint::save(ppo, &tmp.join("policy"))?;
+    if let Some(d) = disc {
+        d.save(&tmp.join("discriminator"))?;
+    }
+    std::fs::write(tmp.join("trainer.json"), serde_json::to_string(state)?)?;
+    let target = dir.join(checkpoint_name(state.iteration));
+    if target.exists() {
+        std::fs::remove_dir_all(&target)?;
+    }
+    std::fs::rename(&tmp, &target)?;
+    // Only the newest is needed to resume.
+    for e in std::fs::read_dir(dir)?.filter_map(|e| e.ok()) {
+        let p = e.path();
+        if p != target && e.file_name().to_string_lossy().starts_with("iter_") {
+            std::fs::remove_dir_all(&p).ok();
+        }
+    }
+    Ok(())
+}
+
+/// Trains, resuming from the newest checkpoint in `hooks.checkpoint_dir` if there is one.
+pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
+    let shared = &spec.shared;
+    let every = spec.checkpoint_every.max(1);
+    let mut vec = VecEnv::new(shared.clone(), spec.envs, spec.seed, spec.threads)?;
+    let (a_dim, c_dim, n) = (shared.actor_dim, shared.critic_dim, shared.dofs());
+    let dt_scale = if shared.cfg.rewards.scale_by_dt {
+        shared.control_dt()
+    } else {
+        1.0
+    };
+    let new_disc = |p: &MotionPrior, seed: u64| {
+        Discriminator::new(p.config.clone(), p.dim, p.expert.clone(), seed)
+    };
+    let disc_seed = crate::pipeline::hash::derive_seed(spec.seed, "discriminator");
+    let (mut ppo, mut disc, mut state, resumed_from) = match latest_checkpoint(hooks.checkpoint_dir)
+    {
+        Some((it, dir)) => {
+            let text = std::fs::read_to_string(dir.join("trainer.json"))?;
+            let state: TrainerState = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a trainer state", dir.display()))?;
+            let ppo = checkpoint::load(&dir.join("policy"))?;
+            let disc = match &spec.prior {
+                Some(p) => Some(Discriminator::load(
+                    &dir.join("discriminator"),
+                    p.expert.clone(),
+                )?),
+                None => None,
+            };
+            tracing::info!("resuming from iteration {it} ({})", dir.display());
+            (ppo, disc, state, Some(it))
+        }
+        None => {
+            let ppo = Ppo::new(spec.ppo.clone(), a_dim, c_dim, n, spec.seed)?;
+            let disc = spec.prior.as_ref().map(|p| new_disc(p, disc_seed));
+            let state = TrainerState {
+                format: 1,
+                iteration: 0,
+                levels: vec.levels(),
+                curves: Vec::new(),
+                lagrangian: spec
+                    .constraint
+                    .as_ref()
+                    .map(|c| Lagrangian::new(c.config.clone())),
+            };
+            (ppo, disc, state, None)
+        }
+    };
+    let steps = ppo.cfg.steps_per_env;
+    let mut restart_due = true;
+    // Wall time per phase, for the log only (never in an artifact).
+    let mut timing = [0.0f64; 3];
+    while state.iteration < spec.iterations {
+        let it = state.iteration;
+        if it.is_multiple_of(every) && !restart_due {
+            state.levels = vec.levels();
+            save_checkpoint(hooks.checkpoint_dir, &state, &ppo, disc.as_ref())?;
+            restart_due = true;
+        }
+        if restart_due {
+            vec.restart(spec.seed, it / every, Some(&state.levels))?;
+            restart_due = false;
+        }
+        let mut ro = Rollout {
+            envs: spec.envs,
+            actor_obs: Vec::with_capacity(steps * spec.envs * a_dim),
+            critic_obs: Vec::with_capacity(steps * spec.envs * c_dim),
+            actions: Vec::with_capacity(steps * spec.envs * n),
+            log_probs: Vec::with_capacity(steps * spec.envs),
+            values: Vec::with_capacity(steps * spec.envs),
+            rewards: Vec::with_capacity(steps * spec.envs),
+            dones: Vec::with_capacity(steps * spec.envs),
+            timeouts: Vec::with_capacity(steps * spec.envs),
+        };
+        let mut row = CurveRow::new(it + 1);
+        let mut feats = Vec::new();
+        let mut costs = Vec::new();
+        let mut acc = curves::Accumulator::default();
+        let t0 = std::time::Instant::now();
+        for t in 0..steps {
+            if hooks.cancel.load(Ordering::SeqCst) {
+                return Err(Interrupted.into());
+            }
+            let (actions, log_probs) = ppo.act(&vec.actor_obs);
+            ro.values.extend(ppo.values(&vec.critic_obs));
+            ro.actor_obs.extend_from_slice(&vec.actor_obs);
+            ro.critic_obs.extend_from_slice(&vec.critic_obs);
+            vec.step(&actions)?;
+            ro.actions.extend(actions);
+            ro.log_probs.extend(log_probs);
+            // The last step of an epoch is cut by the restart: a timeout, bootstrapped.
+            let cut = t + 1 == steps && (it + 1).is_multiple_of(every);
+            for (e, info) in vec.infos.iter().enumerate() {
+                ro.rewards.push(info.reward as f32);
+                ro.dones.push(info.done || cut);
+                ro.timeouts.push(info.timeout || (cut && !info.done));
+                costs.push(match spec.constraint.as_ref().map(|c| c.signal) {
+                    Some(CostSignal::ZmpPhi) => info.phi,
+                    None => 0.0,
+                });
+                acc.step(info, vec.envs[e].last_episode.as_ref());
+            }
+            if disc.is_some() {
+                feats.extend(vec.motion_features());
+            }
+        }
+        let t1 = std::time::Instant::now();
+        // The constraint: r - lambda * c, then lambda follows the batch's mean cost.
+        if let (Some(lag), Some(_)) = (state.lagrangian.as_mut(), spec.constraint.as_ref()) {
+            for (r, c) in ro.rewards.iter_mut().zip(&costs) {
+                *r = lag.apply(*r as f64, c * dt_scale) as f32;
+            }
+            let mean_cost = costs.iter().sum::<f64>() / costs.len().max(1) as f64;
+            row.cost = Some(mean_cost);
+            row.multiplier = Some(lag.update(mean_cost));
+        }
+        if let (Some(d), Some(prior)) = (disc.as_mut(), spec.prior.as_ref()) {
+            motion_prior_step(d, prior, &feats, &mut ro, dt_scale, &mut row)?;
+        }
+        let t2 = std::time::Instant::now();
+        let last_values = ppo.values(&vec.critic_obs);
+        ppo.observe_rollout(&ro);
+        let st = ppo.update(&ro, &last_values)?;
+        timing[0] += (t1 - t0).as_secs_f64();
+        timing[1] += (t2 - t1).as_secs_f64();
+        timing[2] += t2.elapsed().as_secs_f64();
+        if (it + 1).is_multiple_of(10) {
+            tracing::info!(
+                "time so far: rollout {:.1} s, motion prior {:.1} s, PPO update {:.1} s",
+                timing[0],
+                timing[1],
+                timing[2]
+            );
+        }
+        acc.finish(&mut row, &ro, &vec, (it + 1) * (steps * spec.envs) as u64);
+        row.set_update(&st);
+        (hooks.progress)(it + 1, spec.iterations, &row);
+        state.curves.push(row);
+        state.iteration += 1;
+    }
+    Ok(Trained {
+        ppo,
+        discriminator: disc,
+        lagrangian: state.lagrangian,
+        curves: state.curves,
+        resumed_from,
+    })
+}
+
+/// Adds the style reward lambda * f_d(s^d) (eq. 9) to the rollout and trains the critic.
+///
+/// WGAN critic outputs are defined only up to a constant, which drifts as it trains; a
+/// raw f_d would add an arbitrary per-step bonus or toll that rewards living or dying.
+/// The style reward is therefore centred on the batch's mean, keeping only which motion
+/// looks more human.
+fn motion_prior_step(
+    d: &mut Discriminator,
+    prior: &MotionPrior,
+    feats: &[f32],
+    ro: &mut Rollout,
+    dt_scale: f64,
+    row: &mut CurveRow,
+) -> Result<()> {
+    let scores = d.reward(feats);
+    let live: Vec<usize> = (0..scores.len()).filter(|&k| !ro.dones[k]).collect();
+    let mean = live.iter().map(|&k| scores[k] as f64).sum::<f64>() / live.len().max(1) as f64;
+    for &k in &live {
+        ro.rewards[k] += ((scores[k] as f64 - mean) * dt_scale) as f32;
+    }
+    row.style_score = Some(mean);
+    let mut rows = Vec::with_capacity(live.len() * prior.dim);
+    for &k in &live {
+        rows.extend_from_slice(&feats[k * prior.dim..(k + 1) * prior.dim]);
+    }
+    d.push_policy(&rows);
+    let mut w = 0.0;
+    let mut gp = 0.0;
+    let mut gn = 0.0;
+    let u = prior.updates_per_iteration.max(1);
+    for _ in 0..u {
+        let s = d.update()?;
+        w += s.wasserstein;
+        gp += s.gradient_penalty;
+        gn += s.grad_norm;
+    }
+    row.wasserstein = Some(w / u as f64);
+    row.disc_gradient_penalty = Some(gp / u as f64);
+    row.disc_grad_norm = Some(gn / u as f64);
+    Ok(())
+}
