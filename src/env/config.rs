@@ -260,6 +260,10 @@ pub struct Rewards {
     pub sigma_ang: f64,
     /// legged_gym multiplies every weight by the control period.
     pub scale_by_dt: bool,
+    /// legged_gym's `only_positive_rewards`: the step's total is clipped at zero, so
+    /// penalties early in training cannot make ending the episode the best strategy (the
+    /// papers are silent; legged_gym and unitree_rl_gym default to it).
+    pub only_positive: bool,
     /// Target base height above the terrain for `base_height` (m); the robot's nominal
     /// height when absent.
     pub base_height_target: Option<f64>,
@@ -299,6 +303,7 @@ impl Rewards {
             sigma_lin: 0.25,
             sigma_ang: 0.25,
             scale_by_dt: true,
+            only_positive: true,
             base_height_target: None,
             feet_swing_height: 0.08,
             gait_period: 0.8,

@@ -661,7 +661,10 @@ impl LocoEnv {
             1.0
         };
         let mut terms = std::mem::take(&mut self.scratch_terms);
-        let (reward, task_reward) = shared.rewards.evaluate(&input, scale, &mut terms);
+        let (mut reward, task_reward) = shared.rewards.evaluate(&input, scale, &mut terms);
+        if cfg.rewards.only_positive {
+            reward = reward.max(0.0);
+        }
         self.scratch_terms = terms;
         self.qd_prev = qd;
         self.scratch_forces = forces;

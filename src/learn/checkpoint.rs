@@ -143,9 +143,22 @@ pub fn load_params<M: Module>(module: M, path: &Path) -> Result<M> {
 
 /// Writes the training state into `dir` (created if needed).
 pub fn save(ppo: &Ppo, dir: &Path) -> Result<()> {
+    save_inner(ppo, dir, true)
+}
+
+/// The state without Adam's moments: everything acting and evaluating need, byte-stable
+/// (burn's optimizer record orders its entries differently from process to process), so
+/// it is what artifacts hold. Loading it gives a fresh optimizer.
+pub fn save_policy(ppo: &Ppo, dir: &Path) -> Result<()> {
+    save_inner(ppo, dir, false)
+}
+
+fn save_inner(ppo: &Ppo, dir: &Path, optimizer: bool) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     save_params(&ppo.model, &dir.join("weights.safetensors"))?;
-    ppo.optim_save(&dir.join("optimizer.bpk"))?;
+    if optimizer {
+        ppo.optim_save(&dir.join("optimizer.bpk"))?;
+    }
     let state = State {
         format: 1,
         config: ppo.cfg.clone(),
@@ -166,7 +179,7 @@ pub fn save(ppo: &Ppo, dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Restores a state written by `save`.
+/// Restores a state written by `save` (or `save_policy`, with a fresh optimizer).
 pub fn load(dir: &Path) -> Result<Ppo> {
     let path = dir.join("state.json");
     let text = std::fs::read_to_string(&path)
@@ -183,7 +196,10 @@ pub fn load(dir: &Path) -> Result<Ppo> {
     let [obs, cobs, act] = state.dims;
     let mut ppo = Ppo::new(state.config, obs, cobs, act, 0)?;
     ppo.model = load_params(ppo.model.clone(), &dir.join("weights.safetensors"))?;
-    ppo.optim_load(&dir.join("optimizer.bpk"))?;
+    let opt = dir.join("optimizer.bpk");
+    if opt.is_file() {
+        ppo.optim_load(&opt)?;
+    }
     ppo.iteration = state.iteration;
     ppo.lr = state.learning_rate;
     ppo.nan_trips_total = state.nan_trips_total;

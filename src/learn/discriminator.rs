@@ -120,7 +120,8 @@ impl Discriminator {
     pub fn new(cfg: DiscriminatorConfig, dim: usize, expert: Vec<f32>, seed: u64) -> Discriminator {
         let device = train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let net = Mlp::new(&mut rng, dim, &cfg.hidden, 1, 1.0, &device);
+        let net = Mlp::new(&mut rng, dim, &cfg.hidden, 1, 1.0, &device)
+            .map(&mut super::ppo::RenumberIds(0));
         // The expert buffer keeps at most `expert_buffer` rows, spread over the data.
         let rows = expert.len() / dim.max(1);
         let keep = rows.min(cfg.expert_buffer.max(1));
@@ -147,17 +148,21 @@ impl Discriminator {
         }
     }
 
-    /// Writes the critic, its Adam state, the replay and the RNG position into `dir`
-    /// (the expert data is an input and is not copied).
-    pub fn save(&self, dir: &std::path::Path) -> Result<()> {
+    /// Writes the critic and its RNG position into `dir`; with `training_state`, also
+    /// its Adam state and the replay, which resuming needs (burn's optimizer record is
+    /// not byte-stable across processes, so artifacts leave it out). The expert data is
+    /// an input and is not copied.
+    pub fn save(&self, dir: &std::path::Path, training_state: bool) -> Result<()> {
         std::fs::create_dir_all(dir)?;
         super::checkpoint::save_params(&self.net, &dir.join("weights.safetensors"))?;
-        let opt = dir.join("optimizer.bpk");
-        self.optim
-            .save(&opt)
-            .map_err(|e| anyhow::anyhow!("cannot write {}: {e:?}", opt.display()))?;
-        let replay: Vec<u8> = self.replay.iter().flat_map(|v| v.to_le_bytes()).collect();
-        std::fs::write(dir.join("replay.f32"), replay)?;
+        if training_state {
+            let opt = dir.join("optimizer.bpk");
+            self.optim
+                .save(&opt)
+                .map_err(|e| anyhow::anyhow!("cannot write {}: {e:?}", opt.display()))?;
+            let replay: Vec<u8> = self.replay.iter().flat_map(|v| v.to_le_bytes()).collect();
+            std::fs::write(dir.join("replay.f32"), replay)?;
+        }
         let state = DiscriminatorState {
             format: 1,
             config: self.cfg.clone(),
@@ -252,9 +257,17 @@ impl Discriminator {
             }
         }
         let dev = &self.device;
-        let fp = self.net.forward(matrix(p, n, d, dev)).mean();
-        let fe = self.net.forward(matrix(e, n, d, dev)).mean();
-        let (_, g) = forward_with_input_grad(&self.net, matrix(mix, n, d, dev));
+        // One pass over [policy; expert; interpolates]: each weight then enters the graph
+        // twice (forward and input gradient), and a sum of two gradient contributions is
+        // exact whatever order the backward pass visits them in. Separate passes gave
+        // four contributions, whose summation order (and last bits) varied run to run.
+        let mut all = p;
+        all.extend_from_slice(&e);
+        all.extend_from_slice(&mix);
+        let (f, g_all) = forward_with_input_grad(&self.net, matrix(all, 3 * n, d, dev));
+        let fp = f.clone().slice(0..n).mean();
+        let fe = f.slice(n..2 * n).mean();
+        let g = g_all.slice([2 * n..3 * n, 0..d]);
         let norms = g.square().sum_dim(1).add_scalar(1e-12).sqrt();
         let gp = (norms.clone() - 1.0).square().mean();
         let loss = fp.clone() - fe.clone() + gp.clone() * self.cfg.gradient_penalty;

@@ -106,7 +106,8 @@ impl Dqn {
     pub fn new(cfg: DqnConfig, obs_dim: usize, seed: u64) -> Dqn {
         let device = train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let online = QNet::new(obs_dim, cfg.actions, &mut rng, &device);
+        let online =
+            QNet::new(obs_dim, cfg.actions, &mut rng, &device).map(&mut super::ppo::RenumberIds(0));
         Dqn {
             target: online.clone(),
             online,

@@ -106,7 +106,8 @@ impl Estimator {
                 1.0,
                 &device,
             ),
-        };
+        }
+        .map(&mut super::ppo::RenumberIds(0));
         Estimator {
             net,
             optim: AdamConfig::new().with_epsilon(1e-8).init(),

@@ -255,7 +255,10 @@ fn scale_grads<M: Module>(module: &M, grads: &mut GradientsParams, k: f64) {
 
 /// Numbers every parameter 1, 2, ... in module order: burn draws random ids, but the
 /// optimizer's saved moments are keyed by id, so a restored model must get the same ones.
-struct RenumberIds(u64);
+/// Gives parameters ids 1, 2, ... in module order. burn's fresh ids come from a global
+/// generator, and Adam's saved state is keyed by id: without this a restored optimizer
+/// would match nothing.
+pub struct RenumberIds(pub u64);
 
 impl burn::module::ModuleMapper for RenumberIds {
     fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {

@@ -322,10 +322,10 @@ impl Stage for TrainPolicyStage {
             tracing::info!("resumed from the checkpoint of iteration {it}");
         }
         let out = &ctx.out_dir;
-        crate::learn::checkpoint::save(&trained.ppo, &out.join("policy"))?;
+        crate::learn::checkpoint::save_policy(&trained.ppo, &out.join("policy"))?;
         crate::learn::onnx::export_actor(&trained.ppo, &out.join("actor.onnx"))?;
         if let Some(d) = &trained.discriminator {
-            d.save(&out.join("discriminator"))?;
+            d.save(&out.join("discriminator"), false)?;
         }
         std::fs::write(
             out.join("env.toml"),

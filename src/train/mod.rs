@@ -117,7 +117,7 @@ fn save_checkpoint(
     std::fs::create_dir_all(&tmp)?;
     checkpoint::save(ppo, &tmp.join("policy"))?;
     if let Some(d) = disc {
-        d.save(&tmp.join("discriminator"))?;
+        d.save(&tmp.join("discriminator"), true)?;
     }
     std::fs::write(tmp.join("trainer.json"), serde_json::to_string(state)?)?;
     let target = dir.join(checkpoint_name(state.iteration));

@@ -1,0 +1,254 @@
+//! The training and evaluation stages through the real binary: a goal-tracking policy
+//! with the motion prior trains on retargeted CMU clips, a run killed mid-training
+//! resumes from its checkpoint to the same lock as a straight run (with a different
+//! thread count), and the evaluation reports the scripted stand controller as the
+//! acceptance asks.
+
+mod common;
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use common::Ws;
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn mirror() -> PathBuf {
+    repo().join("../shared/data/cmu")
+}
+
+const PIPELINE: &str = r#"
+[pipeline]
+name = "tiny"
+seed = 3
+
+[stages.motions]
+kind = "fetch_motions"
+manifest = "cmu_locomotion"
+
+[stages.expert]
+kind = "retarget"
+robot = "h1"
+motions = "@motions"
+labels = ["walk"]
+record = 0
+
+[stages.walk]
+kind = "train_policy"
+role = "goal_tracking"
+robot = "h1"
+terrain = "flat"
+expert = "@expert"
+envs = 4
+iterations = 6
+checkpoint_every = 2
+
+[stages.walk.ppo]
+steps_per_env = 8
+epochs = 2
+minibatches = 2
+critic_hidden = [32]
+policy = { family = "gaussian", hidden = [32], init_std = 0.5 }
+
+[stages.walk.discriminator]
+hidden = [32]
+batch_size = 64
+expert_fetch = 64
+
+[stages.eval]
+kind = "evaluate"
+robot = "h1"
+expert = "@expert"
+envs = 4
+seconds = 3
+seeds = 2
+terrains = ["flat"]
+speeds = ["stand", "forward"]
+pushes = ["front", "spin"]
+
+[stages.eval.controllers]
+stand = "stand"
+walk = "@walk"
+"#;
+
+/// A workspace with this repository's robots, terrains and motion sets.
+fn workspace(pipeline: &str) -> Ws {
+    let ws = Ws::new();
+    for dir in ["robots", "motions", "terrains"] {
+        for entry in walkdir::WalkDir::new(repo().join(dir))
+            .into_iter()
+            .flatten()
+        {
+            let rel = entry.path().strip_prefix(repo()).expect("inside");
+            if entry.file_type().is_dir() {
+                std::fs::create_dir_all(ws.root().join(rel)).expect("mkdir");
+            } else {
+                std::fs::copy(entry.path(), ws.root().join(rel)).expect("copy");
+            }
+        }
+    }
+    ws.write("pipelines/tiny.toml", pipeline);
+    ws
+}
+
+fn run(ws: &Ws, extra: &[&str]) -> common::Run {
+    let mut args = vec!["run", "pipelines/tiny.toml"];
+    args.extend_from_slice(extra);
+    let r = common::Run::from(
+        ws.cmd(&args)
+            .env("HWCPIPE_MOCAP_MIRROR", mirror())
+            .output()
+            .expect("run"),
+    );
+    assert_eq!(r.code, 0, "{}\n{}", r.stdout, r.stderr);
+    r
+}
+
+fn output(ws: &Ws, stage: &str) -> PathBuf {
+    let show = ws.hw(&["show", "pipelines/tiny.toml", stage, "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&show.stdout).expect("show json");
+    PathBuf::from(v["path"].as_str().expect("path"))
+}
+
+fn find_file(dir: &Path, name: &str) -> Option<PathBuf> {
+    walkdir::WalkDir::new(dir)
+        .into_iter()
+        .flatten()
+        .find(|e| e.file_name() == name)
+        .map(|e| e.into_path())
+}
+
+#[test]
+fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the_controllers() {
+    let ws = workspace(PIPELINE);
+    let mut child = ws
+        .cmd(&["run", "pipelines/tiny.toml", "--threads", "2"])
+        .env("HWCPIPE_MOCAP_MIRROR", mirror())
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    // Wait for the first training checkpoint (iteration 2 of 6), then kill -9.
+    let t = Instant::now();
+    while find_file(&ws.path(".hwcpipe/work"), "trainer.json").is_none() {
+        assert!(
+            t.elapsed() < Duration::from_secs(600),
+            "no checkpoint appeared"
+        );
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("the run ended before a checkpoint was seen: {status}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // SAFETY: signalling the process group we just created.
+    unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+    let _ = child.wait();
+
+    let resumed = run(&ws, &["--threads", "2"]);
+    assert_eq!(
+        resumed.status_of("walk").as_deref(),
+        Some("resumed"),
+        "{}",
+        resumed.stdout
+    );
+
+    let straight = workspace(PIPELINE);
+    run(&straight, &["--threads", "1"]);
+    assert_eq!(
+        ws.read("pipelines/tiny.lock"),
+        straight.read("pipelines/tiny.lock"),
+        "the resumed run (2 threads) and the straight run (1 thread) differ"
+    );
+
+    // The training outputs.
+    let walk = output(&ws, "walk");
+    for f in [
+        "policy/state.json",
+        "policy/weights.safetensors",
+        "actor.onnx",
+        "discriminator/weights.safetensors",
+        "env.toml",
+        "curves.csv",
+    ] {
+        assert!(walk.join(f).is_file(), "missing {f}");
+    }
+    let curves = std::fs::read_to_string(walk.join("curves.csv")).expect("curves");
+    let mut lines = curves.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    assert!(header.contains(&"task_reward") && header.contains(&"wasserstein"));
+    assert_eq!(lines.count(), 6, "one row per iteration");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(walk.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    assert_eq!(m["iterations"], 6);
+    assert_eq!(m["nan_trips"], 0);
+    assert_eq!(m["actor_obs"], 68 * 5);
+    assert!(m["final_disc_grad_norm"].as_f64().expect("grad norm") > 0.0);
+
+    // The evaluation: stand holds on flat ground and does not survive every push.
+    let eval = output(&ws, "eval");
+    let e: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eval.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    assert_eq!(e["stand"]["flat_stand"]["success_rate"], 1.0, "{e}");
+    let push_min = ["push_front", "push_spin"]
+        .iter()
+        .map(|p| e["stand"][p]["success_rate"].as_f64().expect("push"))
+        .fold(f64::INFINITY, f64::min);
+    assert!(push_min < 1.0, "stand survived every push: {e}");
+    for ctl in ["stand", "walk"] {
+        let h = e[ctl]["flat_forward"]["human_likeness_mse"]
+            .as_f64()
+            .expect("human-likeness");
+        assert!(h.is_finite() && h > 0.0);
+        assert!(e[ctl]["flat_forward"]["vx_abs_error"].as_f64().expect("vx") >= 0.0);
+    }
+    // The tables hold the numbers of metrics.json.
+    let md = std::fs::read_to_string(eval.join("tables.md")).expect("tables");
+    assert!(
+        md.contains("| stand | flat_stand | 100.00 ± 0.00 |"),
+        "{md}"
+    );
+    let csv = std::fs::read_to_string(eval.join("tables.csv")).expect("csv");
+    assert!(csv.contains("walk,flat_forward,success_rate,"));
+    // Recordings read back and carry the active policy.
+    let rec = eval.join("recordings/walk_flat_stand.mcap");
+    let bytes = std::fs::read(&rec).expect("recording");
+    let mut active = 0;
+    for msg in mcap::MessageStream::new(&bytes).expect("mcap") {
+        let msg = msg.expect("message");
+        if msg.channel.topic == "/controller/active_policy" {
+            let v: serde_json::Value = serde_json::from_slice(&msg.data).expect("json");
+            assert_eq!(v["policy"], "policy");
+            active += 1;
+        }
+    }
+    assert_eq!(active, 300, "one active-policy message per control step");
+}
+
+#[test]
+fn bad_training_settings_are_located_errors() {
+    let bad = PIPELINE
+        .replace(
+            "steps_per_env = 8",
+            "steps_per_env = 8\nlearning_rat = 1e-3",
+        )
+        .replace(
+            "[stages.walk.ppo]",
+            "[stages.walk.env.commands]\nvx = [1.0, 0.0]\n\n[stages.walk.ppo]",
+        );
+    let ws = workspace(&bad);
+    let r = ws.hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
+    assert_ne!(r.code, 0);
+    let err = r.stderr;
+    assert!(
+        err.contains("tiny.toml:") && err.contains("stages.walk.ppo.learning_rat: unknown field"),
+        "{err}"
+    );
+    assert!(err.contains("stages.walk.env.commands.vx"), "{err}");
+}
