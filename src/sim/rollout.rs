@@ -33,9 +33,19 @@ impl std::str::FromStr for Controller {
             other if std::path::Path::new(other).join("state.json").is_file() => {
                 Ok(Controller::Policy(other.into()))
             }
+            // A train_policy output: its policy/ directory.
+            other
+                if std::path::Path::new(other)
+                    .join("policy/state.json")
+                    .is_file() =>
+            {
+                Ok(Controller::Policy(
+                    std::path::Path::new(other).join("policy"),
+                ))
+            }
             other => bail!(
-                "unknown controller `{other}` (scripted controllers: stand, zero; or a policy \
-                 checkpoint directory holding state.json)"
+                "unknown controller `{other}` (scripted controllers: stand, zero; a train_policy \
+                 output; or a policy checkpoint directory holding state.json)"
             ),
         }
     }
