@@ -59,6 +59,37 @@ hidden = [32]
 batch_size = 64
 expert_fetch = 64
 
+[stages.recovery]
+kind = "train_policy"
+role = "recovery"
+robot = "h1"
+terrain = "flat"
+expert = "@expert"
+envs = 4
+iterations = 2
+checkpoint_every = 2
+
+[stages.recovery.ppo]
+steps_per_env = 8
+epochs = 1
+minibatches = 1
+critic_hidden = [32]
+policy = { family = "gaussian", hidden = [32], init_std = 0.5 }
+
+[stages.recovery.discriminator]
+hidden = [32]
+batch_size = 64
+expert_fetch = 64
+
+[stages.selector]
+kind = "train_selector"
+robot = "h1"
+goal_tracking = "@walk"
+recovery = "@recovery"
+envs = 4
+steps = 150
+dqn = { batch_size = 32, epsilon = 0.5 }
+
 [stages.eval]
 kind = "evaluate"
 robot = "h1"
@@ -73,6 +104,7 @@ pushes = ["front", "spin"]
 [stages.eval.controllers]
 stand = "stand"
 walk = "@walk"
+hwcloco = "@selector"
 "#;
 
 /// A workspace with this repository's robots, terrains and motion sets.
@@ -208,6 +240,39 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
         assert!(h.is_finite() && h > 0.0);
         assert!(e[ctl]["flat_forward"]["vx_abs_error"].as_f64().expect("vx") >= 0.0);
     }
+    // The hierarchical controller reports how often the recovery policy acted.
+    let rf = e["hwcloco"]["push_front"]["recovery_fraction"]
+        .as_f64()
+        .expect("recovery fraction");
+    assert!((0.0..=1.0).contains(&rf), "{rf}");
+    let sel = output(&ws, "selector");
+    for f in [
+        "controller.json",
+        "selector/weights.safetensors",
+        "goal_tracking/policy/weights.safetensors",
+        "recovery/env.toml",
+        "curves.csv",
+    ] {
+        assert!(sel.join(f).is_file(), "missing {f}");
+    }
+    let rec = eval.join("recordings/hwcloco_push_front.mcap");
+    let bytes = std::fs::read(&rec).expect("recording");
+    let names: std::collections::BTreeSet<String> = mcap::MessageStream::new(&bytes)
+        .expect("mcap")
+        .map(|m| m.expect("message"))
+        .filter(|m| m.channel.topic == "/controller/active_policy")
+        .map(|m| {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+            v["policy"].as_str().expect("name").to_string()
+        })
+        .collect();
+    assert!(
+        !names.is_empty()
+            && names
+                .iter()
+                .all(|n| n == "goal_tracking" || n == "recovery"),
+        "{names:?}"
+    );
     // The tables hold the numbers of metrics.json.
     let md = std::fs::read_to_string(eval.join("tables.md")).expect("tables");
     assert!(

@@ -184,6 +184,20 @@ impl EnvConfig {
         out
     }
 
+    /// The extreme-case uncertainty set of HWC-LoCo 4.2 / A.4 for the recovery policy:
+    /// +-200 N / N m on every body at 1 Hz, malicious 5 Hz commands (after half the
+    /// curriculum), Table 7 noise, Table 8 randomization, Table 9 extreme starts, and the
+    /// stand reward. The paper gives neither the share of extreme starts nor the stand
+    /// weight: half of the resets, and -0.5 on the squared distance to the standing pose.
+    pub fn uncertainty_set() -> EnvConfig {
+        let mut c = EnvConfig::default();
+        c.disturbances.enabled = true;
+        c.commands.malicious = true;
+        c.init.extreme_probability = 0.5;
+        c.rewards.weights.insert("stand".into(), -0.5);
+        c
+    }
+
     /// A quiet env for scripted checks: no noise, no randomization, no disturbances.
     pub fn nominal() -> EnvConfig {
         let mut c = EnvConfig::default();

@@ -7,9 +7,11 @@ use anyhow::{Result, bail};
 
 use crate::env::config::EnvConfig;
 use crate::env::locomotion::EnvShared;
+use crate::learn::dqn::Dqn;
 use crate::learn::ppo::Ppo;
 use crate::robot::spec::Control;
 use crate::sim::world::Drive;
+use crate::train::selector::{RECOVERY, pick_actions};
 
 type Gains = Option<(Vec<f64>, Vec<f64>, Vec<f64>)>;
 
@@ -20,6 +22,15 @@ pub enum Agent {
     Zero { env: EnvConfig, dofs: usize },
     /// A trained policy, acting deterministically, in the env it was trained in.
     Policy { ppo: Box<Ppo>, env: EnvConfig },
+    /// HWC-LoCo: the selector picks, every step, which policy acts (in the
+    /// goal-tracking policy's env).
+    Hierarchical {
+        selector: Box<Dqn>,
+        goal: Box<Ppo>,
+        recovery: Box<Ppo>,
+        env: EnvConfig,
+        dofs: usize,
+    },
 }
 
 impl Agent {
@@ -36,6 +47,19 @@ impl Agent {
                 env: EnvConfig::nominal(),
                 dofs: 0,
             }),
+            (_, Some(dir)) if dir.join("controller.json").is_file() => {
+                let (goal, env) =
+                    crate::stages::train_policy::load_trained(&dir.join("goal_tracking"))?;
+                let (recovery, _) =
+                    crate::stages::train_policy::load_trained(&dir.join("recovery"))?;
+                Ok(Agent::Hierarchical {
+                    selector: Box::new(Dqn::load(&dir.join("selector"))?),
+                    goal: Box::new(goal),
+                    recovery: Box::new(recovery),
+                    env,
+                    dofs: 0,
+                })
+            }
             (_, Some(dir)) if dir.join("policy").join("state.json").is_file() => {
                 let (ppo, env) = crate::stages::train_policy::load_trained(dir)?;
                 Ok(Agent::Policy {
@@ -60,7 +84,10 @@ impl Agent {
 
     pub fn env_config(&self) -> &EnvConfig {
         match self {
-            Agent::Stand { env, .. } | Agent::Zero { env, .. } | Agent::Policy { env, .. } => env,
+            Agent::Stand { env, .. }
+            | Agent::Zero { env, .. }
+            | Agent::Policy { env, .. }
+            | Agent::Hierarchical { env, .. } => env,
         }
     }
 
@@ -68,7 +95,7 @@ impl Agent {
         match self {
             Agent::Stand { .. } => (Drive::Pd, ctl.stand_gains.clone()),
             Agent::Zero { .. } => (Drive::Limp, None),
-            Agent::Policy { .. } => (Drive::Pd, None),
+            Agent::Policy { .. } | Agent::Hierarchical { .. } => (Drive::Pd, None),
         }
     }
 
@@ -79,17 +106,24 @@ impl Agent {
                 *dofs = shared.dofs();
                 Ok(())
             }
-            Agent::Policy { ppo, .. } => {
-                let (a, d) = (shared.actor_dim, shared.dofs());
-                if ppo.obs_norm.dim() != a || ppo.act_dim != d {
+            Agent::Policy { ppo, .. } => fits(ppo, shared),
+            Agent::Hierarchical {
+                selector,
+                goal,
+                recovery,
+                dofs,
+                ..
+            } => {
+                fits(goal, shared)?;
+                fits(recovery, shared)?;
+                if selector.obs_dim() != shared.actor_dim {
                     bail!(
-                        "the policy takes {} observations and gives {} actions; robot {} in this env \
-                         gives {a} and takes {d}",
-                        ppo.obs_norm.dim(),
-                        ppo.act_dim,
-                        shared.robot.name
+                        "the selector takes {} observations; this env gives {}",
+                        selector.obs_dim(),
+                        shared.actor_dim
                     );
                 }
+                *dofs = shared.dofs();
                 Ok(())
             }
         }
@@ -113,11 +147,22 @@ impl Agent {
                 Ok((vec![0.0; envs * *dofs], Vec::new()))
             }
             Agent::Policy { ppo, .. } => Ok((ppo.act_deterministic(actor_obs), Vec::new())),
+            Agent::Hierarchical {
+                selector,
+                goal,
+                recovery,
+                dofs,
+                ..
+            } => {
+                let choice = selector.select(actor_obs, false);
+                let actions = pick_actions(goal, recovery, actor_obs, &choice, *dofs);
+                Ok((actions, choice.iter().map(|c| *c == RECOVERY).collect()))
+            }
         }
     }
 
     pub fn is_hierarchical(&self) -> bool {
-        false
+        matches!(self, Agent::Hierarchical { .. })
     }
 
     /// The name of the policy acting now, for the recordings' active-policy channel.
@@ -125,8 +170,24 @@ impl Agent {
         match self {
             Agent::Stand { .. } => "stand".into(),
             Agent::Zero { .. } => "zero".into(),
-            Agent::Policy { .. } if recovery => "recovery".into(),
             Agent::Policy { .. } => "policy".into(),
+            Agent::Hierarchical { .. } if recovery => "recovery".into(),
+            Agent::Hierarchical { .. } => "goal_tracking".into(),
         }
     }
+}
+
+/// Checks a policy's sizes against the env.
+fn fits(ppo: &Ppo, shared: &EnvShared) -> Result<()> {
+    let (a, d) = (shared.actor_dim, shared.dofs());
+    if ppo.obs_norm.dim() != a || ppo.act_dim != d {
+        bail!(
+            "the policy takes {} observations and gives {} actions; robot {} in this env \
+             gives {a} and takes {d}",
+            ppo.obs_norm.dim(),
+            ppo.act_dim,
+            shared.robot.name
+        );
+    }
+    Ok(())
 }

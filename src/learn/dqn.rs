@@ -123,6 +123,46 @@ impl Dqn {
         }
     }
 
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Writes the online network and the settings (what acting needs) into `dir`.
+    pub fn save(&self, dir: &std::path::Path) -> Result<()> {
+        std::fs::create_dir_all(dir)?;
+        super::checkpoint::save_params(&self.online, &dir.join("weights.safetensors"))?;
+        let state = serde_json::json!({
+            "format": 1, "config": self.cfg, "obs_dim": self.obs_dim,
+            "updates": self.updates, "epsilon": self.epsilon,
+        });
+        std::fs::write(
+            dir.join("state.json"),
+            serde_json::to_string_pretty(&state)?,
+        )?;
+        Ok(())
+    }
+
+    /// A selector written by `save`, for acting (its replay is not kept).
+    pub fn load(dir: &std::path::Path) -> Result<Dqn> {
+        #[derive(Deserialize)]
+        struct State {
+            format: u32,
+            config: DqnConfig,
+            obs_dim: usize,
+        }
+        let path = dir.join("state.json");
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+        let st: State = serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: not a selector state: {e}", path.display()))?;
+        anyhow::ensure!(st.format == 1, "{}: unknown format", path.display());
+        let mut d = Dqn::new(st.config, st.obs_dim, 0);
+        d.online =
+            super::checkpoint::load_params(d.online.clone(), &dir.join("weights.safetensors"))?;
+        d.target = d.online.clone();
+        Ok(d)
+    }
+
     /// Q-values for a batch of observations (`[n x obs_dim]` -> `[n x actions]`).
     pub fn q_values(&self, obs: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.obs_dim.max(1);

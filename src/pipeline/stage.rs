@@ -184,6 +184,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(crate::stages::fetch_motions::FetchMotionsKind),
         Box::new(crate::stages::retarget::RetargetKind),
         Box::new(crate::stages::train_policy::TrainPolicyKind),
+        Box::new(crate::stages::train_selector::TrainSelectorKind),
         Box::new(crate::stages::evaluate::EvaluateKind),
     ]
 }

@@ -6,3 +6,4 @@ pub mod evaluate;
 pub mod fetch_motions;
 pub mod retarget;
 pub mod train_policy;
+pub mod train_selector;

@@ -37,7 +37,8 @@ pub enum Role {
 #[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
-    /// HWC-LoCo: A.2 observations and rewards, Table 10 PPO.
+    /// HWC-LoCo: A.2 observations and rewards, Table 10 PPO; for `recovery`, the env is
+    /// the uncertainty set (`EnvConfig::uncertainty_set`).
     #[default]
     Hwcloco,
     /// NFPO's URG task: unitree_rl_gym rewards and observations, NFPO Table S1 PPO.
@@ -144,6 +145,9 @@ impl StageKind for TrainPolicyKind {
     fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
         let p: TrainParams = params.decode()?;
         let (env_base, ppo_base) = match p.preset {
+            Preset::Hwcloco if p.role == Role::Recovery => {
+                (EnvConfig::uncertainty_set(), PpoConfig::default())
+            }
             Preset::Hwcloco => (EnvConfig::default(), PpoConfig::default()),
             Preset::Urg => (
                 EnvConfig::urg(),

@@ -8,6 +8,7 @@
 //! continue bit-identically, and the cut episodes count as timeouts (bootstrapped).
 
 pub mod curves;
+pub mod selector;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

@@ -1,0 +1,213 @@
+//! `kind = "train_selector"`: the Double-DQN selector over a frozen goal-tracking and a
+//! frozen recovery policy (HWC-LoCo Algorithm 1, Table 4, eq. 13), trained in the
+//! recovery policy's env (the uncertainty set of 4.2).
+//!
+//! Outputs a controller that `evaluate` and `hwcpipe rollout --controller` load:
+//! `controller.json`, `selector/` (Q-network and settings), `goal_tracking/` and
+//! `recovery/` (copies of the two policies with their env files), `curves.csv` and
+//! `metrics.json`.
+
+use std::path::Path;
+
+use anyhow::{Result, anyhow};
+use serde::Deserialize;
+use serde_json::json;
+
+use crate::learn::dqn::DqnConfig;
+use crate::pipeline::diag::Diagnostic;
+use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
+use crate::pipeline::value::Seg;
+use crate::robot::spec;
+use crate::sim::terrain::{self, Terrain};
+use crate::sim::world::{Drive, SimOptions};
+use crate::stages::train_policy::load_trained;
+use crate::train::selector::{SelectorRow, SelectorSpec, train_selector};
+
+pub struct TrainSelectorKind;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SelectorParams {
+    robot: String,
+    goal_tracking: String,
+    recovery: String,
+    #[serde(default = "default_terrain")]
+    terrain: String,
+    #[serde(default = "default_envs")]
+    envs: usize,
+    /// Control steps of the batch.
+    steps: u64,
+    /// eq. (13)'s termination weight (the paper sweeps 0, 20, 50, 200).
+    #[serde(default = "default_alpha")]
+    alpha: f64,
+    #[serde(default = "default_updates")]
+    updates_per_step: usize,
+    #[serde(default)]
+    #[allow(dead_code)] // decoded against Table 4 by `decode_over`
+    dqn: Option<toml::Value>,
+}
+
+fn default_terrain() -> String {
+    "flat".into()
+}
+fn default_envs() -> usize {
+    64
+}
+fn default_alpha() -> f64 {
+    50.0
+}
+fn default_updates() -> usize {
+    1
+}
+
+struct TrainSelectorStage {
+    p: SelectorParams,
+    dqn: DqnConfig,
+}
+
+impl StageKind for TrainSelectorKind {
+    fn name(&self) -> &'static str {
+        "train_selector"
+    }
+
+    fn version(&self) -> u32 {
+        1
+    }
+
+    fn summary(&self) -> &'static str {
+        "trains the Double-DQN selector between a goal-tracking and a recovery policy; outputs the controller"
+    }
+
+    fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
+        let p: SelectorParams = params.decode()?;
+        let dqn = params.decode_over("dqn", &DqnConfig::default(), &[])?;
+        let mut errors = Vec::new();
+        let mut need = |ok: bool, key: &str, msg: &str| {
+            if !ok {
+                errors.push(params.error(&[Seg::Key(key.into())], msg));
+            }
+        };
+        need(p.envs >= 1, "envs", "need at least one env");
+        need(p.steps >= 1, "steps", "need at least one step");
+        need(
+            p.alpha.is_finite() && p.alpha >= 0.0,
+            "alpha",
+            "must be finite and non-negative",
+        );
+        need(
+            p.goal_tracking.starts_with('@') && p.recovery.starts_with('@'),
+            "goal_tracking",
+            "goal_tracking and recovery are `@stage` references to train_policy outputs",
+        );
+        if !errors.is_empty() {
+            return Err(errors);
+        }
+        Ok(Box::new(TrainSelectorStage { p, dqn }))
+    }
+}
+
+fn copy_policy(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to.join("policy"))?;
+    for f in [
+        "policy/state.json",
+        "policy/weights.safetensors",
+        "env.toml",
+    ] {
+        std::fs::copy(from.join(f), to.join(f))
+            .map_err(|e| anyhow!("cannot copy {}: {e}", from.join(f).display()))?;
+    }
+    Ok(())
+}
+
+impl Stage for TrainSelectorStage {
+    fn inputs(&self) -> Vec<InputDecl> {
+        let decl = |name: &str, spec: &str, kind| InputDecl {
+            name: name.into(),
+            spec: spec.into(),
+            key: vec![Seg::Key(name.into())],
+            kind,
+        };
+        vec![
+            decl("robot", &self.p.robot, InputKind::Robot),
+            decl("terrain", &self.p.terrain, InputKind::Terrain),
+            decl("goal_tracking", &self.p.goal_tracking, InputKind::Path),
+            decl("recovery", &self.p.recovery, InputKind::Path),
+        ]
+    }
+
+    fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
+        let robot = spec::load_robot_input(ctx.input("robot")?)?;
+        let file = terrain::load_file(ctx.input("terrain")?)?;
+        let terrain = Terrain::build(
+            &file,
+            crate::pipeline::hash::derive_seed(ctx.seed, "terrain"),
+        )?;
+        let (goal_dir, rec_dir) = (ctx.input("goal_tracking")?, ctx.input("recovery")?);
+        let (goal, _) = load_trained(goal_dir)?;
+        let (recovery, rec_env) = load_trained(rec_dir)?;
+        if goal.obs_norm.dim() != recovery.obs_norm.dim() || goal.act_dim != recovery.act_dim {
+            return Err(anyhow!(
+                "the goal-tracking policy ({} obs, {} actions) and the recovery policy ({} obs, {} \
+                 actions) do not act on the same env",
+                goal.obs_norm.dim(),
+                goal.act_dim,
+                recovery.obs_norm.dim(),
+                recovery.act_dim
+            ));
+        }
+        let shared = crate::env::locomotion::EnvShared::new(
+            robot.clone(),
+            terrain,
+            rec_env,
+            SimOptions::default(),
+            Drive::Pd,
+            None,
+        )?;
+        let spec = SelectorSpec {
+            shared,
+            envs: self.p.envs,
+            steps: self.p.steps,
+            dqn: self.dqn.clone(),
+            alpha: self.p.alpha,
+            updates_per_step: self.p.updates_per_step,
+            seed: ctx.seed,
+            threads: ctx.threads,
+        };
+        let progress = |done: u64, total: u64| ctx.set_progress(done, total, "selector");
+        let (dqn, rows) = ctx
+            .pool()?
+            .install(|| train_selector(&spec, &goal, &recovery, ctx.cancel, &progress))?;
+        let out = &ctx.out_dir;
+        dqn.save(&out.join("selector"))?;
+        copy_policy(goal_dir, &out.join("goal_tracking"))?;
+        copy_policy(rec_dir, &out.join("recovery"))?;
+        std::fs::write(
+            out.join("controller.json"),
+            serde_json::to_string_pretty(&json!({
+                "kind": "hwcloco", "robot": robot.name, "alpha": self.p.alpha,
+                "options": ["goal_tracking", "recovery"],
+            }))?,
+        )?;
+        let mut w = csv::Writer::from_path(out.join("curves.csv"))?;
+        for r in &rows {
+            w.serialize(r)?;
+        }
+        w.flush()?;
+        let tail = &rows[rows.len() - (rows.len() / 10).max(1).min(rows.len())..];
+        let mean = |f: &dyn Fn(&SelectorRow) -> f64| {
+            tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64
+        };
+        std::fs::write(
+            out.join("metrics.json"),
+            serde_json::to_string_pretty(&json!({
+                "steps": self.p.steps, "envs": self.p.envs, "alpha": self.p.alpha,
+                "final_reward": mean(&|r| r.reward),
+                "final_task_reward": mean(&|r| r.task_reward),
+                "final_recovery_fraction": mean(&|r| r.recovery_fraction),
+                "final_fall_rate": mean(&|r| r.fall_rate),
+                "final_epsilon": rows.last().map_or(0.0, |r| r.epsilon),
+            }))?,
+        )?;
+        Ok(())
+    }
+}
