@@ -114,6 +114,7 @@ pub struct Discriminator {
     replay_next: usize,
     pub expert: Vec<f32>,
     pub rng: ChaCha8Rng,
+    bad_updates: u32,
 }
 
 impl Discriminator {
@@ -145,6 +146,7 @@ impl Discriminator {
             expert,
             rng,
             cfg,
+            bad_updates: 0,
         }
     }
 
@@ -278,10 +280,21 @@ impl Discriminator {
             grad_norm: values(norms.mean().without_autodiff())[0] as f64,
             loss: values(loss.clone().without_autodiff())[0] as f64,
         };
-        anyhow::ensure!(
-            stats.loss.is_finite(),
-            "the discriminator loss is not finite"
-        );
+        // Like PPO's NaN guard: a non-finite step is skipped, not applied; the stage fails
+        // only if it keeps happening.
+        if !stats.loss.is_finite() {
+            self.bad_updates += 1;
+            tracing::warn!(
+                "discriminator: non-finite loss, update skipped ({} in a row)",
+                self.bad_updates
+            );
+            anyhow::ensure!(
+                self.bad_updates < 3,
+                "the discriminator loss was not finite in 3 updates in a row"
+            );
+            return Ok(DiscriminatorStats::default());
+        }
+        self.bad_updates = 0;
         let grads = GradientsParams::from_grads(loss.backward(), &self.net);
         let net = self.net.clone();
         self.net = self.optim.step(self.cfg.learning_rate, net, grads);

@@ -16,7 +16,11 @@ pub fn dim(dofs: usize, keypoints: usize) -> usize {
     dofs + 3 + 3 + 2 + 3 * keypoints
 }
 
-/// Appends one row.
+/// Values are clamped to +- this: a state that extreme (a diverging simulation, an
+/// extreme start) carries no style information and would only blow up the critic.
+pub const CLAMP: f64 = 50.0;
+
+/// Appends one row (non-finite values become 0, the rest are clamped to +- CLAMP).
 pub fn write_row(
     q: &[f64],
     lin_vel: [f64; 3],
@@ -26,13 +30,20 @@ pub fn write_row(
     keypoints: impl IntoIterator<Item = [f64; 3]>,
     out: &mut Vec<f32>,
 ) {
-    out.extend(q.iter().map(|v| *v as f32));
-    out.extend(lin_vel.iter().map(|v| *v as f32));
-    out.extend(ang_vel.iter().map(|v| *v as f32));
-    out.push(roll as f32);
-    out.push(pitch as f32);
+    let f = |v: f64| {
+        if v.is_finite() {
+            v.clamp(-CLAMP, CLAMP) as f32
+        } else {
+            0.0
+        }
+    };
+    out.extend(q.iter().map(|v| f(*v)));
+    out.extend(lin_vel.iter().map(|v| f(*v)));
+    out.extend(ang_vel.iter().map(|v| f(*v)));
+    out.push(f(roll));
+    out.push(f(pitch));
     for k in keypoints {
-        out.extend(k.iter().map(|v| *v as f32));
+        out.extend(k.iter().map(|v| f(*v)));
     }
 }
 
