@@ -8,6 +8,10 @@ use nalgebra::{Vector2, Vector3};
 pub const GRAVITY: f64 = 9.81;
 /// Vertical ground force above which a foot counts as in contact (N).
 pub const CONTACT_FORCE_N: f64 = 5.0;
+/// phi and the ZMP offset are capped at this distance (m): beyond it the ZMP is simply
+/// infeasible, and an uncapped value (a CoM jolt in a fall gives 10^3 m and more) made
+/// the Lagrangian cost overflow the value loss.
+pub const MAX_PHI_M: f64 = 1.0;
 
 #[derive(Clone, Debug, Default)]
 pub struct ZmpTracker {
@@ -52,6 +56,15 @@ impl ZmpTracker {
         };
         let support_centre =
             used.iter().map(|s| s.xy()).sum::<Vector2<f64>>() / used.len().max(1) as f64;
+        let offset = point - support_centre;
+        let dist = offset.norm();
+        let point = if dist > MAX_PHI_M {
+            support_centre + offset * (MAX_PHI_M / dist)
+        } else if dist.is_finite() {
+            point
+        } else {
+            support_centre
+        };
         Zmp {
             point,
             support_centre,

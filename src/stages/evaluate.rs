@@ -95,7 +95,7 @@ impl StageKind for EvaluateKind {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn summary(&self) -> &'static str {

@@ -135,7 +135,7 @@ impl StageKind for TrainPolicyKind {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn summary(&self) -> &'static str {

@@ -255,6 +255,7 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
         if let (Some(d), Some(prior)) = (disc.as_mut(), spec.prior.as_ref()) {
             motion_prior_step(d, prior, &feats, &mut ro, dt_scale, &mut row)?;
         }
+        warn_non_finite(it + 1, &ro, a_dim, c_dim);
         let t2 = std::time::Instant::now();
         let last_values = ppo.values(&vec.critic_obs);
         ppo.observe_rollout(&ro);
@@ -325,4 +326,27 @@ fn motion_prior_step(
     row.disc_gradient_penalty = Some(gp / u as f64);
     row.disc_grad_norm = Some(gn / u as f64);
     Ok(())
+}
+
+/// Says where a rollout holds non-finite numbers (which observation column, or the
+/// reward), so a NaN-guard trip in the update that follows can be traced to its source.
+fn warn_non_finite(iteration: u64, ro: &Rollout, a_dim: usize, c_dim: usize) {
+    let first_bad = |v: &[f32], d: usize| {
+        v.iter()
+            .position(|x| !x.is_finite())
+            .map(|i| (i % d.max(1), v.iter().filter(|x| !x.is_finite()).count()))
+    };
+    if let Some((col, n)) = first_bad(&ro.actor_obs, a_dim) {
+        tracing::warn!(
+            "iteration {iteration}: {n} non-finite actor observations (first in column {col})"
+        );
+    }
+    if let Some((col, n)) = first_bad(&ro.critic_obs, c_dim) {
+        tracing::warn!(
+            "iteration {iteration}: {n} non-finite critic observations (first in column {col})"
+        );
+    }
+    if let Some((_, n)) = first_bad(&ro.rewards, 1) {
+        tracing::warn!("iteration {iteration}: {n} non-finite rewards");
+    }
 }
