@@ -11,7 +11,7 @@ use crate::learn::dqn::Dqn;
 use crate::learn::ppo::Ppo;
 use crate::robot::spec::Control;
 use crate::sim::world::Drive;
-use crate::train::selector::{RECOVERY, pick_actions};
+use crate::train::selector::{RECOVERY, pick_actions, selector_obs};
 
 type Gains = Option<(Vec<f64>, Vec<f64>, Vec<f64>)>;
 
@@ -154,7 +154,7 @@ impl Agent {
                 dofs,
                 ..
             } => {
-                let choice = selector.select(actor_obs, false);
+                let choice = selector.select(&selector_obs(goal, actor_obs), false);
                 let actions = pick_actions(goal, recovery, actor_obs, &choice, *dofs);
                 Ok((actions, choice.iter().map(|c| *c == RECOVERY).collect()))
             }

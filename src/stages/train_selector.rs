@@ -71,7 +71,7 @@ impl StageKind for TrainSelectorKind {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn summary(&self) -> &'static str {

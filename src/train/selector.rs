@@ -47,6 +47,14 @@ pub struct SelectorRow {
     pub td_loss: Option<f64>,
 }
 
+/// The selector's input: the actor observation as the goal-tracking policy normalizes it
+/// (raw joint velocities after a hard push reach the hundreds and blew up the Q-values).
+pub fn selector_obs(goal: &Ppo, obs: &[f32]) -> Vec<f32> {
+    let mut v = obs.to_vec();
+    goal.obs_norm.apply(&mut v);
+    v
+}
+
 /// Both low-level actions for a batch, and the per-env pick.
 pub fn pick_actions(
     goal: &Ppo,
@@ -92,19 +100,21 @@ pub fn train_selector(
             return Err(Interrupted.into());
         }
         let obs = vec.actor_obs.clone();
-        let choice = dqn.select(&obs, true);
+        let sobs = selector_obs(goal, &obs);
+        let choice = dqn.select(&sobs, true);
         let actions = pick_actions(goal, recovery, &obs, &choice, dofs);
         vec.step(&actions)?;
+        let next = selector_obs(goal, &vec.actor_obs);
         for e in 0..n {
             let info = &vec.infos[e];
             let fell = info.fell || info.nan;
             let r = info.task_reward - if fell { spec.alpha } else { 0.0 };
             dqn.push(
-                &obs[e * a_dim..(e + 1) * a_dim],
+                &sobs[e * a_dim..(e + 1) * a_dim],
                 choice[e],
                 r,
                 previous[e],
-                &vec.actor_obs[e * a_dim..(e + 1) * a_dim],
+                &next[e * a_dim..(e + 1) * a_dim],
                 fell,
             );
             previous[e] = if info.done { None } else { Some(choice[e]) };
