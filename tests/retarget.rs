@@ -18,19 +18,7 @@ fn mirror() -> PathBuf {
 /// A workspace with this repository's robots and motion sets.
 fn workspace(robot: &str, labels: &str) -> Ws {
     let ws = Ws::new();
-    for dir in ["robots", "motions"] {
-        for entry in walkdir::WalkDir::new(repo().join(dir))
-            .into_iter()
-            .flatten()
-        {
-            let rel = entry.path().strip_prefix(repo()).expect("inside");
-            if entry.file_type().is_dir() {
-                std::fs::create_dir_all(ws.root().join(rel)).expect("mkdir");
-            } else {
-                std::fs::copy(entry.path(), ws.root().join(rel)).expect("copy");
-            }
-        }
-    }
+    ws.copy_from_repo(&["robots", "motions"]);
     ws.write(
         "pipelines/rt.toml",
         &format!(

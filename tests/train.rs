@@ -110,19 +110,7 @@ hwcloco = "@selector"
 /// A workspace with this repository's robots, terrains and motion sets.
 fn workspace(pipeline: &str) -> Ws {
     let ws = Ws::new();
-    for dir in ["robots", "motions", "terrains"] {
-        for entry in walkdir::WalkDir::new(repo().join(dir))
-            .into_iter()
-            .flatten()
-        {
-            let rel = entry.path().strip_prefix(repo()).expect("inside");
-            if entry.file_type().is_dir() {
-                std::fs::create_dir_all(ws.root().join(rel)).expect("mkdir");
-            } else {
-                std::fs::copy(entry.path(), ws.root().join(rel)).expect("copy");
-            }
-        }
-    }
+    ws.copy_from_repo(&["robots", "motions", "terrains"]);
     ws.write("pipelines/tiny.toml", pipeline);
     ws
 }

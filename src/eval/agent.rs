@@ -129,12 +129,6 @@ impl Agent {
         }
     }
 
-    /// A new batch of `envs` episodes begins.
-    pub fn reset(&mut self, _envs: usize) {}
-
-    /// Env `k` has ended its episode.
-    pub fn env_done(&mut self, _k: usize) {}
-
     /// Actions for the batch, and per env whether the recovery policy chose them.
     pub fn act(
         &mut self,

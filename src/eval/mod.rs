@@ -205,7 +205,6 @@ pub fn run_scenario(
         active: Vec::new(),
     });
     let push_steps = |s: f64| (s * ctl.control_hz).round().max(1.0) as u64;
-    agent.reset(n);
     for t in 0..steps {
         if let Some((kind, p)) = &sc.push {
             let since = t as i64 - push_steps(p.first_s) as i64;
@@ -239,7 +238,6 @@ pub fn run_scenario(
             if info.fell || info.nan {
                 up[k] = false;
                 nan += info.nan as u64;
-                agent.env_done(k);
                 continue;
             }
             task += info.task_reward;

@@ -99,6 +99,22 @@ impl Ws {
         Run::from(self.cmd(args).output().expect("run hwcpipe"))
     }
 
+    /// Copies these directories of the repository (robots, motions, terrains) into the
+    /// workspace.
+    pub fn copy_from_repo(&self, dirs: &[&str]) {
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+        for dir in dirs {
+            for entry in walkdir::WalkDir::new(repo.join(dir)).into_iter().flatten() {
+                let rel = entry.path().strip_prefix(repo).expect("inside");
+                if entry.file_type().is_dir() {
+                    std::fs::create_dir_all(self.root().join(rel)).expect("mkdir");
+                } else {
+                    std::fs::copy(entry.path(), self.root().join(rel)).expect("copy");
+                }
+            }
+        }
+    }
+
     /// `hwcpipe run`, asserting success.
     pub fn run_ok(&self, args: &[&str]) -> Run {
         let mut full = vec!["run"];
