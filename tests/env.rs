@@ -145,6 +145,59 @@ fn extreme_initial_states_come_from_table_9() {
 }
 
 #[test]
+fn extreme_resets_start_from_collected_states() {
+    use hwcpipe::env::start_states::{StartState, StateTable, columns};
+    let mut cfg = EnvConfig::nominal();
+    cfg.init.extreme_probability = 1.0;
+    cfg.init.from_dataset = 1.0;
+    let s = shared("h1", Terrain::flat(), cfg);
+    let n = s.dofs();
+    let mut q = s.q_default.clone();
+    q[3] = 0.9; // the left knee, bent
+    let state = StartState {
+        height: 0.9,
+        roll: 0.1,
+        pitch: 0.2,
+        lin_vel: [1.2, -0.3, 0.0],
+        ang_vel: [0.0, 0.5, 0.0],
+        q,
+        qd: vec![0.0; n],
+    };
+    let mut t = StateTable::new(columns(&s.robot.model.dof_names()));
+    state.write_row(&mut t.values);
+    let s = EnvShared::with_start_states(s, t).expect("states");
+    let mut b = VecEnv::new(s.clone(), 4, 2, 1).expect("batch");
+    for e in &b.envs {
+        let got = e.start_state(&s);
+        assert!(
+            (got.roll - 0.1).abs() < 1e-6 && (got.pitch - 0.2).abs() < 1e-6,
+            "{got:?}"
+        );
+        assert!((got.q[3] - 0.9).abs() < 1e-5, "{:?}", got.q);
+    }
+    // Rigid-body velocities follow the multibody's after its first step (10 ms of gravity
+    // and contact change them a little).
+    b.step(&vec![0.0; 4 * n]).expect("step");
+    for e in &b.envs {
+        let got = e.start_state(&s);
+        for (a, b) in got.lin_vel.iter().zip(state.lin_vel) {
+            assert!(
+                (a - b).abs() < 0.15,
+                "base-frame velocity {:?}",
+                got.lin_vel
+            );
+        }
+        assert!((got.ang_vel[1] - 0.5).abs() < 0.3, "{:?}", got.ang_vel);
+    }
+    // A table for another robot is refused.
+    let g1 = shared("g1", Terrain::flat(), EnvConfig::nominal());
+    let mut t = StateTable::new(columns(&["a"]));
+    t.values = vec![0.0; t.width()];
+    let err = EnvShared::with_start_states(g1, t).err().expect("refused");
+    assert!(format!("{err}").contains("columns"), "{err}");
+}
+
+#[test]
 fn disturbances_on_every_body_topple_more_robots_than_none() {
     let count_falls = |enabled: bool| {
         let mut cfg = EnvConfig::nominal();

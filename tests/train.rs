@@ -59,12 +59,20 @@ hidden = [32]
 batch_size = 64
 expert_fetch = 64
 
+[stages.uncertainty]
+kind = "uncertainty_set"
+robot = "h1"
+policy = "@walk"
+envs = 4
+seconds = 2
+
 [stages.recovery]
 kind = "train_policy"
 role = "recovery"
 robot = "h1"
 terrain = "flat"
 expert = "@expert"
+uncertainty = "@uncertainty"
 envs = 4
 iterations = 2
 checkpoint_every = 2
@@ -210,6 +218,44 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
     assert_eq!(m["actor_obs"], 68 * 5);
     assert!(m["final_disc_grad_norm"].as_f64().expect("grad norm") > 0.0);
 
+    // The uncertainty set: states before falls and near-falls, against normal ones, and
+    // the recovery trained under its perturbation model.
+    let unc = output(&ws, "uncertainty");
+    let u: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(unc.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    let extreme = u["extreme_states"].as_u64().expect("extreme");
+    assert!(
+        extreme > 0 && u["normal_states"].as_u64().expect("normal") > 0,
+        "{u}"
+    );
+    assert!(u["falls"].as_u64().expect("falls") > 0, "{u}");
+    let bytes = std::fs::read(unc.join("states.safetensors")).expect("states");
+    let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
+    assert_eq!(
+        st.tensor("extreme").expect("extreme").shape(),
+        [extreme as usize, 9 + 2 * 19]
+    );
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(unc.join("stats.json")).expect("stats"))
+            .expect("json");
+    let pitch = stats["columns"]
+        .as_array()
+        .expect("columns")
+        .iter()
+        .find(|c| c["name"] == "pitch")
+        .expect("pitch");
+    let hist: u64 = pitch["extreme"]["histogram"]
+        .as_array()
+        .expect("histogram")
+        .iter()
+        .map(|v| v.as_u64().expect("count"))
+        .sum();
+    assert_eq!(hist, extreme);
+    let rec_env = std::fs::read_to_string(output(&ws, "recovery").join("env.toml")).expect("env");
+    let rec_env: toml::Value = toml::from_str(&rec_env).expect("toml");
+    assert_eq!(rec_env["disturbances"]["enabled"].as_bool(), Some(true));
+
     // The evaluation: stand holds on flat ground and does not survive every push.
     let eval = output(&ws, "eval");
     let e: serde_json::Value =
@@ -294,6 +340,10 @@ fn bad_training_settings_are_located_errors() {
         .replace(
             "[stages.walk.ppo]",
             "[stages.walk.env.commands]\nvx = [1.0, 0.0]\n\n[stages.walk.ppo]",
+        )
+        .replace(
+            "[stages.recovery.ppo]",
+            "[stages.recovery.env.disturbances]\nhz = 2.0\n\n[stages.recovery.ppo]",
         );
     let ws = workspace(&bad);
     let r = ws.hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
@@ -304,4 +354,8 @@ fn bad_training_settings_are_located_errors() {
         "{err}"
     );
     assert!(err.contains("stages.walk.env.commands.vx"), "{err}");
+    assert!(
+        err.contains("stages.recovery.env.disturbances: the perturbation model comes from"),
+        "{err}"
+    );
 }

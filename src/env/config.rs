@@ -177,6 +177,11 @@ impl EnvConfig {
             "a probability lies in [0, 1]",
         );
         need(
+            (0.0..=1.0).contains(&self.init.from_dataset),
+            &["init", "from_dataset"],
+            "a share lies in [0, 1]",
+        );
+        need(
             self.height_samples.spacing > 0.0,
             &["height_samples", "spacing"],
             "must be positive (m)",
@@ -274,7 +279,7 @@ pub struct Rewards {
     pub sigma_ang: f64,
     /// legged_gym multiplies every weight by the control period.
     pub scale_by_dt: bool,
-    /// legged_gym's `only_positive_rewards`: the step's total is clipped at zero, so
+    /// legged_gym's `only_positive_rewards`: the step's total (all but `termination`) is clipped at zero, so
     /// penalties early in training cannot make ending the episode the best strategy (the
     /// papers are silent; legged_gym and unitree_rl_gym default to it).
     pub only_positive: bool,
@@ -465,6 +470,10 @@ pub struct Init {
     /// Offset from the tile centre, uniform in +- this per axis (m).
     pub position: f64,
     pub extreme_probability: f64,
+    /// Of the extreme resets, the share that starts from a collected state (the
+    /// `uncertainty_set` stage's dataset, when the env has one) rather than Table 9's
+    /// ranges. The paper uses both and gives no share.
+    pub from_dataset: f64,
     pub extreme: ExtremeInit,
 }
 
@@ -474,6 +483,7 @@ impl Default for Init {
             yaw: std::f64::consts::PI,
             position: 1.0,
             extreme_probability: 0.0,
+            from_dataset: 0.5,
             extreme: ExtremeInit::default(),
         }
     }

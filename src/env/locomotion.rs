@@ -16,6 +16,7 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 
 use super::config::{DisturbedBodies, EnvConfig, Profile};
 use super::reward::{FootState, RewardInput, RewardSet};
+use super::start_states::{self, StartState, StateTable};
 use crate::robot::spec::Robot;
 use crate::sim::rollout::standing_height;
 use crate::sim::terrain::Terrain;
@@ -47,6 +48,8 @@ pub struct EnvShared {
     pub proprio_dim: usize,
     pub actor_dim: usize,
     pub critic_dim: usize,
+    /// Collected states extreme resets may start from (`init.from_dataset`).
+    pub start_states: Option<StateTable>,
 }
 
 impl EnvShared {
@@ -129,7 +132,24 @@ impl EnvShared {
             sim,
             rewards,
             drive,
+            start_states: None,
         }))
+    }
+
+    /// The same env whose extreme resets may start from `states` (rows of
+    /// `start_states::columns` for this robot).
+    pub fn with_start_states(shared: Arc<EnvShared>, states: StateTable) -> Result<Arc<EnvShared>> {
+        let want = start_states::row_len(shared.dofs());
+        if states.width() != want {
+            bail!(
+                "start states have {} columns, the robot's rows have {want}",
+                states.width()
+            );
+        }
+        let mut s = Arc::try_unwrap(shared)
+            .map_err(|_| anyhow::anyhow!("start states must be set before the env is shared"))?;
+        s.start_states = Some(states);
+        Ok(Arc::new(s))
     }
 
     pub fn dofs(&self) -> usize {
@@ -352,7 +372,27 @@ impl LocoEnv {
             init.extreme_probability > 0.0 && uniform(&mut self.rng) < init.extreme_probability;
         let tile = shared.terrain.tile_origin(self.level, self.column);
         let (q, offset, rpy, lin, ang, qd);
-        if extreme {
+        let collected = match &shared.start_states {
+            Some(t) if extreme && t.rows() > 0 && uniform(&mut self.rng) < init.from_dataset => {
+                let i = (self.rng.next_u64() % t.rows() as u64) as usize;
+                Some(StartState::from_row(t.row(i), n))
+            }
+            _ => None,
+        };
+        if let Some(st) = collected {
+            // A collected state: its posture and base-frame velocities, at a normal
+            // place and heading.
+            q = st.q;
+            offset = [
+                sym(&mut self.rng, init.position),
+                sym(&mut self.rng, init.position),
+            ];
+            rpy = [st.roll, st.pitch, sym(&mut self.rng, init.yaw)];
+            let r = UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]);
+            lin = r * Vector3::from(st.lin_vel);
+            ang = r * Vector3::from(st.ang_vel);
+            qd = st.qd;
+        } else if extreme {
             let e = &init.extreme;
             q = shared
                 .q_default
@@ -622,6 +662,12 @@ impl LocoEnv {
             - shared
                 .terrain
                 .height_at(base.translation.x, base.translation.y);
+        // Terminations.
+        let (roll, pitch, _) = rot.euler_angles();
+        let fell = terminal_contact
+            || roll.abs() > cfg.terminations.max_roll
+            || pitch.abs() > cfg.terminations.max_pitch
+            || base_height < cfg.terminations.min_height_fraction * shared.nominal_height;
         let period = cfg.rewards.gait_period.max(1e-3);
         let phase = (self.phase_t % period) / period;
         let leg_phase: Vec<f64> = (0..feet.len())
@@ -654,6 +700,7 @@ impl LocoEnv {
             sigma_lin: cfg.rewards.sigma_lin,
             sigma_ang: cfg.rewards.sigma_ang,
             swing_height: cfg.rewards.feet_swing_height,
+            terminated: fell,
         };
         let scale = if cfg.rewards.scale_by_dt {
             shared.control_dt
@@ -661,20 +708,14 @@ impl LocoEnv {
             1.0
         };
         let mut terms = std::mem::take(&mut self.scratch_terms);
-        let (mut reward, task_reward) = shared.rewards.evaluate(&input, scale, &mut terms);
-        if cfg.rewards.only_positive {
-            reward = reward.max(0.0);
-        }
+        let (reward, task_reward) =
+            shared
+                .rewards
+                .evaluate(&input, scale, cfg.rewards.only_positive, &mut terms);
         self.scratch_terms = terms;
         self.qd_prev = qd;
         self.scratch_forces = forces;
 
-        // Terminations.
-        let (roll, pitch, _) = rot.euler_angles();
-        let fell = terminal_contact
-            || roll.abs() > cfg.terminations.max_roll
-            || pitch.abs() > cfg.terminations.max_pitch
-            || base_height < cfg.terminations.min_height_fraction * shared.nominal_height;
         let timeout = !fell && self.step_in_episode >= shared.episode_steps;
 
         let cmd_speed2 = self.command[0].powi(2) + self.command[1].powi(2);
@@ -885,6 +926,25 @@ impl LocoEnv {
             lin_vel: inv * v,
             ang_vel: inv * w,
             gravity: inv * Vector3::new(0.0, 0.0, -1.0),
+        }
+    }
+
+    /// The state as a row of the start-state table.
+    pub fn start_state(&self, shared: &EnvShared) -> StartState {
+        let b = self.base_state();
+        let (roll, pitch, _) = b.pose.rotation.euler_angles();
+        let (q, qd) = self.world.joint_state();
+        StartState {
+            height: b.pose.translation.z
+                - shared
+                    .terrain
+                    .height_at(b.pose.translation.x, b.pose.translation.y),
+            roll,
+            pitch,
+            lin_vel: b.lin_vel.into(),
+            ang_vel: b.ang_vel.into(),
+            q,
+            qd,
         }
     }
 

@@ -6,4 +6,5 @@
 pub mod config;
 pub mod locomotion;
 pub mod reward;
+pub mod start_states;
 pub mod vec_env;

@@ -44,6 +44,8 @@ pub struct RewardInput<'a> {
     pub sigma_lin: f64,
     pub sigma_ang: f64,
     pub swing_height: f64,
+    /// This step ends the episode by a fall (not a timeout).
+    pub terminated: bool,
 }
 
 type Term = fn(&RewardInput) -> f64;
@@ -92,6 +94,9 @@ pub const TERMS: &[(&str, Term)] = &[
         (r.base_height - r.base_height_target).powi(2)
     }),
     ("alive", |_| 1.0),
+    // Paid on the falling step, after the positive clip (legged_gym's `termination`): a
+    // fall must cost more than the tracking reward a dive collects on the way down.
+    ("termination", |r| if r.terminated { 1.0 } else { 0.0 }),
     ("hip_pos", |r| {
         r.hip_dofs.iter().map(|&d| r.q[d] * r.q[d]).sum()
     }),
@@ -127,6 +132,8 @@ pub struct RewardSet {
     /// Indices of the two r_T terms, when configured.
     lin: Option<usize>,
     ang: Option<usize>,
+    /// Index of the termination term, which the positive clip leaves alone.
+    termination: Option<usize>,
 }
 
 impl RewardSet {
@@ -137,6 +144,7 @@ impl RewardSet {
             weights: Vec::new(),
             lin: None,
             ang: None,
+            termination: None,
         };
         for (name, w) in &cfg.weights {
             let Some((_, f)) = TERMS.iter().find(|(n, _)| n == name) else {
@@ -155,6 +163,7 @@ impl RewardSet {
             match name.as_str() {
                 "tracking_lin_vel" => set.lin = Some(set.names.len()),
                 "tracking_ang_vel" => set.ang = Some(set.names.len()),
+                "termination" => set.termination = Some(set.names.len()),
                 _ => {}
             }
             set.names.push(name.clone());
@@ -167,19 +176,34 @@ impl RewardSet {
         Ok(set)
     }
 
-    /// Weighted terms into `out` (one per name) and their sum times `scale`; also the task
-    /// reward r_T (A.2, unscaled: the figure the paper reports).
-    pub fn evaluate(&self, input: &RewardInput, scale: f64, out: &mut [f64]) -> (f64, f64) {
+    /// Weighted terms into `out` (one per name) and their sum times `scale`, clipped at zero
+    /// when `only_positive` except for the termination term; also the task reward r_T
+    /// (A.2, unscaled: the figure the paper reports).
+    pub fn evaluate(
+        &self,
+        input: &RewardInput,
+        scale: f64,
+        only_positive: bool,
+        out: &mut [f64],
+    ) -> (f64, f64) {
         let mut total = 0.0;
+        let mut terminal = 0.0;
         let mut task = 0.0;
         for (k, (f, w)) in self.terms.iter().zip(&self.weights).enumerate() {
             let v = f(input) * w;
             out[k] = v * scale;
-            total += v;
+            if Some(k) == self.termination {
+                terminal += v;
+            } else {
+                total += v;
+            }
             if Some(k) == self.lin || Some(k) == self.ang {
                 task += v;
             }
         }
-        (total * scale, task)
+        if only_positive {
+            total = total.max(0.0);
+        }
+        ((total + terminal) * scale, task)
     }
 }

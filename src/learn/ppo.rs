@@ -427,9 +427,11 @@ impl Ppo {
         values(self.model.valid().critic.value(obs))
     }
 
-    /// Folds a rollout's observations into the normalizers (call before `update`, after
-    /// the rollout was collected with the old statistics).
-    pub fn observe_rollout(&mut self, r: &Rollout) {
+    /// Folds a rollout's observations into the normalizers. `update` calls it after
+    /// optimising: the stored log-probabilities and values were computed with the
+    /// statistics of acting time, and re-normalizing with newer ones would show a policy
+    /// change (a KL) that no gradient step made, which drove the adaptive rate to its floor.
+    fn observe_rollout(&mut self, r: &Rollout) {
         if self.cfg.normalize_obs {
             self.obs_norm.update(&r.actor_obs);
             self.critic_norm.update(&r.critic_obs);
@@ -467,7 +469,7 @@ impl Ppo {
     }
 
     /// One PPO update on a rollout (whose observations are raw; they are normalized here
-    /// with the current statistics, as at acting time).
+    /// with the statistics they were acted on), then the rollout joins the normalizers.
     pub fn update(&mut self, r: &Rollout, last_values: &[f32]) -> Result<UpdateStats> {
         let (adv, ret) = self.advantages(r, last_values);
         let b = adv.len();
@@ -588,6 +590,7 @@ impl Ppo {
         }
         stats.learning_rate = self.lr;
         stats.nan_trips = self.nan_trips_total;
+        self.observe_rollout(r);
         self.iteration += 1;
         Ok(stats)
     }

@@ -224,7 +224,6 @@ fn train(
             task.observe(e, &mut last[e * od..(e + 1) * od]);
         }
         let lv = ppo.values(&last);
-        ppo.observe_rollout(&r);
         let s = ppo.update(&r, &lv)?;
         curve.push(s.mean_reward);
     }
@@ -426,7 +425,6 @@ fn nan_guard() -> Result<Outcome> {
     for _ in 0..20 {
         let r = collect(&mut ppo, &mut task, envs, 16, &mut rng);
         let lv = vec![0.0f32; envs];
-        ppo.observe_rollout(&r);
         let s = ppo.update(&r, &lv)?;
         trips = s.nan_trips;
         finite &= super::ppo::params_finite(&ppo.model);
@@ -440,7 +438,6 @@ fn nan_guard() -> Result<Outcome> {
     let mut failed_clearly = false;
     for _ in 0..20 {
         let r = collect(&mut strict, &mut task, envs, 16, &mut rng);
-        strict.observe_rollout(&r);
         if let Err(e) = strict.update(&r, &vec![0.0; envs]) {
             failed_clearly = format!("{e}").contains("training diverged");
             break;

@@ -169,6 +169,21 @@ impl StageCtx<'_> {
             .ok_or_else(|| anyhow::anyhow!("stage {} has no input named {name}", self.id))
     }
 
+    /// Appends a line to the stage's log (`hwcpipe show` names it), so a long stage's
+    /// progress can be followed with `tail -f` whatever the verbosity. Logging is best
+    /// effort: a log that cannot be written never fails the stage.
+    pub fn log(&self, line: &str) {
+        use std::io::Write;
+        tracing::info!("{}: {line}", self.id);
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(&self.log_path)
+        {
+            let _ = writeln!(f, "{line}");
+        }
+    }
+
     /// Reports progress (`done` of `total`) to the progress bar of this stage.
     pub fn set_progress(&self, done: u64, total: u64, message: &str) {
         self.progress.set_length(total);
@@ -185,6 +200,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(crate::stages::retarget::RetargetKind),
         Box::new(crate::stages::train_policy::TrainPolicyKind),
         Box::new(crate::stages::train_selector::TrainSelectorKind),
+        Box::new(crate::stages::uncertainty_set::UncertaintySetKind),
         Box::new(crate::stages::evaluate::EvaluateKind),
     ]
 }

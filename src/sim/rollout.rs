@@ -18,6 +18,8 @@ use crate::robot::spec::Robot;
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Controller {
     Stand,
+    /// PD to the default pose with the walking gains: what a policy that outputs zero does.
+    Hold,
     Zero,
     /// A trained policy: a PPO checkpoint directory (`state.json`, `weights.safetensors`,
     /// `optimizer.bpk`), acting deterministically on the env's actor observation.
@@ -29,6 +31,7 @@ impl std::str::FromStr for Controller {
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "stand" => Ok(Controller::Stand),
+            "hold" => Ok(Controller::Hold),
             "zero" => Ok(Controller::Zero),
             other if std::path::Path::new(other).join("state.json").is_file() => {
                 Ok(Controller::Policy(other.into()))
@@ -44,7 +47,7 @@ impl std::str::FromStr for Controller {
                 ))
             }
             other => bail!(
-                "unknown controller `{other}` (scripted controllers: stand, zero; a train_policy \
+                "unknown controller `{other}` (scripted controllers: stand, hold, zero; a train_policy \
                  output; or a policy checkpoint directory holding state.json)"
             ),
         }
@@ -142,7 +145,7 @@ pub fn rollout(
     let (drive, gains) = match &controller {
         Controller::Zero => (Drive::Limp, None),
         Controller::Stand => (Drive::Pd, ctl.stand_gains.clone()),
-        Controller::Policy(_) => (Drive::Pd, None),
+        Controller::Policy(_) | Controller::Hold => (Drive::Pd, None),
     };
     let shared = EnvShared::new(
         robot.clone(),

@@ -301,13 +301,10 @@ impl Stage for EvaluateStage {
                             Some(&rec.active),
                         )?;
                     }
-                    tracing::info!(
+                    ctx.log(&format!(
                         "{label} {} seed {s}: success {:.3}, r_T {:.3}, vx error {:.3}",
-                        sc.name,
-                        r.success_rate,
-                        r.task_reward,
-                        r.vx_abs_error
-                    );
+                        sc.name, r.success_rate, r.task_reward, r.vx_abs_error
+                    ));
                     seeds.push(r);
                     done += 1;
                     ctx.set_progress(done, total, &format!("{label} {}", sc.name));

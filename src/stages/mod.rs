@@ -7,3 +7,4 @@ pub mod fetch_motions;
 pub mod retarget;
 pub mod train_policy;
 pub mod train_selector;
+pub mod uncertainty_set;

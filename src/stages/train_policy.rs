@@ -55,6 +55,10 @@ struct TrainParams {
     /// A `retarget` output: the expert clips of the motion prior. None: no prior.
     #[serde(default)]
     expert: Option<String>,
+    /// An `uncertainty_set` output: its perturbation model replaces the env's, and its
+    /// extreme states seed `init.from_dataset` of the extreme resets.
+    #[serde(default)]
+    uncertainty: Option<String>,
     #[serde(default)]
     preset: Preset,
     #[serde(default = "default_envs")]
@@ -68,7 +72,6 @@ struct TrainParams {
     /// Overrides of the preset's env, PPO, discriminator and constraint settings, decoded
     /// against the preset by `Params::decode_over` (declared here so the keys are known).
     #[serde(default)]
-    #[allow(dead_code)]
     env: Option<toml::Value>,
     #[serde(default)]
     #[allow(dead_code)]
@@ -119,6 +122,7 @@ struct TrainPolicyStage {
     robot: String,
     terrain: String,
     expert: Option<String>,
+    uncertainty: Option<String>,
     envs: usize,
     iterations: u64,
     checkpoint_every: u64,
@@ -164,6 +168,28 @@ impl StageKind for TrainPolicyKind {
             }
             _ => None,
         };
+        if p.uncertainty.is_some()
+            && let Some(t) = p.env.as_ref().and_then(|e| e.as_table())
+        {
+            let malicious = t
+                .get("commands")
+                .and_then(|c| c.as_table())
+                .is_some_and(|c| c.keys().any(|k| k.starts_with("malicious")));
+            for key in crate::stages::uncertainty_set::PERTURBATION_KEYS {
+                if t.contains_key(key) {
+                    errors.push(params.error(
+                        &[Seg::Key("env".into()), Seg::Key(key.into())],
+                        "the perturbation model comes from `uncertainty`; set it in that stage",
+                    ));
+                }
+            }
+            if malicious {
+                errors.push(params.error(
+                    &[Seg::Key("env".into()), Seg::Key("commands".into())],
+                    "malicious commands come from `uncertainty`; set them in that stage",
+                ));
+            }
+        }
         let mut need = |ok: bool, key: &str, msg: &str| {
             if !ok {
                 errors.push(params.error(&[Seg::Key(key.into())], msg));
@@ -202,6 +228,7 @@ impl StageKind for TrainPolicyKind {
             robot: p.robot,
             terrain: p.terrain,
             expert: p.expert,
+            uncertainty: p.uncertainty,
             envs: p.envs,
             iterations: p.iterations,
             checkpoint_every: p.checkpoint_every,
@@ -230,13 +257,15 @@ impl Stage for TrainPolicyStage {
                 kind: InputKind::Terrain,
             },
         ];
-        if let Some(e) = &self.expert {
-            v.push(InputDecl {
-                name: "expert".into(),
-                spec: e.clone(),
-                key: vec![Seg::Key("expert".into())],
-                kind: InputKind::Path,
-            });
+        for (name, spec) in [("expert", &self.expert), ("uncertainty", &self.uncertainty)] {
+            if let Some(s) = spec {
+                v.push(InputDecl {
+                    name: name.into(),
+                    spec: s.clone(),
+                    key: vec![Seg::Key(name.into())],
+                    kind: InputKind::Path,
+                });
+            }
         }
         v
     }
@@ -251,12 +280,12 @@ impl Stage for TrainPolicyStage {
         let prior = match &self.expert {
             Some(_) => {
                 let set = crate::motion::features::load_expert(ctx.input("expert")?, &robot)?;
-                tracing::info!(
+                ctx.log(&format!(
                     "motion prior: {} clips, {} frames of {} values",
                     set.clips,
                     set.frames(),
                     set.dim
-                );
+                ));
                 Some(MotionPrior {
                     config: self.discriminator.clone(),
                     dim: set.dim,
@@ -266,14 +295,31 @@ impl Stage for TrainPolicyStage {
             }
             None => None,
         };
-        let shared = EnvShared::new(
+        let mut env = self.env.clone();
+        let states = match &self.uncertainty {
+            Some(_) => {
+                let (model, states) =
+                    crate::stages::uncertainty_set::load(ctx.input("uncertainty")?)?;
+                crate::stages::uncertainty_set::apply_perturbation(&mut env, &model);
+                ctx.log(&format!(
+                    "uncertainty set: {} extreme start states",
+                    states.rows()
+                ));
+                Some(states)
+            }
+            None => None,
+        };
+        let mut shared = EnvShared::new(
             robot.clone(),
             terrain,
-            self.env.clone(),
+            env.clone(),
             SimOptions::default(),
             Drive::Pd,
             None,
         )?;
+        if let Some(states) = states {
+            shared = EnvShared::with_start_states(shared, states)?;
+        }
         let spec = TrainSpec {
             shared: shared.clone(),
             envs: self.envs,
@@ -301,7 +347,7 @@ impl Stage for TrainPolicyStage {
                 ),
             );
             if done.is_multiple_of(10) || done == total {
-                tracing::info!(
+                ctx.log(&format!(
                     "iteration {done}/{total}: reward {:.4}, r_T {:.4}, episode {:.2} s, falls {:.2}, \
                      tracking {:.2}, level {:.2}, W {:.3}, kl {:.4}, {:.0} s",
                     row.reward,
@@ -313,7 +359,7 @@ impl Stage for TrainPolicyStage {
                     row.wasserstein.unwrap_or(f64::NAN),
                     row.kl,
                     started.elapsed().as_secs_f64()
-                );
+                ));
             }
         };
         let hooks = Hooks {
@@ -323,7 +369,7 @@ impl Stage for TrainPolicyStage {
         };
         let trained = ctx.pool()?.install(|| train::train(&spec, &hooks))?;
         if let Some(it) = trained.resumed_from {
-            tracing::info!("resumed from the checkpoint of iteration {it}");
+            ctx.log(&format!("resumed from the checkpoint of iteration {it}"));
         }
         let out = &ctx.out_dir;
         crate::learn::checkpoint::save_policy(&trained.ppo, &out.join("policy"))?;
@@ -333,7 +379,7 @@ impl Stage for TrainPolicyStage {
         }
         std::fs::write(
             out.join("env.toml"),
-            toml::to_string(&self.env).context("env.toml")?,
+            toml::to_string(&env).context("env.toml")?,
         )?;
         train::curves::write_csv(&out.join("curves.csv"), &trained.curves)?;
         let metrics = metrics(self, &robot.name, &shared, &trained);

@@ -258,7 +258,6 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
         warn_non_finite(it + 1, &ro, a_dim, c_dim);
         let t2 = std::time::Instant::now();
         let last_values = ppo.values(&vec.critic_obs);
-        ppo.observe_rollout(&ro);
         let st = ppo.update(&ro, &last_values)?;
         timing[0] += (t1 - t0).as_secs_f64();
         timing[1] += (t2 - t1).as_secs_f64();
