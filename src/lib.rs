@@ -12,6 +12,7 @@ pub mod learn;
 pub mod motion;
 pub mod pipeline;
 pub mod record;
+pub mod report;
 pub mod robot;
 pub mod sim;
 pub mod stages;

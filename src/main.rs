@@ -74,6 +74,16 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// The pipeline's report (its `report` stage's page with the run's stage keys, cache
+    /// status and run times added): writes it under the store and prints its path.
+    Report {
+        pipeline: Option<PathBuf>,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Also open it with the desktop's viewer (xdg-open).
+        #[arg(long)]
+        open: bool,
+    },
     /// The stage graph (text, Graphviz with --dot, or JSON).
     Dag {
         pipeline: Option<PathBuf>,
@@ -357,6 +367,11 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             ref sets,
             json,
         } => commands::status(&ws()?, pipeline.as_deref(), sets, json),
+        Cmd::Report {
+            ref pipeline,
+            ref sets,
+            open,
+        } => commands::report(&ws()?, pipeline.as_deref(), sets, open),
         Cmd::Dag {
             ref pipeline,
             ref sets,

@@ -8,7 +8,7 @@ mod common;
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::Stdio;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::Ws;
@@ -113,6 +113,11 @@ pushes = ["front", "spin"]
 stand = "stand"
 walk = "@walk"
 hwcloco = "@selector"
+
+[stages.report]
+kind = "report"
+title = "tiny"
+sources = ["@expert", "@walk", "@uncertainty", "@recovery", "@selector", "@eval"]
 "#;
 
 /// A workspace with this repository's robots, terrains and motion sets.
@@ -328,6 +333,102 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
         }
     }
     assert_eq!(active, 300, "one active-policy message per control step");
+
+    check_report(&ws, &e);
+}
+
+/// The report: every source has its section, plots have data, the tables hold the
+/// evaluation's numbers, `hwcpipe report` adds the run facts, and the page renders in
+/// headless Chromium (required where `HWCPIPE_REQUIRE_CHROMIUM` is set, as in CI).
+fn check_report(ws: &Ws, eval: &serde_json::Value) {
+    let dir = output(ws, "report");
+    let html = std::fs::read_to_string(dir.join("report.html")).expect("report");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    assert_eq!(m["empty_plots"], 0, "{m}");
+    let plots = m["plots"].as_u64().expect("plots");
+    assert!(plots >= 20, "{m}");
+    assert_eq!(html.matches("<svg").count() as u64, plots);
+    for fetch in ["<script", "<link", "src=\"http", "href=\"http", "url(http"] {
+        assert!(
+            !html.contains(fetch),
+            "the page would fetch something: {fetch}"
+        );
+    }
+    for section in [
+        "expert: retargeting quality",
+        "walk: training curves",
+        "uncertainty: uncertainty set",
+        "recovery: training curves",
+        "selector: training curves",
+        "eval: evaluation",
+        "Figure 8",
+    ] {
+        assert!(html.contains(section), "no {section} in the report");
+    }
+    let stand = eval["stand"]["flat_stand"]["success_rate"]
+        .as_f64()
+        .expect("rate");
+    let cell = format!(
+        "<td>stand</td><td>flat_stand</td><td>{:.2} ± 0.00</td>",
+        stand * 100.0
+    );
+    assert!(html.contains(&cell), "the table lacks {cell}");
+    let summary = std::fs::read_to_string(dir.join("summary.md")).expect("summary");
+    assert!(summary.starts_with("# tiny") && summary.contains("| stand | flat_stand |"));
+
+    let r = ws.hw(&["report", "pipelines/tiny.toml"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let page = PathBuf::from(r.stdout.trim());
+    let full = std::fs::read_to_string(&page).expect("page");
+    assert!(
+        full.contains("<h2>Pipeline</h2>") && full.contains("up to date (cached)"),
+        "{full}"
+    );
+    assert!(
+        full.contains("<td>uncertainty</td><td>uncertainty_set</td><td>walk</td>"),
+        "{full}"
+    );
+
+    let chromium = ["chromium", "chromium-browser"].into_iter().find(|c| {
+        Command::new(c)
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    });
+    let Some(chromium) = chromium else {
+        assert!(
+            std::env::var_os("HWCPIPE_REQUIRE_CHROMIUM").is_none(),
+            "HWCPIPE_REQUIRE_CHROMIUM is set and no chromium was found"
+        );
+        eprintln!("no chromium: the screenshot check is left to CI");
+        return;
+    };
+    let shot = ws.path("report.png");
+    let out = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+        ])
+        .arg("--window-size=1280,4000")
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(format!("file://{}", page.display()))
+        .output()
+        .expect("chromium");
+    assert!(
+        shot.is_file(),
+        "no screenshot: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // A blank page compresses to a few kB; plots and tables do not.
+    let size = std::fs::metadata(&shot).expect("png").len();
+    assert!(
+        size > 60_000,
+        "screenshot of {size} bytes: the page did not render"
+    );
 }
 
 #[test]

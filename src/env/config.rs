@@ -69,6 +69,7 @@ impl EnvConfig {
         EnvConfig {
             profile: Profile::Urg,
             rewards: Rewards::urg(),
+            noise: Noise::unitree_rl_gym(),
             history: 1,
             ..EnvConfig::default()
         }
@@ -197,6 +198,7 @@ impl EnvConfig {
     pub fn uncertainty_set() -> EnvConfig {
         let mut c = EnvConfig::default();
         c.disturbances.enabled = true;
+        c.noise = Noise::table7();
         c.commands.malicious = true;
         c.init.extreme_probability = 0.5;
         c.rewards.weights.insert("stand".into(), -0.5);
@@ -360,8 +362,10 @@ impl Rewards {
     }
 }
 
-/// Proprioception noise (HWC-LoCo Table 7): uniform in +- the value, added to the actor's
-/// observation; `pd_gains` scales kp and kd by 1 + U(-v, v) at every control step.
+/// Proprioception noise: uniform in +- the value, added to the actor's observation;
+/// `pd_gains` scales kp and kd by 1 + U(-v, v) at every control step. The default is the
+/// learning env's (the official HWC-LoCo code; the paper gives none): Table 7's
+/// "hardware magnification" levels belong to the uncertainty set (`Noise::table7`).
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Noise {
@@ -382,12 +386,40 @@ impl Default for Noise {
         Noise {
             enabled: true,
             scale: 1.0,
+            dof_pos: 0.02,
+            dof_vel: 0.20,
+            ang_vel: 0.50,
+            imu: 0.20,
+            gravity: 0.10,
+            pd_gains: 0.0,
+        }
+    }
+}
+
+impl Noise {
+    /// HWC-LoCo Table 7: the uncertainty set's high-intensity sensor and PD-gain noise.
+    pub fn table7() -> Noise {
+        Noise {
             dof_pos: 0.04,
             dof_vel: 0.30,
             ang_vel: 1.00,
             imu: 0.40,
             gravity: 0.10,
             pd_gains: 0.20,
+            ..Noise::default()
+        }
+    }
+
+    /// unitree_rl_gym's levels (the NFPO URG tasks), in raw units.
+    pub fn unitree_rl_gym() -> Noise {
+        Noise {
+            dof_pos: 0.01,
+            dof_vel: 1.5,
+            ang_vel: 0.2,
+            imu: 0.0,
+            gravity: 0.05,
+            pd_gains: 0.0,
+            ..Noise::default()
         }
     }
 }

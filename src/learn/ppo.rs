@@ -438,6 +438,17 @@ impl Ppo {
         }
     }
 
+    /// Starts empty normalizers from a first batch of observations (rsl_rl normalizes
+    /// even its first observations by their own statistics): without it the first
+    /// rollout and update see raw values, which in extreme starts are large enough to
+    /// overflow the update.
+    pub fn seed_normalizers(&mut self, actor_obs: &[f32], critic_obs: &[f32]) {
+        if self.cfg.normalize_obs && self.obs_norm.count == 0.0 {
+            self.obs_norm.update(actor_obs);
+            self.critic_norm.update(critic_obs);
+        }
+    }
+
     /// GAE advantages and returns; timeouts bootstrap through the value of their state.
     pub fn advantages(&self, r: &Rollout, last_values: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let (t_max, n) = (r.steps(), r.envs);

@@ -362,10 +362,11 @@ fn execute(
         cancel,
         progress,
     };
-    let result = def
-        .stage
-        .run(&ctx)
-        .and_then(|()| store.commit(&keyed.key, &tmp, keyed.manifest.clone()));
+    let started = std::time::Instant::now();
+    let result = def.stage.run(&ctx).and_then(|()| {
+        let seconds = Some(started.elapsed().as_secs_f64());
+        store.commit(&keyed.key, &tmp, keyed.manifest.clone(), seconds)
+    });
     match result {
         Ok(entry) => {
             remove_dir_all_forced(&work)?;

@@ -201,6 +201,7 @@ pub fn registry() -> Vec<Box<dyn StageKind>> {
         Box::new(crate::stages::train_policy::TrainPolicyKind),
         Box::new(crate::stages::train_selector::TrainSelectorKind),
         Box::new(crate::stages::uncertainty_set::UncertaintySetKind),
+        Box::new(crate::stages::report::ReportKind),
         Box::new(crate::stages::evaluate::EvaluateKind),
     ]
 }

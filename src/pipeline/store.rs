@@ -35,6 +35,10 @@ pub struct IndexEntry {
     pub metrics: BTreeMap<String, f64>,
     /// Everything the key was computed from, to explain later why a stage is stale.
     pub manifest: serde_json::Value,
+    /// How long the run that made it took (s); a fact about the run, not the content,
+    /// so it stays out of the lock.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seconds: Option<f64>,
 }
 
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
@@ -114,7 +118,13 @@ impl Store {
 
     /// Hashes a finished output, makes it read-only and moves it into place; then records
     /// the key. The index is written last, so a crash in between only wastes work.
-    pub fn commit(&self, key: &str, tmp: &Path, manifest: serde_json::Value) -> Result<IndexEntry> {
+    pub fn commit(
+        &self,
+        key: &str,
+        tmp: &Path,
+        manifest: serde_json::Value,
+        seconds: Option<f64>,
+    ) -> Result<IndexEntry> {
         let files = list_tree(tmp, false)?;
         let output = tree_hash(&files);
         let metrics = read_metrics(tmp)?;
@@ -126,6 +136,7 @@ impl Store {
             files,
             metrics,
             manifest,
+            seconds,
         };
         if target.exists() {
             if self.verify_object(&entry) {

@@ -4,7 +4,9 @@
 //! Outputs: `metrics.json` (`<controller>.<terrain>_<speed>.<metric>` and
 //! `<controller>.push_<direction>.success_rate`, means and `_std` over seeds),
 //! `tables.md`, `tables.csv`, and `recordings/<controller>_<scenario>.mcap` (env 0 of the
-//! first seed, with the active policy on its own channel).
+//! first seed, with the active policy on its own channel) with the same episode as a
+//! `.csv` timeline (the switch timeline of Figure 8); a selector's alpha goes in the
+//! metrics as `<controller>.selector_alpha`.
 
 use std::collections::BTreeMap;
 
@@ -95,7 +97,7 @@ impl StageKind for EvaluateKind {
     }
 
     fn version(&self) -> u32 {
-        2
+        3
     }
 
     fn summary(&self) -> &'static str {
@@ -292,6 +294,11 @@ impl Stage for EvaluateStage {
                     let (r, rec) =
                         eval::run_scenario(&robot, &mut agent, sc, &opts, expert.as_ref())?;
                     if let Some(rec) = rec {
+                        write_timeline(
+                            &rec_dir.join(format!("{label}_{}.csv", sc.name)),
+                            &rec,
+                            hz,
+                        )?;
                         crate::sim::rollout::record(
                             &rec_dir.join(format!("{label}_{}.mcap", sc.name)),
                             &robot,
@@ -318,12 +325,49 @@ impl Stage for EvaluateStage {
             }
         }
         let out = &ctx.out_dir;
+        let mut metrics = tables::metrics(&cells);
+        // The selector's alpha beside its numbers (HWC-LoCo Figure 2 plots against it).
+        for (label, spec) in &p.controllers {
+            if !spec.starts_with('@') {
+                continue;
+            }
+            let file = ctx
+                .input(&format!("controller_{label}"))?
+                .join("controller.json");
+            if let Ok(text) = std::fs::read_to_string(&file)
+                && let Ok(c) = serde_json::from_str::<serde_json::Value>(&text)
+                && let Some(a) = c["alpha"].as_f64()
+                && let Some(m) = metrics.get_mut(label)
+            {
+                m["selector_alpha"] = serde_json::json!(a);
+            }
+        }
         std::fs::write(
             out.join("metrics.json"),
-            serde_json::to_string_pretty(&tables::metrics(&cells))?,
+            serde_json::to_string_pretty(&metrics)?,
         )?;
         std::fs::write(out.join("tables.md"), tables::markdown(&cells))?;
         tables::write_csv(&out.join("tables.csv"), &cells)?;
         Ok(())
     }
+}
+
+/// A recorded episode as a table (the switch timeline of HWC-LoCo Figure 8): time, the
+/// acting policy, roll, pitch, base height and ZMP phi per control step.
+fn write_timeline(path: &std::path::Path, rec: &eval::Recording, hz: f64) -> Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    w.write_record(["t_s", "active", "roll", "pitch", "base_z", "zmp_phi"])?;
+    for (k, (f, a)) in rec.frames.iter().zip(&rec.active).enumerate() {
+        let (roll, pitch, _) = f.base.rotation.euler_angles();
+        w.write_record([
+            format!("{}", k as f64 / hz),
+            a.clone(),
+            format!("{roll}"),
+            format!("{pitch}"),
+            format!("{}", f.base.translation.z),
+            format!("{}", f.phi),
+        ])?;
+    }
+    w.flush()?;
+    Ok(())
 }

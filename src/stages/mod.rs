@@ -4,6 +4,7 @@
 pub mod command;
 pub mod evaluate;
 pub mod fetch_motions;
+pub mod report;
 pub mod retarget;
 pub mod train_policy;
 pub mod train_selector;

@@ -139,7 +139,7 @@ impl StageKind for TrainPolicyKind {
     }
 
     fn version(&self) -> u32 {
-        2
+        3
     }
 
     fn summary(&self) -> &'static str {

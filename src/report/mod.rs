@@ -1,0 +1,477 @@
+//! The experiment report: one self-contained HTML page (inline SVG, no scripts, nothing
+//! fetched at view time) and a Markdown summary for a CI comment, built from stage
+//! outputs. Each source is recognised by what it holds: training curves (`curves.csv`),
+//! an uncertainty set (`stats.json`), an evaluation (`tables.md`), a retargeting
+//! (`clips.json`); anything else shows its `metrics.json`.
+
+pub mod plots;
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use plots::Series;
+
+/// One stage output to report on.
+pub struct Source {
+    /// The stage name (`goal_tracking`, `eval`, ...).
+    pub label: String,
+    pub dir: PathBuf,
+}
+
+/// What `build` made.
+pub struct Built {
+    pub html: String,
+    pub markdown: String,
+    /// SVG plots in the page (every one has data: empty ones are left out and listed).
+    pub plots: usize,
+    /// Plots that had no data, by title.
+    pub empty: Vec<String>,
+}
+
+pub fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// Builds the page; it ends in a marker where `hwcpipe report` puts the run facts (stage
+/// keys, cache status, run times) with `with_run_section`.
+pub fn build(title: &str, sources: &[Source]) -> Result<Built> {
+    let mut b = Builder::default();
+    for s in sources {
+        b.source(s)
+            .with_context(|| format!("report source {} ({})", s.label, s.dir.display()))?;
+    }
+    let mut html = String::new();
+    let _ = write!(
+        html,
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{t}</title>\n\
+         <style>{STYLE}</style>\n</head>\n<body>\n<h1>{t}</h1>\n<nav>",
+        t = esc(title)
+    );
+    for (i, (h, _)) in b.sections.iter().enumerate() {
+        let _ = write!(html, "<a href=\"#s{i}\">{}</a> ", esc(h));
+    }
+    html.push_str("</nav>\n");
+    for (i, (h, body)) in b.sections.iter().enumerate() {
+        let _ = write!(
+            html,
+            "<section id=\"s{i}\">\n<h2>{}</h2>\n{body}</section>\n",
+            esc(h)
+        );
+    }
+    html.push_str("<!--run-->\n</body>\n</html>\n");
+    let markdown = format!("# {title}\n\n{}", b.markdown);
+    Ok(Built {
+        html,
+        markdown,
+        plots: b.plots,
+        empty: b.empty,
+    })
+}
+
+/// Puts `section` (HTML) into a built page at its run marker.
+pub fn with_run_section(page: &str, section: &str) -> String {
+    page.replacen("<!--run-->", section, 1)
+}
+
+const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:1200px;color:#222}\
+nav a{margin-right:10px}section{margin-top:28px}.plots{display:flex;flex-wrap:wrap;gap:8px}\
+table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:3px 8px;\
+text-align:right;font-size:13px}th{background:#eee}td:first-child,th:first-child{text-align:left}\
+.note{color:#666;font-size:13px}";
+
+#[derive(Default)]
+struct Builder {
+    sections: Vec<(String, String)>,
+    markdown: String,
+    plots: usize,
+    empty: Vec<String>,
+}
+
+impl Builder {
+    fn plot(&mut self, out: &mut String, title: &str, svg: Option<String>) {
+        match svg {
+            Some(s) => {
+                self.plots += 1;
+                let _ = write!(out, "<figure class=\"plot\">{s}</figure>");
+            }
+            None => self.empty.push(title.to_string()),
+        }
+    }
+
+    /// Closes a section: the source's metrics under its plots, and its Markdown rows.
+    fn finish(&mut self, s: &Source, heading: &str, mut body: String, rows: usize) -> Result<()> {
+        body.push_str(&metrics_table(&s.dir)?);
+        let md = metrics_markdown(&s.dir, rows)?;
+        let _ = writeln!(self.markdown, "## {}\n\n{md}\n", s.label);
+        self.sections
+            .push((format!("{}: {heading}", s.label), body));
+        Ok(())
+    }
+
+    fn source(&mut self, s: &Source) -> Result<()> {
+        let d = &s.dir;
+        if d.join("curves.csv").is_file() {
+            self.curves(s)?;
+        } else if d.join("stats.json").is_file() {
+            self.uncertainty(s)?;
+        } else if d.join("tables.md").is_file() {
+            self.evaluation(s)?;
+        } else {
+            self.metrics_only(s, "Metrics")?;
+        }
+        Ok(())
+    }
+
+    fn curves(&mut self, s: &Source) -> Result<()> {
+        let table = read_csv(&s.dir.join("curves.csv"))?;
+        let (x, wanted): (&str, &[(&str, &str)]) = if table.contains_key("iteration") {
+            (
+                "iteration",
+                &[
+                    ("task_reward", "task reward r_T (per step)"),
+                    ("style_score", "discriminator style score"),
+                    ("wasserstein", "Wasserstein estimate"),
+                    ("episode_s", "episode length (s)"),
+                    ("fall_rate", "fall rate"),
+                    ("terrain_level", "terrain level"),
+                    ("cost", "ZMP cost"),
+                    ("multiplier", "Lagrange multiplier"),
+                    ("reward", "total reward (per step)"),
+                    ("kl", "policy KL"),
+                ],
+            )
+        } else {
+            (
+                "step",
+                &[
+                    ("task_reward", "task reward r_T"),
+                    ("recovery_fraction", "recovery policy share"),
+                    ("fall_rate", "fall rate"),
+                    ("td_loss", "TD loss"),
+                    ("epsilon", "exploration epsilon"),
+                ],
+            )
+        };
+        let xs = table.get(x).cloned().unwrap_or_default();
+        let mut body = String::from("<div class=\"plots\">");
+        for (col, title) in wanted {
+            // A column this stage does not measure (all empty) is not a plot.
+            let Some(ys) = table.get(*col).filter(|v| v.iter().any(|y| y.is_finite())) else {
+                continue;
+            };
+            let pts = xs.iter().copied().zip(ys.iter().copied()).collect();
+            let svg = plots::lines(
+                title,
+                x,
+                &[Series {
+                    name: col.to_string(),
+                    points: pts,
+                }],
+            )?;
+            self.plot(&mut body, title, svg);
+        }
+        body.push_str("</div>");
+        self.finish(s, "training curves", body, 12)
+    }
+
+    fn uncertainty(&mut self, s: &Source) -> Result<()> {
+        let stats: serde_json::Value = read_json(&s.dir.join("stats.json"))?;
+        let mut body = String::from(
+            "<p class=\"note\">States of the goal-tracking policy under the perturbation model: \
+             extreme (before falls and near-falls) against normal (HWC-LoCo A.4, Figures 5 and 6).</p>\
+             <div class=\"plots\">",
+        );
+        for col in stats["columns"].as_array().into_iter().flatten() {
+            let name = col["name"].as_str().unwrap_or("?");
+            let edges: Vec<f64> = floats(&col["bins"]);
+            let ex: Vec<u64> = counts(&col["extreme"]["histogram"]);
+            let no: Vec<u64> = counts(&col["normal"]["histogram"]);
+            let svg = plots::histograms(name, &edges, &[("extreme", &ex), ("normal", &no)])?;
+            self.plot(&mut body, name, svg);
+        }
+        body.push_str("</div>");
+        self.finish(s, "uncertainty set", body, 8)
+    }
+
+    fn evaluation(&mut self, s: &Source) -> Result<()> {
+        let md = std::fs::read_to_string(s.dir.join("tables.md"))?;
+        let mut body = markdown_tables_to_html(&md);
+        // Figure 2: the share of goal-tracking steps against the selector's alpha.
+        let m: serde_json::Value = read_json(&s.dir.join("metrics.json"))?;
+        let mut by_scenario: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+        for (_, ctl) in m.as_object().into_iter().flatten() {
+            let Some(alpha) = ctl["selector_alpha"].as_f64() else {
+                continue;
+            };
+            for (sc, v) in ctl.as_object().into_iter().flatten() {
+                if let Some(f) = v["recovery_fraction"].as_f64() {
+                    by_scenario
+                        .entry(sc.clone())
+                        .or_default()
+                        .push((alpha, 1.0 - f));
+                }
+            }
+        }
+        body.push_str("<div class=\"plots\">");
+        if !by_scenario.is_empty() {
+            let series: Vec<Series> = by_scenario
+                .into_iter()
+                .map(|(name, mut points)| {
+                    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    Series { name, points }
+                })
+                .collect();
+            let title = "goal-tracking share vs alpha (Figure 2)";
+            let svg = plots::lines(title, "alpha", &series)?;
+            self.plot(&mut body, title, svg);
+        }
+        // Figure 8: switch timelines of the recorded episodes of hierarchical controllers.
+        let rec = s.dir.join("recordings");
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&rec)
+            .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+            .unwrap_or_default();
+        files.sort();
+        for f in files
+            .iter()
+            .filter(|f| f.extension().is_some_and(|e| e == "csv"))
+        {
+            let t = read_timeline(f)?;
+            if !t.switching {
+                continue;
+            }
+            let name = f.file_stem().and_then(|n| n.to_str()).unwrap_or("?");
+            let title = format!("{name}: policy switch, roll and pitch (Figure 8)");
+            let svg = plots::lines(
+                &title,
+                "time (s)",
+                &[
+                    Series {
+                        name: "recovery active".into(),
+                        points: t.active,
+                    },
+                    Series {
+                        name: "roll (rad)".into(),
+                        points: t.roll,
+                    },
+                    Series {
+                        name: "pitch (rad)".into(),
+                        points: t.pitch,
+                    },
+                ],
+            )?;
+            self.plot(&mut body, &title, svg);
+        }
+        body.push_str("</div>");
+        let _ = writeln!(self.markdown, "## {}\n\n{md}\n", s.label);
+        self.sections
+            .push((format!("{}: evaluation", s.label), body));
+        Ok(())
+    }
+
+    fn metrics_only(&mut self, s: &Source, what: &str) -> Result<()> {
+        let kind = if s.dir.join("clips.json").is_file() {
+            "retargeting quality"
+        } else {
+            what
+        };
+        self.finish(s, kind, String::new(), 12)
+    }
+}
+
+fn read_json(p: &Path) -> Result<serde_json::Value> {
+    let t = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    serde_json::from_str(&t).with_context(|| format!("{}", p.display()))
+}
+
+fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        .unwrap_or_default()
+}
+
+fn counts(v: &serde_json::Value) -> Vec<u64> {
+    v.as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_u64()).collect())
+        .unwrap_or_default()
+}
+
+/// Numeric columns of a CSV by header (empty cells are NaN: "not measured").
+fn read_csv(p: &Path) -> Result<BTreeMap<String, Vec<f64>>> {
+    let mut r = csv::Reader::from_path(p).with_context(|| format!("reading {}", p.display()))?;
+    let headers: Vec<String> = r.headers()?.iter().map(str::to_string).collect();
+    let mut cols: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for rec in r.records() {
+        let rec = rec?;
+        for (h, v) in headers.iter().zip(rec.iter()) {
+            cols.entry(h.clone())
+                .or_default()
+                .push(v.parse().unwrap_or(f64::NAN));
+        }
+    }
+    Ok(cols)
+}
+
+struct Timeline {
+    active: Vec<(f64, f64)>,
+    roll: Vec<(f64, f64)>,
+    pitch: Vec<(f64, f64)>,
+    /// The episode has a recovery policy to switch to.
+    switching: bool,
+}
+
+fn read_timeline(p: &Path) -> Result<Timeline> {
+    let mut r = csv::Reader::from_path(p).with_context(|| format!("reading {}", p.display()))?;
+    let mut t = Timeline {
+        active: Vec::new(),
+        roll: Vec::new(),
+        pitch: Vec::new(),
+        switching: false,
+    };
+    for rec in r.records() {
+        let rec = rec?;
+        let f = |i: usize| rec.get(i).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN);
+        let time = f(0);
+        let active = rec.get(1).unwrap_or("");
+        t.switching |= active == "goal_tracking" || active == "recovery";
+        t.active
+            .push((time, if active == "recovery" { 1.0 } else { 0.0 }));
+        t.roll.push((time, f(2)));
+        t.pitch.push((time, f(3)));
+    }
+    Ok(t)
+}
+
+fn flat_metrics(dir: &Path) -> Result<BTreeMap<String, f64>> {
+    if !dir.join("metrics.json").is_file() {
+        return Ok(BTreeMap::new());
+    }
+    crate::pipeline::store::read_metrics(dir)
+}
+
+fn fmt_num(v: f64) -> String {
+    if v == v.trunc() && v.abs() < 1e9 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+fn metrics_table(dir: &Path) -> Result<String> {
+    let m = flat_metrics(dir)?;
+    if m.is_empty() {
+        return Ok(String::new());
+    }
+    let mut out = String::from("<table><tr><th>metric</th><th>value</th></tr>");
+    for (k, v) in &m {
+        let _ = write!(out, "<tr><td>{}</td><td>{}</td></tr>", esc(k), fmt_num(*v));
+    }
+    out.push_str("</table>");
+    Ok(out)
+}
+
+fn metrics_markdown(dir: &Path, limit: usize) -> Result<String> {
+    let m = flat_metrics(dir)?;
+    let mut out = String::from("| metric | value |\n|---|---:|\n");
+    for (k, v) in m.iter().take(limit) {
+        let _ = writeln!(out, "| {k} | {} |", fmt_num(*v));
+    }
+    if m.len() > limit {
+        let _ = writeln!(out, "\n({} more in metrics.json)", m.len() - limit);
+    }
+    Ok(out)
+}
+
+/// The pipe tables of a Markdown file as HTML tables; other lines become headings or
+/// paragraphs.
+pub fn markdown_tables_to_html(md: &str) -> String {
+    let mut out = String::new();
+    let mut in_table = false;
+    let mut header = true;
+    for line in md.lines() {
+        let l = line.trim();
+        if l.starts_with('|') {
+            let cells: Vec<&str> = l.trim_matches('|').split('|').map(str::trim).collect();
+            if cells
+                .iter()
+                .all(|c| c.chars().all(|ch| ch == '-' || ch == ':'))
+            {
+                continue;
+            }
+            if !in_table {
+                out.push_str("<table>");
+                in_table = true;
+                header = true;
+            }
+            let tag = if header { "th" } else { "td" };
+            out.push_str("<tr>");
+            for c in cells {
+                let _ = write!(out, "<{tag}>{}</{tag}>", esc(c));
+            }
+            out.push_str("</tr>");
+            header = false;
+        } else {
+            if in_table {
+                out.push_str("</table>\n");
+                in_table = false;
+            }
+            if let Some(h) = l.strip_prefix('#') {
+                let _ = writeln!(out, "<h3>{}</h3>", esc(h.trim_start_matches('#').trim()));
+            } else if !l.is_empty() {
+                let _ = writeln!(out, "<p>{}</p>", esc(l));
+            }
+        }
+    }
+    if in_table {
+        out.push_str("</table>\n");
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn markdown_tables_become_html_tables() {
+        let h = markdown_tables_to_html("## Table 2\n\n| a | b |\n|---|---:|\n| x<y | 1.5 |\n");
+        assert!(h.contains("<h3>Table 2</h3>"), "{h}");
+        assert!(
+            h.contains("<tr><th>a</th><th>b</th></tr><tr><td>x&lt;y</td><td>1.5</td></tr>"),
+            "{h}"
+        );
+    }
+
+    #[test]
+    fn plots_without_data_are_left_out() {
+        let none = plots::lines(
+            "t",
+            "x",
+            &[Series {
+                name: "a".into(),
+                points: vec![(0.0, f64::NAN)],
+            }],
+        )
+        .unwrap();
+        assert!(none.is_none());
+        let some = plots::lines(
+            "t",
+            "x",
+            &[Series {
+                name: "a".into(),
+                points: vec![(0.0, 1.0), (1.0, 2.0)],
+            }],
+        )
+        .unwrap();
+        let svg = some.unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.contains("<polyline"),
+            "{svg}"
+        );
+    }
+}
