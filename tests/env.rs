@@ -199,29 +199,42 @@ fn extreme_resets_start_from_collected_states() {
 
 #[test]
 fn disturbances_on_every_body_topple_more_robots_than_none() {
+    // The stand gains hold the default pose indefinitely, so every fall is the pushes'.
     let count_falls = |enabled: bool| {
         let mut cfg = EnvConfig::nominal();
         cfg.commands.vx = [0.0, 0.0];
         cfg.commands.vy = [0.0, 0.0];
         cfg.commands.wz = [0.0, 0.0];
         cfg.disturbances.enabled = enabled;
-        let s = shared("h1", Terrain::flat(), cfg);
+        let robot = spec::load(&root(), "h1").expect("robot");
+        let gains = robot.control.as_ref().and_then(|c| c.stand_gains.clone());
+        let s = EnvShared::new(
+            robot,
+            Terrain::flat(),
+            cfg,
+            SimOptions::default(),
+            Drive::Pd,
+            gains,
+        )
+        .expect("env");
         let mut b = VecEnv::new(s, 8, 4, 2).expect("batch");
         let zero = vec![0.0f32; 8 * 19];
         let mut fell = [false; 8];
-        for _ in 0..150 {
+        for _ in 0..400 {
             b.step(&zero).expect("step");
             for (f, i) in fell.iter_mut().zip(&b.infos) {
                 *f |= i.fell;
+                assert!(!i.nan, "the pushes must not blow the solver up");
             }
         }
         fell.iter().filter(|f| **f).count()
     };
     let quiet = count_falls(false);
     let pushed = count_falls(true);
+    assert_eq!(quiet, 0, "the stand gains hold");
     assert!(
         pushed > quiet,
-        "{pushed} falls with +-200 N / N m vs {quiet} without"
+        "{pushed} falls with +-200 N / N m shared by mass vs {quiet} without"
     );
 }
 

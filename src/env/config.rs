@@ -459,8 +459,10 @@ impl Default for Randomization {
     }
 }
 
-/// External forces and torques (HWC-LoCo A.4): on every body (or only the base), each
-/// component uniform in +- the limit, resampled at `hz`.
+/// External forces and torques (HWC-LoCo A.4), each component uniform in +- the limit,
+/// resampled at `hz`: on the base, or on every body with the limit scaled by the body's
+/// share of the robot's mass (the paper's "multi-scale"; full limits on every link made
+/// light links diverge).
 #[derive(Clone, Debug, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Disturbances {

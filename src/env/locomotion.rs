@@ -560,12 +560,18 @@ impl LocoEnv {
             u64::MAX
         };
         if dist.enabled && self.step_in_episode.is_multiple_of(per) {
-            let bodies = match dist.bodies {
-                DisturbedBodies::All => self.world.body_count(),
-                DisturbedBodies::Base => 1,
+            // On every body the limits are the whole robot's, shared by mass ("multi-scale"):
+            // 200 N m held for a second on a 1 kg hand tears the solver apart.
+            let shares: Vec<f64> = match dist.bodies {
+                DisturbedBodies::All => {
+                    let m = self.world.body_masses();
+                    let total: f64 = m.iter().sum::<f64>().max(1e-9);
+                    m.iter().map(|b| b / total).collect()
+                }
+                DisturbedBodies::Base => vec![1.0],
             };
             self.wrenches.clear();
-            for _ in 0..bodies {
+            for k in shares {
                 let f = Vector3::new(
                     sym(&mut self.rng, dist.force_n),
                     sym(&mut self.rng, dist.force_n),
@@ -576,7 +582,7 @@ impl LocoEnv {
                     sym(&mut self.rng, dist.torque_nm),
                     sym(&mut self.rng, dist.torque_nm),
                 );
-                self.wrenches.push((f, t));
+                self.wrenches.push((f * k, t * k));
             }
         }
         let mut wrenches = self.wrenches.clone();
@@ -596,10 +602,11 @@ impl LocoEnv {
         self.world.step();
         self.step_in_episode += 1;
         self.phase_t += shared.control_dt;
-        if self.world.has_non_finite() {
-            // Caught, reported and reset: a NaN never reaches an observation or a reward.
+        if self.world.has_diverged() {
+            // Caught, reported and reset: a NaN (or a blow-up on its way to one) never
+            // reaches an observation, a reward or a collected state.
             tracing::warn!(
-                "env {}: non-finite state at step {} of the episode; resetting the env",
+                "env {}: non-finite or diverged state at step {} of the episode; resetting the env",
                 self.index,
                 self.step_in_episode
             );

@@ -732,4 +732,14 @@ impl RobotWorld {
                 && b.angvel().is_finite())
         })
     }
+
+    /// Non-finite, or moving faster than any robot link can (a solver blow-up that has
+    /// not reached NaN yet: 50 m/s, 300 rad/s).
+    pub fn has_diverged(&self) -> bool {
+        self.has_non_finite()
+            || self
+                .bodies
+                .iter()
+                .any(|(_, b)| b.linvel().length() > 50.0 || b.angvel().length() > 300.0)
+    }
 }

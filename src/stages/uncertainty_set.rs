@@ -97,7 +97,7 @@ impl StageKind for UncertaintySetKind {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn summary(&self) -> &'static str {
