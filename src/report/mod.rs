@@ -80,7 +80,7 @@ pub fn with_run_section(page: &str, section: &str) -> String {
 }
 
 const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:1200px;color:#222}\
-nav a{margin-right:10px}section{margin-top:28px}.plots{display:flex;flex-wrap:wrap;gap:8px}\
+nav a{margin-right:10px}section{margin-top:28px}.plots{display:flex;flex-wrap:wrap;gap:8px}figure{margin:0}\
 table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:3px 8px;\
 text-align:right;font-size:13px}th{background:#eee}td:first-child,th:first-child{text-align:left}\
 .note{color:#666;font-size:13px}";
@@ -275,12 +275,17 @@ impl Builder {
     }
 
     fn metrics_only(&mut self, s: &Source, what: &str) -> Result<()> {
-        let kind = if s.dir.join("clips.json").is_file() {
-            "retargeting quality"
-        } else {
-            what
-        };
-        self.finish(s, kind, String::new(), 12)
+        if s.dir.join("clips.json").is_file() {
+            // The whole-set figures in view; the per-clip ones fold away below them.
+            let m = flat_metrics(&s.dir)?;
+            let mut body = String::from("<table><tr><th>metric</th><th>value</th></tr>");
+            for (k, v) in m.iter().filter(|(k, _)| !k.starts_with("per_clip.")) {
+                let _ = write!(body, "<tr><td>{}</td><td>{}</td></tr>", esc(k), fmt_num(*v));
+            }
+            body.push_str("</table>");
+            return self.finish(s, "retargeting quality", body, 12);
+        }
+        self.finish(s, what, String::new(), 12)
     }
 }
 
@@ -362,6 +367,7 @@ fn fmt_num(v: f64) -> String {
     }
 }
 
+/// The metrics as a table; long lists (per-clip figures) fold away under their count.
 fn metrics_table(dir: &Path) -> Result<String> {
     let m = flat_metrics(dir)?;
     if m.is_empty() {
@@ -372,6 +378,12 @@ fn metrics_table(dir: &Path) -> Result<String> {
         let _ = write!(out, "<tr><td>{}</td><td>{}</td></tr>", esc(k), fmt_num(*v));
     }
     out.push_str("</table>");
+    if m.len() > 30 {
+        out = format!(
+            "<details><summary>{} metrics</summary>{out}</details>",
+            m.len()
+        );
+    }
     Ok(out)
 }
 

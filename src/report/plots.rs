@@ -108,12 +108,17 @@ pub fn lines(title: &str, x_label: &str, series: &[Series]) -> Result<Option<Str
                 .iter()
                 .copied()
                 .filter(|(x, y)| x.is_finite() && y.is_finite());
-            c.draw_series(LineSeries::new(pts, col.stroke_width(2)))
+            c.draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))
                 .map_err(err)?
                 .label(s.name.clone())
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2))
                 });
+            // Sparse series (Figure 2's few alphas) also get markers: one point is no line.
+            if s.points.len() <= 24 {
+                c.draw_series(pts.map(|p| Circle::new(p, 4, col.filled())))
+                    .map_err(err)?;
+            }
         }
         Ok(())
     })?;
