@@ -377,6 +377,10 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
     assert!(html.contains(&cell), "the table lacks {cell}");
     let summary = std::fs::read_to_string(dir.join("summary.md")).expect("summary");
     assert!(summary.starts_with("# tiny") && summary.contains("| stand | flat_stand |"));
+    assert!(
+        !summary.contains("per_clip."),
+        "per-clip rows stay out of the summary"
+    );
 
     let r = ws.hw(&["report", "pipelines/tiny.toml"]);
     assert_eq!(r.code, 0, "{}", r.stderr);

@@ -387,8 +387,11 @@ fn metrics_table(dir: &Path) -> Result<String> {
     Ok(out)
 }
 
+/// The first `limit` whole-stage metrics as a Markdown table (per-clip rows are for the
+/// page, not a CI comment).
 fn metrics_markdown(dir: &Path, limit: usize) -> Result<String> {
-    let m = flat_metrics(dir)?;
+    let mut m = flat_metrics(dir)?;
+    m.retain(|k, _| !k.starts_with("per_clip."));
     let mut out = String::from("| metric | value |\n|---|---:|\n");
     for (k, v) in m.iter().take(limit) {
         let _ = writeln!(out, "| {k} | {} |", fmt_num(*v));
