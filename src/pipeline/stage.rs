@@ -38,6 +38,18 @@ pub struct InputDecl {
     pub kind: InputKind,
 }
 
+impl InputDecl {
+    /// The input a top-level parameter names, under the parameter's own name.
+    pub fn param(name: &str, spec: &str, kind: InputKind) -> InputDecl {
+        InputDecl {
+            name: name.into(),
+            spec: spec.into(),
+            key: vec![Seg::Key(name.into())],
+            kind,
+        }
+    }
+}
+
 /// The parameters of one stage, with what is needed to report errors precisely.
 pub struct Params<'a> {
     pub value: &'a SVal,

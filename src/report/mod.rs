@@ -123,7 +123,7 @@ impl Builder {
         } else if d.join("tables.md").is_file() {
             self.evaluation(s)?;
         } else {
-            self.metrics_only(s, "Metrics")?;
+            self.metrics_only(s)?;
         }
         Ok(())
     }
@@ -274,7 +274,7 @@ impl Builder {
         Ok(())
     }
 
-    fn metrics_only(&mut self, s: &Source, what: &str) -> Result<()> {
+    fn metrics_only(&mut self, s: &Source) -> Result<()> {
         if s.dir.join("clips.json").is_file() {
             // The whole-set figures in view; the per-clip ones fold away below them.
             let m = flat_metrics(&s.dir)?;
@@ -285,7 +285,7 @@ impl Builder {
             body.push_str("</table>");
             return self.finish(s, "retargeting quality", body, 12);
         }
-        self.finish(s, what, String::new(), 12)
+        self.finish(s, "metrics", String::new(), 12)
     }
 }
 

@@ -724,22 +724,22 @@ impl RobotWorld {
 
     /// True when any value of the state is NaN or infinite.
     pub fn has_non_finite(&self) -> bool {
-        self.bodies.iter().any(|(_, b)| {
-            let p = b.position();
-            !(p.translation.is_finite()
-                && p.rotation.is_finite()
-                && b.linvel().is_finite()
-                && b.angvel().is_finite())
-        })
+        self.bodies.iter().any(|(_, b)| !body_finite(b))
     }
 
     /// Non-finite, or moving faster than any robot link can (a solver blow-up that has
-    /// not reached NaN yet: 50 m/s, 300 rad/s).
+    /// not reached NaN yet: 50 m/s, 300 rad/s). One pass: it runs every control step.
     pub fn has_diverged(&self) -> bool {
-        self.has_non_finite()
-            || self
-                .bodies
-                .iter()
-                .any(|(_, b)| b.linvel().length() > 50.0 || b.angvel().length() > 300.0)
+        self.bodies.iter().any(|(_, b)| {
+            !body_finite(b) || b.linvel().length() > 50.0 || b.angvel().length() > 300.0
+        })
     }
+}
+
+fn body_finite(b: &RigidBody) -> bool {
+    let p = b.position();
+    p.translation.is_finite()
+        && p.rotation.is_finite()
+        && b.linvel().is_finite()
+        && b.angvel().is_finite()
 }

@@ -177,12 +177,7 @@ impl EvaluateStage {
 
 impl Stage for EvaluateStage {
     fn inputs(&self) -> Vec<InputDecl> {
-        let mut v = vec![InputDecl {
-            name: "robot".into(),
-            spec: self.p.robot.clone(),
-            key: vec![Seg::Key("robot".into())],
-            kind: InputKind::Robot,
-        }];
+        let mut v = vec![InputDecl::param("robot", &self.p.robot, InputKind::Robot)];
         for (i, t) in self.terrain_names().iter().enumerate() {
             let key = if i < self.p.terrains.len() {
                 vec![Seg::Key("terrains".into()), Seg::Index(i)]
@@ -207,12 +202,7 @@ impl Stage for EvaluateStage {
             }
         }
         if let Some(e) = &self.p.expert {
-            v.push(InputDecl {
-                name: "expert".into(),
-                spec: e.clone(),
-                key: vec![Seg::Key("expert".into())],
-                kind: InputKind::Path,
-            });
+            v.push(InputDecl::param("expert", e, InputKind::Path));
         }
         v
     }

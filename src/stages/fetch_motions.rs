@@ -113,12 +113,11 @@ impl FetchMotions {
 
 impl Stage for FetchMotions {
     fn inputs(&self) -> Vec<InputDecl> {
-        vec![InputDecl {
-            name: "manifest".into(),
-            spec: self.manifest.clone(),
-            key: vec![Seg::Key("manifest".into())],
-            kind: InputKind::MotionSet,
-        }]
+        vec![InputDecl::param(
+            "manifest",
+            &self.manifest,
+            InputKind::MotionSet,
+        )]
     }
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {

@@ -107,18 +107,8 @@ struct ClipJson {
 impl Stage for RetargetStage {
     fn inputs(&self) -> Vec<InputDecl> {
         vec![
-            InputDecl {
-                name: "robot".into(),
-                spec: self.robot.clone(),
-                key: vec![Seg::Key("robot".into())],
-                kind: InputKind::Robot,
-            },
-            InputDecl {
-                name: "motions".into(),
-                spec: self.motions.clone(),
-                key: vec![Seg::Key("motions".into())],
-                kind: InputKind::Path,
-            },
+            InputDecl::param("robot", &self.robot, InputKind::Robot),
+            InputDecl::param("motions", &self.motions, InputKind::Path),
         ]
     }
 

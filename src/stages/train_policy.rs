@@ -19,8 +19,6 @@ use crate::learn::ppo::PpoConfig;
 use crate::pipeline::diag::Diagnostic;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::pipeline::value::Seg;
-use crate::robot::spec;
-use crate::sim::terrain::{self, Terrain};
 use crate::sim::world::{Drive, SimOptions};
 use crate::train::{self, Constraint, CostSignal, CurveRow, Hooks, MotionPrior, TrainSpec};
 
@@ -244,39 +242,19 @@ impl StageKind for TrainPolicyKind {
 impl Stage for TrainPolicyStage {
     fn inputs(&self) -> Vec<InputDecl> {
         let mut v = vec![
-            InputDecl {
-                name: "robot".into(),
-                spec: self.robot.clone(),
-                key: vec![Seg::Key("robot".into())],
-                kind: InputKind::Robot,
-            },
-            InputDecl {
-                name: "terrain".into(),
-                spec: self.terrain.clone(),
-                key: vec![Seg::Key("terrain".into())],
-                kind: InputKind::Terrain,
-            },
+            InputDecl::param("robot", &self.robot, InputKind::Robot),
+            InputDecl::param("terrain", &self.terrain, InputKind::Terrain),
         ];
         for (name, spec) in [("expert", &self.expert), ("uncertainty", &self.uncertainty)] {
             if let Some(s) = spec {
-                v.push(InputDecl {
-                    name: name.into(),
-                    spec: s.clone(),
-                    key: vec![Seg::Key(name.into())],
-                    kind: InputKind::Path,
-                });
+                v.push(InputDecl::param(name, s, InputKind::Path));
             }
         }
         v
     }
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
-        let robot = spec::load_robot_input(ctx.input("robot")?)?;
-        let terrain_file = terrain::load_file(ctx.input("terrain")?)?;
-        let terrain = Terrain::build(
-            &terrain_file,
-            crate::pipeline::hash::derive_seed(ctx.seed, "terrain"),
-        )?;
+        let (robot, terrain) = super::robot_and_terrain(ctx)?;
         let prior = match &self.expert {
             Some(_) => {
                 let set = crate::motion::features::load_expert(ctx.input("expert")?, &robot)?;

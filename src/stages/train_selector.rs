@@ -17,8 +17,6 @@ use crate::learn::dqn::DqnConfig;
 use crate::pipeline::diag::Diagnostic;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::pipeline::value::Seg;
-use crate::robot::spec;
-use crate::sim::terrain::{self, Terrain};
 use crate::sim::world::{Drive, SimOptions};
 use crate::stages::train_policy::load_trained;
 use crate::train::selector::{SelectorRow, SelectorSpec, train_selector};
@@ -121,27 +119,16 @@ fn copy_policy(from: &Path, to: &Path) -> Result<()> {
 
 impl Stage for TrainSelectorStage {
     fn inputs(&self) -> Vec<InputDecl> {
-        let decl = |name: &str, spec: &str, kind| InputDecl {
-            name: name.into(),
-            spec: spec.into(),
-            key: vec![Seg::Key(name.into())],
-            kind,
-        };
         vec![
-            decl("robot", &self.p.robot, InputKind::Robot),
-            decl("terrain", &self.p.terrain, InputKind::Terrain),
-            decl("goal_tracking", &self.p.goal_tracking, InputKind::Path),
-            decl("recovery", &self.p.recovery, InputKind::Path),
+            InputDecl::param("robot", &self.p.robot, InputKind::Robot),
+            InputDecl::param("terrain", &self.p.terrain, InputKind::Terrain),
+            InputDecl::param("goal_tracking", &self.p.goal_tracking, InputKind::Path),
+            InputDecl::param("recovery", &self.p.recovery, InputKind::Path),
         ]
     }
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
-        let robot = spec::load_robot_input(ctx.input("robot")?)?;
-        let file = terrain::load_file(ctx.input("terrain")?)?;
-        let terrain = Terrain::build(
-            &file,
-            crate::pipeline::hash::derive_seed(ctx.seed, "terrain"),
-        )?;
+        let (robot, terrain) = super::robot_and_terrain(ctx)?;
         let (goal_dir, rec_dir) = (ctx.input("goal_tracking")?, ctx.input("recovery")?);
         let (goal, _) = load_trained(goal_dir)?;
         let (recovery, rec_env) = load_trained(rec_dir)?;

@@ -26,8 +26,6 @@ use crate::eval::agent::Agent;
 use crate::pipeline::diag::Diagnostic;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::pipeline::value::Seg;
-use crate::robot::spec;
-use crate::sim::terrain::{self, Terrain};
 use crate::sim::world::SimOptions;
 
 pub struct UncertaintySetKind;
@@ -153,26 +151,15 @@ impl StageKind for UncertaintySetKind {
 
 impl Stage for UncertaintySetStage {
     fn inputs(&self) -> Vec<InputDecl> {
-        let decl = |name: &str, spec: &str, kind| InputDecl {
-            name: name.into(),
-            spec: spec.into(),
-            key: vec![Seg::Key(name.into())],
-            kind,
-        };
         vec![
-            decl("robot", &self.p.robot, InputKind::Robot),
-            decl("terrain", &self.p.terrain, InputKind::Terrain),
-            decl("policy", &self.p.policy, InputKind::Path),
+            InputDecl::param("robot", &self.p.robot, InputKind::Robot),
+            InputDecl::param("terrain", &self.p.terrain, InputKind::Terrain),
+            InputDecl::param("policy", &self.p.policy, InputKind::Path),
         ]
     }
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
-        let robot = spec::load_robot_input(ctx.input("robot")?)?;
-        let terrain_file = terrain::load_file(ctx.input("terrain")?)?;
-        let terrain = Terrain::build(
-            &terrain_file,
-            crate::pipeline::hash::derive_seed(ctx.seed, "terrain"),
-        )?;
+        let (robot, terrain) = super::robot_and_terrain(ctx)?;
         let mut agent = Agent::load(&self.p.policy, Some(ctx.input("policy")?))?;
         let env = perturbed(agent.env_config(), &self.env);
         let ctl = robot
