@@ -137,15 +137,16 @@ fn the_estimator_pools_a_noisy_history_into_a_velocity_estimate() {
 
 #[test]
 fn fourier_encoding_has_sin_and_cos_per_band() {
-    let e = hwcpipe::learn::estimator::fourier_encode(&[0.25], 3);
-    let expect = [
-        (std::f32::consts::PI * 0.25).sin(),
-        (std::f32::consts::PI * 0.25).cos(),
-        (std::f32::consts::PI * 0.5).sin(),
-        (std::f32::consts::PI * 0.5).cos(),
-        (std::f32::consts::PI).sin(),
-        (std::f32::consts::PI).cos(),
-    ];
+    // Value-major, band-minor; all sines, then all cosines.
+    let e = hwcpipe::learn::estimator::fourier_encode(&[0.25, -0.5], 2);
+    let pi = std::f32::consts::PI;
+    let angles = [pi * 0.25, 2.0 * pi * 0.25, -pi * 0.5, -2.0 * pi * 0.5];
+    let expect: Vec<f32> = angles
+        .iter()
+        .map(|a| a.sin())
+        .chain(angles.iter().map(|a| a.cos()))
+        .collect();
+    assert_eq!(e.len(), expect.len());
     for (a, b) in e.iter().zip(expect) {
         assert!((a - b).abs() < 1e-6, "{e:?}");
     }

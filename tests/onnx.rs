@@ -1,5 +1,6 @@
 //! ONNX export: onnxruntime (Python) loads the file and gives the Rust actions.
 
+use hwcpipe::learn::estimator::{EstimatorConfig, EstimatorTargets};
 use hwcpipe::learn::policy::{PolicySpec, ScaleBound};
 use hwcpipe::learn::ppo::{HistorySpec, Ppo, PpoConfig};
 
@@ -59,27 +60,38 @@ fn exported_actors_give_the_rust_actions_in_onnxruntime() {
             },
         ),
     ];
-    let with_history = |spec: PolicySpec| (spec, true);
+    // (name, policy, A.5 history encoder, 4.3 estimator)
     let cases = specs
         .iter()
         .cloned()
-        .map(|(n, s)| (n.to_string(), s, false))
-        .chain(
-            [
-                ("gaussian_history", specs[0].1.clone()),
-                ("flow_history", specs[1].1.clone()),
-            ]
-            .into_iter()
-            .map(|(n, s)| {
-                let (s, h) = with_history(s);
-                (n.to_string(), s, h)
-            }),
-        )
+        .map(|(n, s)| (n.to_string(), s, false, false))
+        .chain([
+            (
+                "gaussian_history".to_string(),
+                specs[0].1.clone(),
+                true,
+                false,
+            ),
+            ("flow_history".to_string(), specs[1].1.clone(), true, false),
+            (
+                "gaussian_estimator".to_string(),
+                specs[0].1.clone(),
+                false,
+                true,
+            ),
+            (
+                "flow_history_estimator".to_string(),
+                specs[1].1.clone(),
+                true,
+                true,
+            ),
+        ])
         .collect::<Vec<_>>();
-    for (name, spec, history) in cases {
-        // 7 values per frame; with the A.5 encoder the input is 3 frames.
-        let (od, ad, rows) = (if history { 21 } else { 7 }, 3, 5);
-        let mut ppo = Ppo::new(
+    for (name, spec, history, estimator) in cases {
+        // 7 values per frame; with the A.5 encoder or the estimator the input is 3 frames.
+        let frames = if history || estimator { 3 } else { 1 };
+        let (od, ad, rows) = (7 * frames, 3, 5);
+        let mut ppo = Ppo::with_targets(
             PpoConfig {
                 policy: spec,
                 critic_hidden: vec![8],
@@ -88,11 +100,22 @@ fn exported_actors_give_the_rust_actions_in_onnxruntime() {
                     encoder: vec![16, 8],
                     merger: vec![12],
                 }),
+                estimator: estimator.then(|| EstimatorConfig {
+                    hidden: vec![16],
+                    latent: 4,
+                    fourier_bands: 3,
+                    ..EstimatorConfig::default()
+                }),
                 ..PpoConfig::default()
             },
             od,
             od,
             ad,
+            estimator.then(|| EstimatorTargets {
+                columns: vec![0, 1, 2, 4, 5],
+                encoded_from: 3,
+                frame: 7,
+            }),
             1,
         )
         .expect("ppo");

@@ -53,6 +53,7 @@ epochs = 2
 minibatches = 2
 critic_hidden = [32]
 policy = { family = "gaussian", hidden = [32], init_std = 0.5 }
+estimator = { hidden = [32], latent = 4 }
 
 [stages.walk.discriminator]
 hidden = [32]
@@ -222,6 +223,13 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
     assert_eq!(m["nan_trips"], 0);
     assert_eq!(m["actor_obs"], 68 * 5);
     assert!(m["final_disc_grad_norm"].as_f64().expect("grad norm") > 0.0);
+    // The 4.3 estimator trains beside PPO (velocity and ZMP features from the history).
+    assert!(header.contains(&"estimator_mse"));
+    let (e0, e1) = (
+        m["first_estimator_mse"].as_f64().expect("estimator"),
+        m["final_estimator_mse"].as_f64().expect("estimator"),
+    );
+    assert!(e1.is_finite() && e1 < e0, "estimator MSE {e0} -> {e1}");
 
     // The uncertainty set: states before falls and near-falls, against normal ones, and
     // the recovery trained under its perturbation model.

@@ -17,6 +17,7 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 use super::config::{DisturbedBodies, EnvConfig, Profile};
 use super::reward::{FootState, RewardInput, RewardSet};
 use super::start_states::{self, StartState, StateTable};
+use crate::learn::estimator::EstimatorTargets;
 use crate::robot::spec::Robot;
 use crate::sim::rollout::standing_height;
 use crate::sim::terrain::Terrain;
@@ -154,6 +155,24 @@ impl EnvShared {
 
     pub fn dofs(&self) -> usize {
         self.q_default.len()
+    }
+
+    /// The explicit features e_t of HWC-LoCo 4.3 as critic columns: the base velocity
+    /// and, where the critic has them, the ZMP features (phi and the ZMP's offset from the
+    /// support centre), which reach the policy Fourier-encoded.
+    pub fn estimator_targets(&self) -> EstimatorTargets {
+        let p = self.proprio_dim;
+        let (columns, encoded_from) = match self.cfg.profile {
+            // [proprio, lin_vel(3), force(3), torque(3), phi, zmp_x, zmp_y, ...]
+            Profile::Hwcloco => (vec![p, p + 1, p + 2, p + 9, p + 10, p + 11], 3),
+            // [lin_vel(3), proprio]
+            Profile::Urg => (vec![0, 1, 2], 3),
+        };
+        EstimatorTargets {
+            columns,
+            encoded_from,
+            frame: p,
+        }
     }
 
     pub fn control_dt(&self) -> f64 {

@@ -29,6 +29,8 @@ struct State {
     rng_seed: [u8; 32],
     rng_stream: u64,
     rng_word_pos: u128,
+    #[serde(default)]
+    estimator_targets: Option<super::estimator::EstimatorTargets>,
 }
 
 struct Collect(Vec<(Vec<usize>, Vec<f32>)>);
@@ -171,6 +173,7 @@ fn save_inner(ppo: &Ppo, dir: &Path, optimizer: bool) -> Result<()> {
         rng_seed: ppo.rng.get_seed(),
         rng_stream: ppo.rng.get_stream(),
         rng_word_pos: ppo.rng.get_word_pos(),
+        estimator_targets: ppo.estimator_targets.clone(),
     };
     std::fs::write(
         dir.join("state.json"),
@@ -194,7 +197,7 @@ pub fn load(dir: &Path) -> Result<Ppo> {
         );
     }
     let [obs, cobs, act] = state.dims;
-    let mut ppo = Ppo::new(state.config, obs, cobs, act, 0)?;
+    let mut ppo = Ppo::with_targets(state.config, obs, cobs, act, state.estimator_targets, 0)?;
     ppo.model = load_params(ppo.model.clone(), &dir.join("weights.safetensors"))?;
     let opt = dir.join("optimizer.bpk");
     if opt.is_file() {

@@ -22,9 +22,12 @@ pub struct EstimatorConfig {
     /// Latent size (the official code: 16).
     pub latent: usize,
     pub kl_weight: f64,
-    pub learning_rate: f64,
     /// Frequency bands of the ZMP encoding.
     pub fourier_bands: usize,
+    /// Weight of the estimator's loss beside PPO's (they share one optimizer; the
+    /// estimator's outputs reach the actor detached, so neither loss moves the other's
+    /// weights).
+    pub loss_coef: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -33,23 +36,50 @@ impl Default for EstimatorConfig {
             hidden: vec![256, 128],
             latent: 16,
             kl_weight: 1.0,
-            learning_rate: 1e-3,
             fourier_bands: 4,
+            loss_coef: 1.0,
         }
     }
 }
 
-/// [sin(2^k pi x), cos(2^k pi x)] for k < bands, per value.
-pub fn fourier_encode(x: &[f32], bands: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(x.len() * 2 * bands);
-    for v in x {
-        for k in 0..bands {
-            let a = (1u32 << k) as f32 * std::f32::consts::PI * v;
-            out.push(a.sin());
-            out.push(a.cos());
-        }
+/// Which privileged (critic) columns are the explicit features e_t, for an estimator
+/// inside a policy: the env's layout decides them.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, Eq)]
+pub struct EstimatorTargets {
+    /// Critic-observation columns estimated, in order.
+    pub columns: Vec<usize>,
+    /// `columns[encoded_from..]` are ZMP features: they reach the policy Fourier-encoded.
+    pub encoded_from: usize,
+    /// Values per observation frame (the actor observation is a history of frames,
+    /// current first): the prior reads the current frame, the decoder predicts the next.
+    pub frame: usize,
+}
+
+impl EstimatorTargets {
+    /// Size of what the estimator adds to the actor's input.
+    pub fn feature_dim(&self, cfg: &EstimatorConfig) -> usize {
+        let enc = self.columns.len() - self.encoded_from.min(self.columns.len());
+        self.columns.len() - enc + 2 * cfg.fourier_bands * enc + cfg.latent
     }
-    out
+}
+
+/// Angle of band k for value v: 2^k pi v. `fourier_encode` lays them out value-major,
+/// band-minor, all sines first, then all cosines.
+pub fn band_frequency(k: usize) -> f32 {
+    (1u32 << k) as f32 * std::f32::consts::PI
+}
+
+/// [sin(2^k pi x_i) for i, k ; cos(2^k pi x_i) for i, k].
+pub fn fourier_encode(x: &[f32], bands: usize) -> Vec<f32> {
+    let angles: Vec<f32> = x
+        .iter()
+        .flat_map(|v| (0..bands).map(move |k| band_frequency(k) * v))
+        .collect();
+    angles
+        .iter()
+        .map(|a| a.sin())
+        .chain(angles.iter().map(|a| a.cos()))
+        .collect()
 }
 
 #[derive(Module, Debug)]
@@ -59,12 +89,131 @@ pub struct EstimatorNet {
     pub decoder: Mlp,
 }
 
+/// The estimator's loss on a batch, and its parts as numbers.
+pub struct EstimatorLoss {
+    pub loss: Tensor<1>,
+    pub stats: EstimatorStats,
+}
+
+impl EstimatorNet {
+    pub fn new(
+        cfg: &EstimatorConfig,
+        history_dim: usize,
+        obs_dim: usize,
+        explicit_dim: usize,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> EstimatorNet {
+        let l = cfg.latent;
+        EstimatorNet {
+            encoder: Mlp::new(
+                rng,
+                history_dim,
+                &cfg.hidden,
+                explicit_dim + 2 * l,
+                1.0,
+                device,
+            ),
+            prior: Mlp::new(rng, obs_dim, &[64], 2 * l, 0.1, device),
+            decoder: Mlp::new(rng, explicit_dim + l, &cfg.hidden, obs_dim, 1.0, device),
+        }
+    }
+
+    /// Explicit estimates and the latent mean for a batch of histories.
+    pub fn estimate(&self, history: Tensor<2>, explicit_dim: usize) -> (Tensor<2>, Tensor<2>) {
+        let enc = self.encoder.forward(history);
+        let [_, w] = enc.dims();
+        let l = (w - explicit_dim) / 2;
+        (
+            enc.clone().narrow(1, 0, explicit_dim),
+            enc.narrow(1, explicit_dim, l),
+        )
+    }
+
+    /// What the policy reads: [plain estimates, Fourier-encoded ZMP estimates, latent
+    /// mean] (the layout of `EstimatorTargets::feature_dim`).
+    pub fn policy_features(
+        &self,
+        history: Tensor<2>,
+        targets: &EstimatorTargets,
+        bands: usize,
+    ) -> Tensor<2> {
+        let e = targets.columns.len();
+        let (est, mu) = self.estimate(history, e);
+        let [n, _] = est.dims();
+        let split = targets.encoded_from.min(e);
+        let mut parts = vec![est.clone().narrow(1, 0, split)];
+        if split < e && bands > 0 {
+            let m = e - split;
+            let freq: Vec<f32> = (0..bands).map(band_frequency).collect();
+            let freq =
+                Tensor::<1>::from_floats(freq.as_slice(), &est.device()).reshape([1, 1, bands]);
+            let angles =
+                (est.narrow(1, split, m).reshape([n, m, 1]) * freq).reshape([n, m * bands]);
+            parts.push(angles.clone().sin());
+            parts.push(angles.cos());
+        }
+        parts.push(mu);
+        Tensor::cat(parts, 1)
+    }
+
+    /// Explicit MSE + next-frame reconstruction MSE (rows whose `next_mask` is 0 have no
+    /// next frame) + kl_weight * KL(posterior || learnable prior).
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss(
+        &self,
+        cfg: &EstimatorConfig,
+        history: Tensor<2>,
+        obs: Tensor<2>,
+        next_obs: Tensor<2>,
+        next_mask: Tensor<1>,
+        explicit: Tensor<2>,
+        eps: Tensor<2>,
+    ) -> EstimatorLoss {
+        let [n, e] = explicit.dims();
+        let [_, od] = obs.dims();
+        let l = cfg.latent;
+        let enc = self.encoder.forward(history);
+        let e_hat = enc.clone().narrow(1, 0, e);
+        let mu = enc.clone().narrow(1, e, l);
+        let logvar = enc.narrow(1, e + l, l).clamp(-8.0, 8.0);
+        let prior = self.prior.forward(obs);
+        let p_mu = prior.clone().narrow(1, 0, l);
+        let p_logvar = prior.narrow(1, l, l).clamp(-8.0, 8.0);
+        let z = mu.clone() + (logvar.clone() * 0.5).exp() * eps;
+        let recon = self.decoder.forward(Tensor::cat(vec![e_hat.clone(), z], 1));
+        let explicit_mse = (e_hat - explicit).square().mean();
+        let per_row = (recon - next_obs).square().sum_dim(1).reshape([n]);
+        let rows = values(next_mask.clone().sum())[0].max(1.0);
+        let recon_mse = (per_row * next_mask).sum() / (rows * od as f32);
+        // KL(N(mu, var) || N(p_mu, p_var)) per dim, summed, averaged over the batch.
+        let kl = ((p_logvar.clone() - logvar.clone())
+            + (logvar.exp() + (mu - p_mu).square()) / p_logvar.exp()
+            - 1.0)
+            .sum_dim(1)
+            .mean()
+            * 0.5;
+        let loss = explicit_mse.clone() + recon_mse.clone() + kl.clone() * cfg.kl_weight;
+        EstimatorLoss {
+            loss,
+            stats: EstimatorStats {
+                explicit_mse: values(explicit_mse.without_autodiff())[0] as f64,
+                reconstruction_mse: values(recon_mse.without_autodiff())[0] as f64,
+                kl: values(kl.without_autodiff())[0] as f64,
+            },
+        }
+    }
+}
+
+/// A stand-alone estimator with its own optimizer (the learning-core check; inside a
+/// policy the estimator lives in `ActorCritic` and trains with PPO).
 pub struct Estimator {
     pub cfg: EstimatorConfig,
     pub net: EstimatorNet,
     optim: ModuleOptimizer,
     device: Device,
     pub rng: ChaCha8Rng,
+    learning_rate: f64,
     history_dim: usize,
     obs_dim: usize,
     explicit_dim: usize,
@@ -80,6 +229,7 @@ pub struct EstimatorStats {
 impl Estimator {
     pub fn new(
         cfg: EstimatorConfig,
+        learning_rate: f64,
         history_dim: usize,
         obs_dim: usize,
         explicit_dim: usize,
@@ -87,32 +237,14 @@ impl Estimator {
     ) -> Estimator {
         let device = train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let l = cfg.latent;
-        let net = EstimatorNet {
-            encoder: Mlp::new(
-                &mut rng,
-                history_dim,
-                &cfg.hidden,
-                explicit_dim + 2 * l,
-                1.0,
-                &device,
-            ),
-            prior: Mlp::new(&mut rng, obs_dim, &[64], 2 * l, 0.1, &device),
-            decoder: Mlp::new(
-                &mut rng,
-                explicit_dim + l,
-                &cfg.hidden,
-                obs_dim,
-                1.0,
-                &device,
-            ),
-        }
-        .map(&mut super::ppo::RenumberIds(0));
+        let net = EstimatorNet::new(&cfg, history_dim, obs_dim, explicit_dim, &mut rng, &device)
+            .map(&mut super::ppo::RenumberIds(0));
         Estimator {
             net,
             optim: AdamConfig::new().with_epsilon(1e-8).init(),
             device,
             rng,
+            learning_rate,
             history_dim,
             obs_dim,
             explicit_dim,
@@ -130,66 +262,35 @@ impl Estimator {
         explicit: &[f32],
     ) -> Result<EstimatorStats> {
         let n = history.len() / self.history_dim;
-        let (e, l, od) = (self.explicit_dim, self.cfg.latent, self.obs_dim);
+        let (e, od) = (self.explicit_dim, self.obs_dim);
         let dev = &self.device;
-        let enc = self
-            .net
-            .encoder
-            .forward(matrix(history.to_vec(), n, self.history_dim, dev));
-        let e_hat = enc.clone().narrow(1, 0, e);
-        let mu = enc.clone().narrow(1, e, l);
-        let logvar = enc.narrow(1, e + l, l).clamp(-8.0, 8.0);
-        let prior = self.net.prior.forward(matrix(obs.to_vec(), n, od, dev));
-        let p_mu = prior.clone().narrow(1, 0, l);
-        let p_logvar = prior.narrow(1, l, l).clamp(-8.0, 8.0);
-        let eps = noise(&mut self.rng, n, l, dev);
-        let z = mu.clone() + (logvar.clone() * 0.5).exp() * eps;
-        let recon = self
-            .net
-            .decoder
-            .forward(Tensor::cat(vec![e_hat.clone(), z], 1));
-        let explicit_mse = (e_hat - matrix(explicit.to_vec(), n, e, dev))
-            .square()
-            .mean();
-        let recon_mse = (recon - matrix(next_obs.to_vec(), n, od, dev))
-            .square()
-            .mean();
-        // KL(N(mu, var) || N(p_mu, p_var)) per dim, summed, averaged over the batch.
-        let kl = ((p_logvar.clone() - logvar.clone())
-            + (logvar.exp() + (mu - p_mu).square()) / p_logvar.exp()
-            - 1.0)
-            .sum_dim(1)
-            .mean()
-            * 0.5;
-        let loss = explicit_mse.clone() + recon_mse.clone() + kl.clone() * self.cfg.kl_weight;
-        let stats = EstimatorStats {
-            explicit_mse: values(explicit_mse.without_autodiff())[0] as f64,
-            reconstruction_mse: values(recon_mse.without_autodiff())[0] as f64,
-            kl: values(kl.without_autodiff())[0] as f64,
-        };
+        let eps = noise(&mut self.rng, n, self.cfg.latent, dev);
+        let out = self.net.loss(
+            &self.cfg,
+            matrix(history.to_vec(), n, self.history_dim, dev),
+            matrix(obs.to_vec(), n, od, dev),
+            matrix(next_obs.to_vec(), n, od, dev),
+            Tensor::ones([n], dev),
+            matrix(explicit.to_vec(), n, e, dev),
+            eps,
+        );
         anyhow::ensure!(
-            stats.explicit_mse.is_finite() && stats.kl.is_finite(),
+            out.stats.explicit_mse.is_finite() && out.stats.kl.is_finite(),
             "the estimator loss is not finite"
         );
-        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+        let grads = GradientsParams::from_grads(out.loss.backward(), &self.net);
         let net = self.net.clone();
-        self.net = self.optim.step(self.cfg.learning_rate, net, grads);
-        Ok(stats)
+        self.net = self.optim.step(self.learning_rate, net, grads);
+        Ok(out.stats)
     }
 
     /// Estimated explicit features and the latent mean for a batch of histories.
     pub fn estimate(&self, history: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let n = history.len() / self.history_dim;
-        let (e, l) = (self.explicit_dim, self.cfg.latent);
-        let enc = self.net.valid().encoder.forward(matrix(
-            history.to_vec(),
-            n,
-            self.history_dim,
-            &self.device,
-        ));
-        (
-            values(enc.clone().narrow(1, 0, e)),
-            values(enc.narrow(1, e, l)),
-        )
+        let (est, mu) = self.net.valid().estimate(
+            matrix(history.to_vec(), n, self.history_dim, &self.device),
+            self.explicit_dim,
+        );
+        (values(est), values(mu))
     }
 }

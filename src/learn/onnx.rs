@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use prost::Message;
 
+use super::estimator::band_frequency;
 use super::nn::{Mlp, values};
 use super::policy::{Actor, ScaleBound};
 use super::ppo::Ppo;
@@ -261,6 +262,7 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
         x = g.op("Clip", &[&c, &lo, &hi], vec![]);
     }
     let model = ppo.model.valid();
+    let normalized = x.clone();
     // HWC-LoCo A.5's history encoder and merger, when the actor has one.
     let mut feat_dim = od;
     if let Some(h) = &model.history {
@@ -293,6 +295,44 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
             }],
         );
         feat_dim = frame + merged_out;
+    }
+    // HWC-LoCo 4.3's estimator: [plain estimates, sin and cos of the ZMP estimates'
+    // bands, latent mean] after the observation features (`EstimatorNet::policy_features`).
+    if let (Some(net), Some(t), Some(cfg)) =
+        (&model.estimator, &ppo.estimator_targets, &ppo.cfg.estimator)
+    {
+        let (e, l, bands) = (t.columns.len(), cfg.latent, cfg.fourier_bands);
+        let split = t.encoded_from.min(e);
+        let enc = g.mlp(&net.encoder, &normalized);
+        let mut parts = vec![x.clone(), g.columns(&enc, 0, split)];
+        if split < e && bands > 0 {
+            let m = e - split;
+            // angles = zmp_estimates @ F, F[i, i * bands + k] = 2^k pi.
+            let mut f = vec![0.0f32; m * m * bands];
+            for i in 0..m {
+                for k in 0..bands {
+                    f[i * m * bands + i * bands + k] = band_frequency(k);
+                }
+            }
+            let fm = g.constant("bands", &[m, m * bands], f);
+            let zmp = g.columns(&enc, split, m);
+            let angles = g.op("MatMul", &[&zmp, &fm], vec![]);
+            parts.push(g.op("Sin", &[&angles], vec![]));
+            parts.push(g.op("Cos", &[&angles], vec![]));
+        }
+        parts.push(g.columns(&enc, e, l));
+        let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
+        x = g.op(
+            "Concat",
+            &refs,
+            vec![AttributeProto {
+                name: "axis".into(),
+                f: 0.0,
+                i: 1,
+                r#type: 2,
+            }],
+        );
+        feat_dim += t.feature_dim(cfg);
     }
     let out = match &model.actor {
         Actor::Gaussian(a) => g.mlp(&a.mean, &x),

@@ -13,6 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
+use super::estimator::{EstimatorConfig, EstimatorNet, EstimatorTargets};
 use super::nn::Mlp;
 use super::nn::{matrix, train_device, values, vector};
 use super::normalizer::Normalizer;
@@ -46,6 +47,10 @@ pub struct PpoConfig {
     /// HWC-LoCo A.5: encode each history frame, merge the encodings, and feed the merged
     /// features with the current frame to the actor. None: the actor sees the flat input.
     pub history: Option<HistorySpec>,
+    /// HWC-LoCo 4.3: a VAE estimator reads the (normalized) observation history and hands
+    /// the actor its estimates of the privileged explicit features (base velocity; ZMP
+    /// features, Fourier-encoded) and a latent. None: no estimator.
+    pub estimator: Option<EstimatorConfig>,
 }
 
 /// The actor's history encoder and merger (HWC-LoCo A.5; the paper gives no sizes).
@@ -93,6 +98,7 @@ impl Default for PpoConfig {
             max_nan_trips: 3,
             normalize_obs: true,
             history: None,
+            estimator: None,
         }
     }
 }
@@ -127,12 +133,14 @@ pub struct HistoryNet {
 #[derive(Module, Debug)]
 pub struct ActorCritic {
     pub history: Option<HistoryNet>,
+    pub estimator: Option<EstimatorNet>,
     pub actor: Actor,
     pub critic: Critic,
 }
 
 impl ActorCritic {
-    /// The actor's input: the observation itself, or [current frame, merged history].
+    /// The actor's input from the observation alone: itself, or [current frame, merged
+    /// history] (the estimator's features, when there is one, are appended by the caller).
     pub fn actor_features(&self, obs: Tensor<2>) -> Tensor<2> {
         let Some(h) = &self.history else {
             return obs;
@@ -146,6 +154,16 @@ impl ActorCritic {
         let merged = h.merger.forward(per_frame.reshape([n, h.frames * e]));
         Tensor::cat(vec![obs.narrow(1, 0, frame), merged], 1)
     }
+}
+
+/// What the estimator learns from in one update (row-major, one row per sample).
+struct EstimatorBatch {
+    frame: usize,
+    explicit_dim: usize,
+    current: Vec<f32>,
+    next: Vec<f32>,
+    next_mask: Vec<f32>,
+    explicit: Vec<f32>,
 }
 
 /// One rollout: `steps` x `envs`, row-major by step.
@@ -178,6 +196,8 @@ pub struct UpdateStats {
     pub learning_rate: f64,
     pub grad_norm: f64,
     pub mean_reward: f64,
+    /// The estimator's explicit-feature MSE (when the policy has one).
+    pub estimator_mse: Option<f64>,
     pub nan_trips: u64,
     /// This update was skipped by the NaN guard.
     pub skipped: bool,
@@ -196,6 +216,8 @@ pub struct Ppo {
     pub nan_trips_total: u64,
     consecutive_trips: usize,
     pub act_dim: usize,
+    /// What the estimator estimates, when the config has one.
+    pub estimator_targets: Option<EstimatorTargets>,
 }
 
 /// Sums squared gradients of every float parameter.
@@ -291,7 +313,8 @@ pub fn params_finite<M: Module>(m: &M) -> bool {
 }
 
 impl Ppo {
-    /// A fresh learner; errors name the config key that does not fit the sizes.
+    /// A fresh learner without an estimator; errors name the config key that does not fit
+    /// the sizes.
     pub fn new(
         cfg: PpoConfig,
         obs: usize,
@@ -299,6 +322,39 @@ impl Ppo {
         act: usize,
         seed: u64,
     ) -> Result<Ppo> {
+        Ppo::with_targets(cfg, obs, critic_obs, act, None, seed)
+    }
+
+    /// A fresh learner; `targets` says what `cfg.estimator` estimates (required with it).
+    pub fn with_targets(
+        cfg: PpoConfig,
+        obs: usize,
+        critic_obs: usize,
+        act: usize,
+        targets: Option<EstimatorTargets>,
+        seed: u64,
+    ) -> Result<Ppo> {
+        let targets = match (&cfg.estimator, targets) {
+            (None, _) => None,
+            (Some(_), None) => {
+                bail!("ppo.estimator needs the env's privileged layout (its explicit targets)")
+            }
+            (Some(_), Some(t)) => {
+                if t.frame == 0 || !obs.is_multiple_of(t.frame) || t.frame > obs {
+                    bail!(
+                        "ppo.estimator: the actor observation ({obs} values) is not a history of {}-value frames",
+                        t.frame
+                    );
+                }
+                if t.columns.is_empty() || t.columns.iter().any(|&c| c >= critic_obs) {
+                    bail!(
+                        "ppo.estimator: explicit columns {:?} outside the critic observation ({critic_obs} values)",
+                        t.columns
+                    );
+                }
+                Some(t)
+            }
+        };
         if let Some(h) = &cfg.history {
             if h.frames == 0 || !obs.is_multiple_of(h.frames) {
                 bail!(
@@ -333,8 +389,23 @@ impl Ppo {
             }
             None => (None, obs),
         };
+        let (estimator, actor_in) = match (&cfg.estimator, &targets) {
+            (Some(e), Some(t)) => (
+                Some(EstimatorNet::new(
+                    e,
+                    obs,
+                    t.frame,
+                    t.columns.len(),
+                    &mut rng,
+                    &device,
+                )),
+                actor_in + t.feature_dim(e),
+            ),
+            _ => (None, actor_in),
+        };
         let model = ActorCritic {
             history,
+            estimator,
             actor: Actor::new(&cfg.policy, actor_in, act, &mut rng, &device),
             critic: Critic::new(critic_obs, &cfg.critic_hidden, &mut rng, &device),
         }
@@ -353,7 +424,33 @@ impl Ppo {
             nan_trips_total: 0,
             consecutive_trips: 0,
             act_dim: act,
+            estimator_targets: targets,
         })
+    }
+
+    /// The actor's whole input for normalized observations: the observation features and,
+    /// with an estimator, its features (detached: PPO's loss does not train the estimator).
+    fn actor_input(&self, model: &ActorCritic, obs: Tensor<2>) -> Tensor<2> {
+        let feats = model.actor_features(obs.clone());
+        match self.estimator_features(obs) {
+            Some(e) => Tensor::cat(vec![feats, e], 1),
+            None => feats,
+        }
+    }
+
+    /// The estimator's features for normalized observations, as constants.
+    fn estimator_features(&self, obs: Tensor<2>) -> Option<Tensor<2>> {
+        let (Some(net), Some(t), Some(cfg)) = (
+            self.model.estimator.as_ref(),
+            self.estimator_targets.as_ref(),
+            self.cfg.estimator.as_ref(),
+        ) else {
+            return None;
+        };
+        let [n, _] = obs.dims();
+        let f = values(net.valid().policy_features(obs, t, cfg.fourier_bands));
+        let w = f.len() / n.max(1);
+        Some(matrix(f, n, w, &self.device))
     }
 
     pub fn optim_save(&self, path: &std::path::Path) -> Result<()> {
@@ -393,7 +490,7 @@ impl Ppo {
         );
         let z = noise(&mut self.rng, n, self.act_dim, &self.device);
         let model = self.model.valid();
-        let feats = model.actor_features(obs);
+        let feats = self.actor_input(&model, obs);
         let a = model.actor.act(feats.clone(), z, self.cfg.temperature);
         let a_vals = values(a.clone());
         let (lp, _) = model.actor.log_prob(feats, a);
@@ -412,7 +509,7 @@ impl Ppo {
         );
         let z = Tensor::zeros([n, self.act_dim], &self.device);
         let model = self.model.valid();
-        values(model.actor.act(model.actor_features(obs), z, 1.0))
+        values(model.actor.act(self.actor_input(&model, obs), z, 1.0))
     }
 
     pub fn values(&self, critic_obs: &[f32]) -> Vec<f32> {
@@ -499,6 +596,14 @@ impl Ppo {
             .collect();
         let obs_all = self.normalized(&self.obs_norm, &r.actor_obs);
         let cobs_all = self.normalized(&self.critic_norm, &r.critic_obs);
+        // The estimator's features as the rollout acted on them (the estimator trains
+        // below, which must not show up as a policy change).
+        let est_all = self
+            .estimator_features(matrix(obs_all.clone(), b, od, &self.device))
+            .map(values);
+        let est_w = est_all.as_ref().map_or(0, |e| e.len() / b.max(1));
+        let est_data = self.estimator_batch(r, &obs_all);
+        let mut est_mse = 0.0;
         let mb = (b / self.cfg.minibatches.max(1)).max(1);
         let mut stats = UpdateStats {
             iteration: self.iteration,
@@ -533,7 +638,10 @@ impl Ppo {
                 let a_t = vector(pick(&adv), dev);
                 let ret_t = vector(pick(&ret), dev);
 
-                let feats = self.model.actor_features(obs);
+                let mut feats = self.model.actor_features(obs.clone());
+                if let Some(e) = &est_all {
+                    feats = Tensor::cat(vec![feats, matrix(gather(e, est_w), m, est_w, dev)], 1);
+                }
                 let (lp, ent) = self.model.actor.log_prob(feats, act);
                 let log_ratio = lp - old_lp;
                 let ratio = log_ratio.clone().exp();
@@ -554,6 +662,25 @@ impl Ppo {
                 let mut loss = policy_loss.clone() + vl.clone() * self.cfg.value_coef;
                 if !self.model.actor.is_flow() && self.cfg.entropy_coef != 0.0 {
                     loss = loss - entropy.clone() * self.cfg.entropy_coef;
+                }
+                if let (Some(net), Some(d), Some(ec)) = (
+                    self.model.estimator.as_ref(),
+                    est_data.as_ref(),
+                    self.cfg.estimator.as_ref(),
+                ) {
+                    let (f, e) = (d.frame, d.explicit_dim);
+                    let eps = noise(&mut self.rng, m, ec.latent, dev);
+                    let out = net.loss(
+                        ec,
+                        obs,
+                        matrix(gather(&d.current, f), m, f, dev),
+                        matrix(gather(&d.next, f), m, f, dev),
+                        vector(pick(&d.next_mask), dev),
+                        matrix(gather(&d.explicit, e), m, e, dev),
+                        eps,
+                    );
+                    est_mse += out.stats.explicit_mse;
+                    loss = loss + out.loss * ec.loss_coef;
                 }
                 // Approximate KL (k3 estimator), for the adaptive schedule and the logs.
                 let kl = values(
@@ -598,12 +725,44 @@ impl Ppo {
             stats.entropy /= n_mb;
             stats.kl /= n_mb;
             stats.grad_norm /= n_mb;
+            if est_data.is_some() {
+                stats.estimator_mse = Some(est_mse / n_mb);
+            }
         }
         stats.learning_rate = self.lr;
         stats.nan_trips = self.nan_trips_total;
         self.observe_rollout(r);
         self.iteration += 1;
         Ok(stats)
+    }
+
+    /// The estimator's training data from a rollout: per sample the current frame, the
+    /// next frame of the same env (mask 0 at a rollout's end or an episode's), and the
+    /// explicit targets from the raw privileged observation.
+    fn estimator_batch(&self, r: &Rollout, obs_all: &[f32]) -> Option<EstimatorBatch> {
+        let t = self.estimator_targets.as_ref()?;
+        self.cfg.estimator.as_ref()?;
+        let (od, cd, f) = (self.obs_norm.dim(), self.critic_norm.dim(), t.frame);
+        let (steps, n) = (r.steps(), r.envs);
+        let b = steps * n;
+        let mut d = EstimatorBatch {
+            frame: f,
+            explicit_dim: t.columns.len(),
+            current: Vec::with_capacity(b * f),
+            next: Vec::with_capacity(b * f),
+            next_mask: Vec::with_capacity(b),
+            explicit: Vec::with_capacity(b * t.columns.len()),
+        };
+        for k in 0..b {
+            d.current.extend_from_slice(&obs_all[k * od..k * od + f]);
+            let has_next = k + n < b && !r.dones[k];
+            let j = if has_next { k + n } else { k };
+            d.next.extend_from_slice(&obs_all[j * od..j * od + f]);
+            d.next_mask.push(if has_next { 1.0 } else { 0.0 });
+            d.explicit
+                .extend(t.columns.iter().map(|&c| r.critic_obs[k * cd + c]));
+        }
+        Some(d)
     }
 
     /// The NaN guard: restore the last good state, count, and fail when it repeats.

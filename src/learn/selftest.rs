@@ -373,7 +373,22 @@ fn resume_exact() -> Result<Outcome> {
     let tmp = tempfile::tempdir()?;
     let run = |split: Option<usize>| -> Result<Vec<u8>> {
         let envs = 16;
-        let mut ppo = Ppo::new(small(flow(ScaleBound::Tanh), 1e-3), 4, 4, 2, 5)?;
+        // With an estimator (its weights share the optimizer and the checkpoint).
+        let cfg = PpoConfig {
+            estimator: Some(super::estimator::EstimatorConfig {
+                hidden: vec![16],
+                latent: 2,
+                fourier_bands: 2,
+                ..Default::default()
+            }),
+            ..small(flow(ScaleBound::Tanh), 1e-3)
+        };
+        let targets = super::estimator::EstimatorTargets {
+            columns: vec![0, 1],
+            encoded_from: 1,
+            frame: 4,
+        };
+        let mut ppo = Ppo::with_targets(cfg, 4, 4, 2, Some(targets), 5)?;
         let (mut task, mut rng) = PointMass::started(envs, 6);
         let total = 6;
         match split {
@@ -592,7 +607,7 @@ fn estimator() -> Result<Outcome> {
         latent: 4,
         ..EstimatorConfig::default()
     };
-    let mut est = Estimator::new(cfg, 3 * frames, 3, 4, 12);
+    let mut est = Estimator::new(cfg, 1e-3, 3 * frames, 3, 4, 12);
     let mut rng = ChaCha8Rng::seed_from_u64(13);
     for _ in 0..600 {
         let (h, o, n, e) = batch(&mut rng, 256);

@@ -137,7 +137,7 @@ impl StageKind for TrainPolicyKind {
     }
 
     fn version(&self) -> u32 {
-        3
+        4
     }
 
     fn summary(&self) -> &'static str {
@@ -406,6 +406,8 @@ fn metrics(
         "final_disc_grad_norm": mean(&|r| r.disc_grad_norm),
         "final_zmp_cost": mean(&|r| r.cost),
         "final_multiplier": mean(&|r| r.multiplier),
+        "first_estimator_mse": first(&|r| r.estimator_mse),
+        "final_estimator_mse": mean(&|r| r.estimator_mse),
         "nan_trips": trained.ppo.nan_trips_total,
         "nan_resets": rows.iter().map(|r| r.nan_resets).sum::<u64>(),
     })

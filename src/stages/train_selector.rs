@@ -19,7 +19,7 @@ use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, Stag
 use crate::pipeline::value::Seg;
 use crate::sim::world::{Drive, SimOptions};
 use crate::stages::train_policy::load_trained;
-use crate::train::selector::{SelectorRow, SelectorSpec, train_selector};
+use crate::train::selector::{SELECTOR_ROW_STEPS, SelectorRow, SelectorSpec, train_selector};
 
 pub struct TrainSelectorKind;
 
@@ -160,7 +160,21 @@ impl Stage for TrainSelectorStage {
             seed: ctx.seed,
             threads: ctx.threads,
         };
-        let progress = |done: u64, total: u64| ctx.set_progress(done, total, "selector");
+        let progress = |done: u64, total: u64, row: &SelectorRow| {
+            ctx.set_progress(done, total, "selector");
+            // A line per tenth of the run (and the last) in the stage log.
+            let tenth = (total / 10).max(1);
+            if done / tenth != done.saturating_sub(SELECTOR_ROW_STEPS) / tenth || done == total {
+                ctx.log(&format!(
+                    "step {done}/{total}: r_T {:.4}, recovery {:.1} %, falls/step {:.4}, epsilon {:.3}, TD loss {}",
+                    row.task_reward,
+                    100.0 * row.recovery_fraction,
+                    row.fall_rate,
+                    row.epsilon,
+                    row.td_loss.map_or("-".to_string(), |l| format!("{l:.4}")),
+                ));
+            }
+        };
         let (dqn, rows) = ctx
             .pool()?
             .install(|| train_selector(&spec, &goal, &recovery, ctx.cancel, &progress))?;

@@ -43,6 +43,8 @@ pub struct CurveRow {
     pub kl: f64,
     pub learning_rate: f64,
     pub grad_norm: f64,
+    /// The estimator's explicit-feature MSE (base velocity, ZMP features).
+    pub estimator_mse: Option<f64>,
     pub nan_trips: u64,
     pub nan_resets: u64,
 }
@@ -62,6 +64,7 @@ impl CurveRow {
         self.kl = s.kl;
         self.learning_rate = s.learning_rate;
         self.grad_norm = s.grad_norm;
+        self.estimator_mse = s.estimator_mse;
         self.nan_trips = s.nan_trips;
     }
 }

@@ -169,7 +169,12 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
             (ppo, disc, state, Some(it))
         }
         None => {
-            let mut ppo = Ppo::new(spec.ppo.clone(), a_dim, c_dim, n, spec.seed)?;
+            let targets = spec
+                .ppo
+                .estimator
+                .as_ref()
+                .map(|_| shared.estimator_targets());
+            let mut ppo = Ppo::with_targets(spec.ppo.clone(), a_dim, c_dim, n, targets, spec.seed)?;
             ppo.seed_normalizers(&vec.actor_obs, &vec.critic_obs);
             let disc = spec.prior.as_ref().map(|p| new_disc(p, disc_seed));
             let state = TrainerState {

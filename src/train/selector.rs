@@ -32,7 +32,10 @@ pub struct SelectorSpec {
     pub threads: usize,
 }
 
-/// One row per `every` batch steps.
+/// Batch steps per curve row.
+pub const SELECTOR_ROW_STEPS: u64 = 100;
+
+/// One row per `SELECTOR_ROW_STEPS` batch steps.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct SelectorRow {
     pub step: u64,
@@ -78,7 +81,7 @@ pub fn train_selector(
     goal: &Ppo,
     recovery: &Ppo,
     cancel: &AtomicBool,
-    progress: &(dyn Fn(u64, u64) + Sync),
+    progress: &(dyn Fn(u64, u64, &SelectorRow) + Sync),
 ) -> Result<(Dqn, Vec<SelectorRow>)> {
     let shared = &spec.shared;
     let (n, a_dim, dofs) = (spec.envs, shared.actor_dim, shared.dofs());
@@ -91,7 +94,7 @@ pub fn train_selector(
         crate::pipeline::hash::derive_seed(spec.seed, "selector"),
     );
     let mut previous: Vec<Option<usize>> = vec![None; n];
-    let every = 100u64;
+    let every = SELECTOR_ROW_STEPS;
     let mut rows = Vec::new();
     let mut row = SelectorRow::default();
     let (mut loss_sum, mut loss_n, mut count) = (0.0, 0u64, 0u64);
@@ -142,9 +145,9 @@ pub fn train_selector(
             row.fall_rate /= c;
             row.epsilon = dqn.epsilon;
             row.td_loss = (loss_n > 0).then(|| loss_sum / loss_n as f64);
+            progress(t + 1, spec.steps, &row);
             rows.push(std::mem::take(&mut row));
             (loss_sum, loss_n, count) = (0.0, 0, 0);
-            progress(t + 1, spec.steps);
         }
     }
     Ok((dqn, rows))
