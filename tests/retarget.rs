@@ -86,6 +86,13 @@ fn h1_walking_clips_meet_the_skating_and_penetration_targets_and_threads_do_not_
             "{clip}: keypoints {}",
             f("mean_keypoint_error_m")
         );
+        // Against the shape-fitted human (the robot's segment lengths along the human's
+        // directions) the retargeting itself meets the 0.08 m target.
+        assert!(
+            f("mean_fitted_keypoint_error_m") <= 0.08,
+            "{clip}: fitted keypoints {}",
+            f("mean_fitted_keypoint_error_m")
+        );
         assert!(
             f("frames_at_joint_limit") <= 0.05,
             "{clip}: limits {}",

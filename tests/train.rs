@@ -97,6 +97,7 @@ goal_tracking = "@walk"
 recovery = "@recovery"
 envs = 4
 steps = 150
+checkpoint_every = 50
 dqn = { batch_size = 32, epsilon = 0.5 }
 
 [stages.eval]
@@ -191,8 +192,38 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
         resumed.stdout
     );
 
+    // The other workspace trains the policies straight and kills the selector at its
+    // first checkpoint (step 50 of 150): both resumes must land on the same artifacts.
     let straight = workspace(PIPELINE);
-    run(&straight, &["--threads", "1"]);
+    let mut child = straight
+        .cmd(&["run", "pipelines/tiny.toml", "--threads", "1"])
+        .env("HWCPIPE_MOCAP_MIRROR", mirror())
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let t = Instant::now();
+    while find_file(&straight.path(".hwcpipe/work"), "selector.json").is_none() {
+        assert!(
+            t.elapsed() < Duration::from_secs(900),
+            "no selector checkpoint appeared"
+        );
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("the run ended before a selector checkpoint was seen: {status}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // SAFETY: signalling the process group we just created.
+    unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+    let _ = child.wait();
+    let again = run(&straight, &["--threads", "1"]);
+    assert_eq!(
+        again.status_of("selector").as_deref(),
+        Some("resumed"),
+        "{}",
+        again.stdout
+    );
     assert_eq!(
         ws.read("pipelines/tiny.lock"),
         straight.read("pipelines/tiny.lock"),

@@ -163,6 +163,127 @@ impl Dqn {
         Ok(d)
     }
 
+    /// The whole training state (both networks, Adam's moments, the replay buffer, the
+    /// RNG, epsilon, the update count) for an exact resume.
+    pub fn save_training(&self, dir: &std::path::Path) -> Result<()> {
+        self.save(dir)?;
+        super::checkpoint::save_params(&self.target, &dir.join("target.safetensors"))?;
+        self.optim
+            .save(dir.join("optimizer.bpk"))
+            .map_err(|e| anyhow::anyhow!("cannot write the selector's optimizer: {e:?}"))?;
+        let n = self.replay.len();
+        let d = self.obs_dim;
+        let mut cols: [Vec<f32>; 5] = Default::default();
+        for t in &self.replay {
+            cols[0].extend_from_slice(&t.s);
+            cols[1].extend_from_slice(&t.s2);
+            cols[2].push(t.a as f32);
+            cols[3].push(t.r);
+            cols[4].push(if t.done { 1.0 } else { 0.0 });
+        }
+        let bytes: Vec<Vec<u8>> = cols
+            .iter()
+            .map(|c| c.iter().flat_map(|x| x.to_le_bytes()).collect())
+            .collect();
+        let shapes = [vec![n, d], vec![n, d], vec![n], vec![n], vec![n]];
+        let names = ["s", "s2", "a", "r", "done"];
+        let views = names
+            .iter()
+            .zip(&shapes)
+            .zip(&bytes)
+            .map(|((name, shape), b)| {
+                Ok((
+                    name.to_string(),
+                    safetensors::tensor::TensorView::new(
+                        safetensors::Dtype::F32,
+                        shape.clone(),
+                        b,
+                    )?,
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        safetensors::serialize_to_file(views, None, &dir.join("replay.safetensors"))?;
+        let state = serde_json::json!({
+            "next_slot": self.next_slot,
+            "rng_seed": self.rng.get_seed(),
+            "rng_stream": self.rng.get_stream(),
+            "rng_word_pos": self.rng.get_word_pos(),
+        });
+        std::fs::write(dir.join("training.json"), serde_json::to_string(&state)?)?;
+        Ok(())
+    }
+
+    /// Restores what `save_training` wrote.
+    pub fn load_training(dir: &std::path::Path) -> Result<Dqn> {
+        #[derive(Deserialize)]
+        struct State {
+            updates: u64,
+            epsilon: f64,
+        }
+        #[derive(Deserialize)]
+        struct Training {
+            next_slot: usize,
+            rng_seed: [u8; 32],
+            rng_stream: u64,
+            rng_word_pos: u128,
+        }
+        let read = |name: &str| -> Result<String> {
+            let p = dir.join(name);
+            std::fs::read_to_string(&p)
+                .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", p.display()))
+        };
+        let mut d = Dqn::load(dir)?;
+        let st: State = serde_json::from_str(&read("state.json")?)?;
+        let tr: Training = serde_json::from_str(&read("training.json")?)?;
+        d.updates = st.updates;
+        d.epsilon = st.epsilon;
+        d.target =
+            super::checkpoint::load_params(d.target.clone(), &dir.join("target.safetensors"))?;
+        d.optim = AdamConfig::new()
+            .with_epsilon(1e-8)
+            .init()
+            .load(dir.join("optimizer.bpk"))
+            .map_err(|e| anyhow::anyhow!("cannot read the selector's optimizer: {e:?}"))?;
+        let path = dir.join("replay.safetensors");
+        let raw = std::fs::read(&path)
+            .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+        let st = safetensors::SafeTensors::deserialize(&raw)
+            .map_err(|e| anyhow::anyhow!("{}: not safetensors: {e}", path.display()))?;
+        let col = |name: &str| -> Result<Vec<f32>> {
+            Ok(st
+                .tensor(name)?
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect())
+        };
+        let (s, s2, a, r, done) = (col("s")?, col("s2")?, col("a")?, col("r")?, col("done")?);
+        let dim = d.obs_dim;
+        anyhow::ensure!(
+            s.len() == a.len() * dim
+                && s2.len() == s.len()
+                && r.len() == a.len()
+                && done.len() == a.len(),
+            "{}: replay columns of mismatched sizes",
+            path.display()
+        );
+        d.replay = (0..a.len())
+            .map(|i| Transition {
+                s: s[i * dim..(i + 1) * dim].to_vec(),
+                a: a[i] as usize,
+                r: r[i],
+                s2: s2[i * dim..(i + 1) * dim].to_vec(),
+                done: done[i] != 0.0,
+            })
+            .collect();
+        d.next_slot = tr.next_slot;
+        let mut rng = ChaCha8Rng::from_seed(tr.rng_seed);
+        rng.set_stream(tr.rng_stream);
+        rng.set_word_pos(tr.rng_word_pos);
+        d.rng = rng;
+        Ok(d)
+    }
+
     /// Q-values for a batch of observations (`[n x obs_dim]` -> `[n x actions]`).
     pub fn q_values(&self, obs: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.obs_dim.max(1);

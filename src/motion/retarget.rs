@@ -42,6 +42,13 @@ pub struct Quality {
     pub scale: f64,
     pub mean_keypoint_error_m: f64,
     pub max_keypoint_error_m: f64,
+    /// The same error against a shape-fitted human (PHC-style): the human's segment
+    /// directions with the robot's segment lengths, chained from the aligned hip centre.
+    /// It leaves out what no pose can fix (H1's hips are 0.41 m apart, a scaled human's
+    /// about 0.15 m) and keeps what the retargeting gets wrong in direction.
+    pub mean_fitted_keypoint_error_m: f64,
+    /// Mean error per keypoint (robot.toml order), against the scaled human.
+    pub keypoint_errors_m: Vec<(String, f64)>,
     pub frames_at_joint_limit: f64,
     pub stance_skating_mps: f64,
     pub max_penetration_m: f64,
@@ -137,6 +144,10 @@ pub struct Retargeter<'a> {
     robot_leg_m: f64,
     /// The robot's hip centre in the pelvis frame.
     hip_center: Vector3<f64>,
+    /// Each keypoint's parent in the keypoint chain (None: the hip centre), and an order
+    /// with parents first.
+    kp_parent: Vec<Option<usize>>,
+    kp_order: Vec<usize>,
 }
 
 impl<'a> Retargeter<'a> {
@@ -175,6 +186,7 @@ impl<'a> Retargeter<'a> {
             .map(|&l| zero[l].translation.vector)
             .sum::<Vector3<f64>>()
             / spec.robot_hips.len().max(1) as f64;
+        let (kp_parent, kp_order) = keypoint_chain(m, &control.keypoints);
         Ok(Retargeter {
             robot,
             spec,
@@ -182,6 +194,8 @@ impl<'a> Retargeter<'a> {
             rest_dirs,
             robot_leg_m,
             hip_center,
+            kp_parent,
+            kp_order,
         })
     }
 
@@ -274,24 +288,48 @@ impl<'a> Retargeter<'a> {
         let mut err_sum = 0.0;
         let mut err_max: f64 = 0.0;
         let mut err_n = 0usize;
+        let mut fit_sum = 0.0;
         let keypoints = &self.control.keypoints;
+        let mut per_kp = vec![0.0f64; keypoints.len()];
         // The lowest sole point of each frame, for grounding below (same FK, so taken here).
         let mut lowest = Vec::with_capacity(poses.len());
         for ((pose, qf), root) in poses.iter().zip(&qs).zip(&roots) {
             let lp = m.forward(qf, root);
             lowest.push(self.lowest_sole(&lp));
-            for (kp, &hp) in keypoints.iter().zip(&hx.keypoints) {
-                let r = robot_point(&lp, kp.link, &kp.offset);
-                let h = point_of(pose, hp).coords;
-                let hs = Vector3::new(
+            let scaled = |h: Vector3<f64>| {
+                Vector3::new(
                     scale * (h.x - origin_xy.x),
                     scale * (h.y - origin_xy.y),
                     scale * h.z,
-                );
-                let e = (r.coords - hs).norm();
+                )
+            };
+            let rs: Vec<Vector3<f64>> = keypoints
+                .iter()
+                .map(|kp| robot_point(&lp, kp.link, &kp.offset).coords)
+                .collect();
+            let hs: Vec<Vector3<f64>> = hx
+                .keypoints
+                .iter()
+                .map(|&hp| scaled(point_of(pose, hp).coords))
+                .collect();
+            for (k, (r, h)) in rs.iter().zip(&hs).enumerate() {
+                let e = (r - h).norm();
+                per_kp[k] += e;
                 err_sum += e;
                 err_max = err_max.max(e);
                 err_n += 1;
+            }
+            // The shape-fitted human: robot segment lengths along the human's directions.
+            let centre = (root * Point3::from(self.hip_center)).coords;
+            let h_centre = scaled(hip_centre(pose));
+            let mut fitted = vec![Vector3::zeros(); keypoints.len()];
+            for &k in &self.kp_order {
+                let (rp, hp, fp) = match self.kp_parent[k] {
+                    Some(j) => (rs[j], hs[j], fitted[j]),
+                    None => (centre, h_centre, centre),
+                };
+                fitted[k] = fp + unit(hs[k] - hp) * (rs[k] - rp).norm();
+                fit_sum += (fitted[k] - rs[k]).norm();
             }
         }
 
@@ -510,6 +548,12 @@ impl<'a> Retargeter<'a> {
             scale,
             mean_keypoint_error_m: err_sum / err_n.max(1) as f64,
             max_keypoint_error_m: err_max,
+            mean_fitted_keypoint_error_m: fit_sum / err_n.max(1) as f64,
+            keypoint_errors_m: keypoints
+                .iter()
+                .zip(&per_kp)
+                .map(|(kp, e)| (kp.name.clone(), e / poses.len().max(1) as f64))
+                .collect(),
             frames_at_joint_limit: at_limit as f64 / poses.len() as f64,
             stance_skating_mps: if skate_n > 0 {
                 skate_sum / skate_n as f64
@@ -546,6 +590,54 @@ impl<'a> Retargeter<'a> {
             .map(|c| (poses[foot] * c).z)
             .fold(f64::INFINITY, f64::min)
     }
+}
+
+/// Each keypoint's parent in the chain, the keypoint on the nearest link above it in the
+/// kinematic tree (or on its own link with no offset, for an offset point such as a hand
+/// on the elbow link); None for the first keypoints below the root (hips, shoulders). And
+/// an order with parents first.
+fn keypoint_chain(
+    m: &crate::robot::model::KinematicModel,
+    keypoints: &[crate::robot::spec::Keypoint],
+) -> (Vec<Option<usize>>, Vec<usize>) {
+    let is_zero = |o: &[f64; 3]| o.iter().all(|v| *v == 0.0);
+    let parent_link = |l: usize| m.links[l].parent_joint.map(|j| m.joints[j].parent);
+    let parents: Vec<Option<usize>> = keypoints
+        .iter()
+        .enumerate()
+        .map(|(k, kp)| {
+            let on_link = |l: usize, own: bool| {
+                keypoints.iter().enumerate().position(|(j, o)| {
+                    j != k && o.link == l && (!own || (is_zero(&o.offset) && !is_zero(&kp.offset)))
+                })
+            };
+            if let Some(j) = on_link(kp.link, true) {
+                return Some(j);
+            }
+            let mut l = parent_link(kp.link);
+            while let Some(link) = l {
+                if let Some(j) = on_link(link, false) {
+                    return Some(j);
+                }
+                l = parent_link(link);
+            }
+            None
+        })
+        .collect();
+    let depth = |mut k: usize| {
+        let mut d = 0;
+        while let Some(p) = parents[k] {
+            k = p;
+            d += 1;
+            if d > keypoints.len() {
+                break;
+            }
+        }
+        d
+    };
+    let mut order: Vec<usize> = (0..keypoints.len()).collect();
+    order.sort_by_key(|&k| (depth(k), k));
+    (parents, order)
 }
 
 /// Height of a sole centre below which the foot counts as standing on the ground.

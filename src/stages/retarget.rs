@@ -54,7 +54,7 @@ impl StageKind for RetargetKind {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn summary(&self) -> &'static str {
@@ -311,9 +311,22 @@ fn metrics(clips: &[&ClipJson], results: &[RobotClip]) -> serde_json::Value {
         let n = chosen.len() as f64;
         let mean = |f: fn(&Quality) -> f64| chosen.iter().map(|q| f(q)).sum::<f64>() / n;
         let max = |f: fn(&Quality) -> f64| chosen.iter().map(|q| f(q)).fold(0.0, f64::max);
+        let mut per_keypoint = serde_json::Map::new();
+        if let Some(first) = chosen.first() {
+            for (k, (name, _)) in first.keypoint_errors_m.iter().enumerate() {
+                let e = chosen
+                    .iter()
+                    .filter_map(|q| q.keypoint_errors_m.get(k).map(|p| p.1))
+                    .sum::<f64>()
+                    / n;
+                per_keypoint.insert(name.clone(), json!(e));
+            }
+        }
         json!({
             "mean_keypoint_error_m": mean(|q| q.mean_keypoint_error_m),
             "max_keypoint_error_m": max(|q| q.max_keypoint_error_m),
+            "mean_fitted_keypoint_error_m": mean(|q| q.mean_fitted_keypoint_error_m),
+            "keypoint_errors_m": per_keypoint,
             "frames_at_joint_limit": mean(|q| q.frames_at_joint_limit),
             "stance_skating_mps": mean(|q| q.stance_skating_mps),
             "max_penetration_m": max(|q| q.max_penetration_m),

@@ -40,6 +40,9 @@ struct SelectorParams {
     alpha: f64,
     #[serde(default = "default_updates")]
     updates_per_step: usize,
+    /// Batch steps between checkpoints (an interrupted run resumes from the newest).
+    #[serde(default = "default_checkpoint_every")]
+    checkpoint_every: u64,
     #[serde(default)]
     #[allow(dead_code)] // decoded against Table 4 by `decode_over`
     dqn: Option<toml::Value>,
@@ -57,6 +60,9 @@ fn default_alpha() -> f64 {
 fn default_updates() -> usize {
     1
 }
+fn default_checkpoint_every() -> u64 {
+    1000
+}
 
 struct TrainSelectorStage {
     p: SelectorParams,
@@ -69,7 +75,7 @@ impl StageKind for TrainSelectorKind {
     }
 
     fn version(&self) -> u32 {
-        2
+        3
     }
 
     fn summary(&self) -> &'static str {
@@ -159,6 +165,7 @@ impl Stage for TrainSelectorStage {
             updates_per_step: self.p.updates_per_step,
             seed: ctx.seed,
             threads: ctx.threads,
+            checkpoint_every: self.p.checkpoint_every,
         };
         let progress = |done: u64, total: u64, row: &SelectorRow| {
             ctx.set_progress(done, total, "selector");
@@ -175,9 +182,16 @@ impl Stage for TrainSelectorStage {
                 ));
             }
         };
-        let (dqn, rows) = ctx
-            .pool()?
-            .install(|| train_selector(&spec, &goal, &recovery, ctx.cancel, &progress))?;
+        let (dqn, rows) = ctx.pool()?.install(|| {
+            train_selector(
+                &spec,
+                &goal,
+                &recovery,
+                &ctx.checkpoint_dir,
+                ctx.cancel,
+                &progress,
+            )
+        })?;
         let out = &ctx.out_dir;
         dqn.save(&out.join("selector"))?;
         copy_policy(goal_dir, &out.join("goal_tracking"))?;

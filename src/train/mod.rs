@@ -89,20 +89,45 @@ fn checkpoint_name(iteration: u64) -> String {
     format!("iter_{iteration:07}")
 }
 
-/// The newest complete checkpoint (written to a temporary name, then renamed).
-fn latest_checkpoint(dir: &Path) -> Option<(u64, PathBuf)> {
+/// The newest complete checkpoint in `dir` (one holding `marker`: checkpoints are written
+/// under a temporary name, then renamed).
+pub(crate) fn latest_checkpoint(dir: &Path, marker: &str) -> Option<(u64, PathBuf)> {
     let entries = std::fs::read_dir(dir).ok()?;
     entries
         .filter_map(|e| e.ok())
         .filter_map(|e| {
             let name = e.file_name().to_string_lossy().to_string();
             let it = name.strip_prefix("iter_")?.parse::<u64>().ok()?;
-            e.path()
-                .join("trainer.json")
-                .is_file()
-                .then(|| (it, e.path()))
+            e.path().join(marker).is_file().then(|| (it, e.path()))
         })
         .max_by_key(|(it, _)| *it)
+}
+
+/// Writes a checkpoint for `iteration` with `write` into a temporary directory, renames it
+/// into place, and removes the older ones (only the newest is needed to resume).
+pub(crate) fn commit_checkpoint(
+    dir: &Path,
+    iteration: u64,
+    write: impl FnOnce(&Path) -> Result<()>,
+) -> Result<()> {
+    let tmp = dir.join("incomplete");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)?;
+    }
+    std::fs::create_dir_all(&tmp)?;
+    write(&tmp)?;
+    let target = dir.join(checkpoint_name(iteration));
+    if target.exists() {
+        std::fs::remove_dir_all(&target)?;
+    }
+    std::fs::rename(&tmp, &target)?;
+    for e in std::fs::read_dir(dir)?.filter_map(|e| e.ok()) {
+        let p = e.path();
+        if p != target && e.file_name().to_string_lossy().starts_with("iter_") {
+            std::fs::remove_dir_all(&p).ok();
+        }
+    }
+    Ok(())
 }
 
 fn save_checkpoint(
@@ -111,29 +136,14 @@ fn save_checkpoint(
     ppo: &Ppo,
     disc: Option<&Discriminator>,
 ) -> Result<()> {
-    let tmp = dir.join("incomplete");
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp)?;
-    }
-    std::fs::create_dir_all(&tmp)?;
-    checkpoint::save(ppo, &tmp.join("policy"))?;
-    if let Some(d) = disc {
-        d.save(&tmp.join("discriminator"), true)?;
-    }
-    std::fs::write(tmp.join("trainer.json"), serde_json::to_string(state)?)?;
-    let target = dir.join(checkpoint_name(state.iteration));
-    if target.exists() {
-        std::fs::remove_dir_all(&target)?;
-    }
-    std::fs::rename(&tmp, &target)?;
-    // Only the newest is needed to resume.
-    for e in std::fs::read_dir(dir)?.filter_map(|e| e.ok()) {
-        let p = e.path();
-        if p != target && e.file_name().to_string_lossy().starts_with("iter_") {
-            std::fs::remove_dir_all(&p).ok();
+    commit_checkpoint(dir, state.iteration, |tmp| {
+        checkpoint::save(ppo, &tmp.join("policy"))?;
+        if let Some(d) = disc {
+            d.save(&tmp.join("discriminator"), true)?;
         }
-    }
-    Ok(())
+        std::fs::write(tmp.join("trainer.json"), serde_json::to_string(state)?)?;
+        Ok(())
+    })
 }
 
 /// Trains, resuming from the newest checkpoint in `hooks.checkpoint_dir` if there is one.
@@ -151,45 +161,46 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
         Discriminator::new(p.config.clone(), p.dim, p.expert.clone(), seed)
     };
     let disc_seed = crate::pipeline::hash::derive_seed(spec.seed, "discriminator");
-    let (mut ppo, mut disc, mut state, resumed_from) = match latest_checkpoint(hooks.checkpoint_dir)
-    {
-        Some((it, dir)) => {
-            let text = std::fs::read_to_string(dir.join("trainer.json"))?;
-            let state: TrainerState = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not a trainer state", dir.display()))?;
-            let ppo = checkpoint::load(&dir.join("policy"))?;
-            let disc = match &spec.prior {
-                Some(p) => Some(Discriminator::load(
-                    &dir.join("discriminator"),
-                    p.expert.clone(),
-                )?),
-                None => None,
-            };
-            tracing::info!("resuming from iteration {it} ({})", dir.display());
-            (ppo, disc, state, Some(it))
-        }
-        None => {
-            let targets = spec
-                .ppo
-                .estimator
-                .as_ref()
-                .map(|_| shared.estimator_targets());
-            let mut ppo = Ppo::with_targets(spec.ppo.clone(), a_dim, c_dim, n, targets, spec.seed)?;
-            ppo.seed_normalizers(&vec.actor_obs, &vec.critic_obs);
-            let disc = spec.prior.as_ref().map(|p| new_disc(p, disc_seed));
-            let state = TrainerState {
-                format: 1,
-                iteration: 0,
-                levels: vec.levels(),
-                curves: Vec::new(),
-                lagrangian: spec
-                    .constraint
+    let (mut ppo, mut disc, mut state, resumed_from) =
+        match latest_checkpoint(hooks.checkpoint_dir, "trainer.json") {
+            Some((it, dir)) => {
+                let text = std::fs::read_to_string(dir.join("trainer.json"))?;
+                let state: TrainerState = serde_json::from_str(&text)
+                    .with_context(|| format!("{}: not a trainer state", dir.display()))?;
+                let ppo = checkpoint::load(&dir.join("policy"))?;
+                let disc = match &spec.prior {
+                    Some(p) => Some(Discriminator::load(
+                        &dir.join("discriminator"),
+                        p.expert.clone(),
+                    )?),
+                    None => None,
+                };
+                tracing::info!("resuming from iteration {it} ({})", dir.display());
+                (ppo, disc, state, Some(it))
+            }
+            None => {
+                let targets = spec
+                    .ppo
+                    .estimator
                     .as_ref()
-                    .map(|c| Lagrangian::new(c.config.clone())),
-            };
-            (ppo, disc, state, None)
-        }
-    };
+                    .map(|_| shared.estimator_targets());
+                let mut ppo =
+                    Ppo::with_targets(spec.ppo.clone(), a_dim, c_dim, n, targets, spec.seed)?;
+                ppo.seed_normalizers(&vec.actor_obs, &vec.critic_obs);
+                let disc = spec.prior.as_ref().map(|p| new_disc(p, disc_seed));
+                let state = TrainerState {
+                    format: 1,
+                    iteration: 0,
+                    levels: vec.levels(),
+                    curves: Vec::new(),
+                    lagrangian: spec
+                        .constraint
+                        .as_ref()
+                        .map(|c| Lagrangian::new(c.config.clone())),
+                };
+                (ppo, disc, state, None)
+            }
+        };
     let steps = ppo.cfg.steps_per_env;
     let mut restart_due = true;
     // Wall time per phase, for the log only (never in an artifact).

@@ -2,10 +2,11 @@
 //! recovery} with both low-level policies frozen, on the same observation they see, with
 //! the reward of eq. (13): r_T minus the switch penalty minus alpha at a termination.
 
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::env::locomotion::EnvShared;
@@ -30,6 +31,17 @@ pub struct SelectorSpec {
     pub updates_per_step: usize,
     pub seed: u64,
     pub threads: usize,
+    /// Batch steps between checkpoints (rounded up to whole curve rows; 0: none). At each,
+    /// as in policy training, every env restarts from a stream of (seed, epoch), so a
+    /// resumed run continues bit-identically without any physics state.
+    pub checkpoint_every: u64,
+}
+
+#[derive(Serialize, Deserialize)]
+struct SelectorCheckpoint {
+    format: u32,
+    step: u64,
+    rows: Vec<SelectorRow>,
 }
 
 /// Batch steps per curve row.
@@ -76,31 +88,67 @@ pub fn pick_actions(
     out
 }
 
+/// Trains the selector, resuming from the newest checkpoint in `checkpoint_dir`.
 pub fn train_selector(
     spec: &SelectorSpec,
     goal: &Ppo,
     recovery: &Ppo,
+    checkpoint_dir: &Path,
     cancel: &AtomicBool,
     progress: &(dyn Fn(u64, u64, &SelectorRow) + Sync),
 ) -> Result<(Dqn, Vec<SelectorRow>)> {
     let shared = &spec.shared;
     let (n, a_dim, dofs) = (spec.envs, shared.actor_dim, shared.dofs());
     let mut vec = VecEnv::new(shared.clone(), n, spec.seed, spec.threads)?;
-    let mut cfg = spec.dqn.clone();
-    cfg.actions = 2;
-    let mut dqn = Dqn::new(
-        cfg,
-        a_dim,
-        crate::pipeline::hash::derive_seed(spec.seed, "selector"),
-    );
-    let mut previous: Vec<Option<usize>> = vec![None; n];
     let every = SELECTOR_ROW_STEPS;
-    let mut rows = Vec::new();
+    let ckpt_every = spec.checkpoint_every.div_ceil(every) * every;
+    let (mut dqn, mut rows, start) = match super::latest_checkpoint(checkpoint_dir, "selector.json")
+    {
+        Some((step, dir)) => {
+            let path = dir.join("selector.json");
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            let c: SelectorCheckpoint = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a selector checkpoint", path.display()))?;
+            anyhow::ensure!(
+                c.format == 1 && c.step == step,
+                "{}: unknown format",
+                path.display()
+            );
+            tracing::info!("resuming the selector from step {step} ({})", dir.display());
+            (Dqn::load_training(&dir.join("dqn"))?, c.rows, step)
+        }
+        None => {
+            let mut cfg = spec.dqn.clone();
+            cfg.actions = 2;
+            let seed = crate::pipeline::hash::derive_seed(spec.seed, "selector");
+            (Dqn::new(cfg, a_dim, seed), Vec::new(), 0)
+        }
+    };
+    let mut previous: Vec<Option<usize>> = vec![None; n];
     let mut row = SelectorRow::default();
     let (mut loss_sum, mut loss_n, mut count) = (0.0, 0u64, 0u64);
-    for t in 0..spec.steps {
+    let mut restart_due = start > 0;
+    for t in start..spec.steps {
         if cancel.load(Ordering::SeqCst) {
             return Err(Interrupted.into());
+        }
+        if ckpt_every > 0 && t > 0 && t.is_multiple_of(ckpt_every) {
+            if !restart_due {
+                super::commit_checkpoint(checkpoint_dir, t, |tmp| {
+                    dqn.save_training(&tmp.join("dqn"))?;
+                    let c = SelectorCheckpoint {
+                        format: 1,
+                        step: t,
+                        rows: rows.clone(),
+                    };
+                    std::fs::write(tmp.join("selector.json"), serde_json::to_string(&c)?)?;
+                    Ok(())
+                })?;
+            }
+            vec.restart(spec.seed, t / ckpt_every, None)?;
+            previous = vec![None; n];
+            restart_due = false;
         }
         let obs = vec.actor_obs.clone();
         let sobs = selector_obs(goal, &obs);
