@@ -157,33 +157,38 @@ fn find_file(dir: &Path, name: &str) -> Option<PathBuf> {
         .map(|e| e.into_path())
 }
 
-#[test]
-fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the_controllers() {
-    let ws = workspace(PIPELINE);
+/// Runs the tiny pipeline and kills its process group (-9) as soon as a checkpoint holding
+/// `marker` appears in the store's work area.
+fn kill_at_checkpoint(ws: &Ws, threads: &str, marker: &str) {
     let mut child = ws
-        .cmd(&["run", "pipelines/tiny.toml", "--threads", "2"])
+        .cmd(&["run", "pipelines/tiny.toml", "--threads", threads])
         .env("HWCPIPE_MOCAP_MIRROR", mirror())
         .process_group(0)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .expect("spawn");
-    // Wait for the first training checkpoint (iteration 2 of 6), then kill -9.
     let t = Instant::now();
-    while find_file(&ws.path(".hwcpipe/work"), "trainer.json").is_none() {
+    while find_file(&ws.path(".hwcpipe/work"), marker).is_none() {
         assert!(
-            t.elapsed() < Duration::from_secs(600),
-            "no checkpoint appeared"
+            t.elapsed() < Duration::from_secs(900),
+            "no {marker} checkpoint appeared"
         );
         if let Ok(Some(status)) = child.try_wait() {
-            panic!("the run ended before a checkpoint was seen: {status}");
+            panic!("the run ended before a {marker} checkpoint was seen: {status}");
         }
         std::thread::sleep(Duration::from_millis(20));
     }
     // SAFETY: signalling the process group we just created.
     unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
     let _ = child.wait();
+}
 
+#[test]
+fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the_controllers() {
+    let ws = workspace(PIPELINE);
+    // Killed -9 at the first policy checkpoint (iteration 2 of 6 of `walk`).
+    kill_at_checkpoint(&ws, "2", "trainer.json");
     let resumed = run(&ws, &["--threads", "2"]);
     assert_eq!(
         resumed.status_of("walk").as_deref(),
@@ -195,28 +200,7 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
     // The other workspace trains the policies straight and kills the selector at its
     // first checkpoint (step 50 of 150): both resumes must land on the same artifacts.
     let straight = workspace(PIPELINE);
-    let mut child = straight
-        .cmd(&["run", "pipelines/tiny.toml", "--threads", "1"])
-        .env("HWCPIPE_MOCAP_MIRROR", mirror())
-        .process_group(0)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn");
-    let t = Instant::now();
-    while find_file(&straight.path(".hwcpipe/work"), "selector.json").is_none() {
-        assert!(
-            t.elapsed() < Duration::from_secs(900),
-            "no selector checkpoint appeared"
-        );
-        if let Ok(Some(status)) = child.try_wait() {
-            panic!("the run ended before a selector checkpoint was seen: {status}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // SAFETY: signalling the process group we just created.
-    unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
-    let _ = child.wait();
+    kill_at_checkpoint(&straight, "1", "selector.json");
     let again = run(&straight, &["--threads", "1"]);
     assert_eq!(
         again.status_of("selector").as_deref(),

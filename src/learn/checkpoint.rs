@@ -8,8 +8,6 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::{Tensor, TensorData};
-use rand_chacha::ChaCha8Rng;
-use rand_chacha::rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use super::nn::values;
@@ -208,9 +206,6 @@ pub fn load(dir: &Path) -> Result<Ppo> {
     ppo.nan_trips_total = state.nan_trips_total;
     ppo.obs_norm = state.obs_norm;
     ppo.critic_norm = state.critic_norm;
-    let mut rng = ChaCha8Rng::from_seed(state.rng_seed);
-    rng.set_stream(state.rng_stream);
-    rng.set_word_pos(state.rng_word_pos);
-    ppo.rng = rng;
+    ppo.rng = super::nn::rng_at(state.rng_seed, state.rng_stream, state.rng_word_pos);
     Ok(ppo)
 }

@@ -204,10 +204,7 @@ impl Discriminator {
             .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
             .collect();
         d.replay_next = state.replay_next;
-        let mut rng = ChaCha8Rng::from_seed(state.rng_seed);
-        rng.set_stream(state.rng_stream);
-        rng.set_word_pos(state.rng_word_pos);
-        d.rng = rng;
+        d.rng = super::nn::rng_at(state.rng_seed, state.rng_stream, state.rng_word_pos);
         Ok(d)
     }
 

@@ -277,10 +277,7 @@ impl Dqn {
             })
             .collect();
         d.next_slot = tr.next_slot;
-        let mut rng = ChaCha8Rng::from_seed(tr.rng_seed);
-        rng.set_stream(tr.rng_stream);
-        rng.set_word_pos(tr.rng_word_pos);
-        d.rng = rng;
+        d.rng = super::nn::rng_at(tr.rng_seed, tr.rng_stream, tr.rng_word_pos);
         Ok(d)
     }
 

@@ -16,6 +16,16 @@ pub fn train_device() -> Device {
     Device::flex().autodiff()
 }
 
+/// A ChaCha8 stream restored at a saved position (seed, stream, word position): it goes on
+/// exactly where the saved one was.
+pub fn rng_at(seed: [u8; 32], stream: u64, word_pos: u128) -> ChaCha8Rng {
+    use rand_chacha::rand_core::SeedableRng;
+    let mut rng = ChaCha8Rng::from_seed(seed);
+    rng.set_stream(stream);
+    rng.set_word_pos(word_pos);
+    rng
+}
+
 pub fn uniform(rng: &mut ChaCha8Rng) -> f64 {
     (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
 }
