@@ -144,6 +144,7 @@ impl Builder {
                     ("multiplier", "Lagrange multiplier"),
                     ("reward", "total reward (per step)"),
                     ("kl", "policy KL"),
+                    ("estimator_mse", "estimator MSE (base velocity, ZMP features)"),
                 ],
             )
         } else {

@@ -41,7 +41,7 @@ impl StageKind for ReportKind {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn summary(&self) -> &'static str {
