@@ -486,4 +486,17 @@ fn bad_training_settings_are_located_errors() {
         err.contains("stages.recovery.env.disturbances: the perturbation model comes from"),
         "{err}"
     );
+    // Estimator settings are checked once the [ppo] table decodes.
+    let ws = workspace(&PIPELINE.replace(
+        "estimator = { hidden = [32], latent = 4 }",
+        "estimator = { hidden = [32], latent = 4, fourier_bands = 40 }",
+    ));
+    let r = ws.hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
+    assert_ne!(r.code, 0);
+    assert!(
+        r.stderr
+            .contains("stages.walk.ppo.estimator.fourier_bands: at most 16 bands"),
+        "{}",
+        r.stderr
+    );
 }

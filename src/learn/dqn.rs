@@ -267,6 +267,12 @@ impl Dqn {
             "{}: replay columns of mismatched sizes",
             path.display()
         );
+        anyhow::ensure!(
+            a.iter().all(|&x| x >= 0.0 && (x as usize) < d.cfg.actions),
+            "{}: an action outside the selector's {} options",
+            path.display(),
+            d.cfg.actions
+        );
         d.replay = (0..a.len())
             .map(|i| Transition {
                 s: s[i * dim..(i + 1) * dim].to_vec(),

@@ -42,6 +42,34 @@ impl Default for EstimatorConfig {
     }
 }
 
+/// Most Fourier bands (2^k pi x beyond k = 16 is far below the features' resolution).
+pub const MAX_FOURIER_BANDS: usize = 16;
+
+impl EstimatorConfig {
+    /// What is wrong with these settings, by key, for located config errors.
+    pub fn problems(&self) -> Vec<(&'static str, String)> {
+        let mut out = Vec::new();
+        if self.latent == 0 {
+            out.push(("latent", "need at least one latent dimension".to_string()));
+        }
+        if self.hidden.contains(&0) {
+            out.push(("hidden", "every layer needs at least one unit".to_string()));
+        }
+        if self.fourier_bands > MAX_FOURIER_BANDS {
+            out.push((
+                "fourier_bands",
+                format!("at most {MAX_FOURIER_BANDS} bands"),
+            ));
+        }
+        for (key, v) in [("kl_weight", self.kl_weight), ("loss_coef", self.loss_coef)] {
+            if !(v.is_finite() && v >= 0.0) {
+                out.push((key, "must be finite and non-negative".to_string()));
+            }
+        }
+        out
+    }
+}
+
 /// Which privileged (critic) columns are the explicit features e_t, for an estimator
 /// inside a policy: the env's layout decides them.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq, Eq)]
@@ -66,7 +94,7 @@ impl EstimatorTargets {
 /// Angle of band k for value v: 2^k pi v. `fourier_encode` lays them out value-major,
 /// band-minor, all sines first, then all cosines.
 pub fn band_frequency(k: usize) -> f32 {
-    (1u32 << k) as f32 * std::f32::consts::PI
+    2f32.powi(k.min(MAX_FOURIER_BANDS) as i32) * std::f32::consts::PI
 }
 
 /// [sin(2^k pi x_i) for i, k ; cos(2^k pi x_i) for i, k].

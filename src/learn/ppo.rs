@@ -429,28 +429,24 @@ impl Ppo {
     }
 
     /// The actor's whole input for normalized observations: the observation features and,
-    /// with an estimator, its features (detached: PPO's loss does not train the estimator).
+    /// with an estimator, its features. `model` is the inference copy, so the estimator's
+    /// part carries no gradient (PPO's loss does not train the estimator).
     fn actor_input(&self, model: &ActorCritic, obs: Tensor<2>) -> Tensor<2> {
         let feats = model.actor_features(obs.clone());
-        match self.estimator_features(obs) {
+        match self.estimator_features(model.estimator.as_ref(), obs) {
             Some(e) => Tensor::cat(vec![feats, e], 1),
             None => feats,
         }
     }
 
-    /// The estimator's features for normalized observations, as constants.
-    fn estimator_features(&self, obs: Tensor<2>) -> Option<Tensor<2>> {
-        let (Some(net), Some(t), Some(cfg)) = (
-            self.model.estimator.as_ref(),
-            self.estimator_targets.as_ref(),
-            self.cfg.estimator.as_ref(),
-        ) else {
-            return None;
-        };
-        let [n, _] = obs.dims();
-        let f = values(net.valid().policy_features(obs, t, cfg.fourier_bands));
-        let w = f.len() / n.max(1);
-        Some(matrix(f, n, w, &self.device))
+    /// The estimator's part of the actor input (`EstimatorNet::policy_features`).
+    fn estimator_features(&self, net: Option<&EstimatorNet>, obs: Tensor<2>) -> Option<Tensor<2>> {
+        let (net, t, cfg) = (
+            net?,
+            self.estimator_targets.as_ref()?,
+            self.cfg.estimator.as_ref()?,
+        );
+        Some(net.policy_features(obs, t, cfg.fourier_bands))
     }
 
     pub fn optim_save(&self, path: &std::path::Path) -> Result<()> {
@@ -598,8 +594,12 @@ impl Ppo {
         let cobs_all = self.normalized(&self.critic_norm, &r.critic_obs);
         // The estimator's features as the rollout acted on them (the estimator trains
         // below, which must not show up as a policy change).
+        let est_net = self.model.estimator.as_ref().map(|n| n.valid());
         let est_all = self
-            .estimator_features(matrix(obs_all.clone(), b, od, &self.device))
+            .estimator_features(
+                est_net.as_ref(),
+                matrix(obs_all.clone(), b, od, &self.device),
+            )
             .map(values);
         let est_w = est_all.as_ref().map_or(0, |e| e.len() / b.max(1));
         let est_data = self.estimator_batch(r, &obs_all);

@@ -144,7 +144,10 @@ impl Builder {
                     ("multiplier", "Lagrange multiplier"),
                     ("reward", "total reward (per step)"),
                     ("kl", "policy KL"),
-                    ("estimator_mse", "estimator MSE (base velocity, ZMP features)"),
+                    (
+                        "estimator_mse",
+                        "estimator MSE (base velocity, ZMP features)",
+                    ),
                 ],
             )
         } else {

@@ -215,6 +215,12 @@ impl StageKind for TrainPolicyKind {
                 errors.push(params.error(&k, msg));
             }
         }
+        if let Some(est) = ppo.as_ref().and_then(|p| p.estimator.as_ref()) {
+            for (key, msg) in est.problems() {
+                let k = ["ppo", "estimator", key].map(|s| Seg::Key(s.into()));
+                errors.push(params.error(&k, &msg));
+            }
+        }
         if !errors.is_empty() {
             return Err(errors);
         }
