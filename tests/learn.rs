@@ -169,3 +169,41 @@ fn a_history_spec_that_does_not_fit_the_observation_is_an_error() {
     assert!(format!("{err}").contains("history.frames = 5"), "{err}");
     assert!(Ppo::new(cfg, 68 * 5, 10, 19, 0).is_ok());
 }
+
+#[test]
+fn fast_elu_is_burns_elu_bit_for_bit_in_value_and_gradient() {
+    use burn::tensor::activation::elu;
+    use hwcpipe::learn::nn::{fast_elu, matrix, normal, train_device, values};
+    use rand_chacha::ChaCha8Rng;
+    use rand_chacha::rand_core::SeedableRng;
+    let device = train_device();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    // Both signs, exact zeros, tiny and large magnitudes.
+    let mut x: Vec<f32> = (0..4096).map(|_| (3.0 * normal(&mut rng)) as f32).collect();
+    for (k, v) in [0.0f32, -0.0, 1e-30, -1e-30, 80.0, -80.0]
+        .iter()
+        .enumerate()
+    {
+        x[k] = *v;
+    }
+    let run = |f: &dyn Fn(burn::tensor::Tensor<2>) -> burn::tensor::Tensor<2>| {
+        let t = matrix(x.clone(), 64, 64, &device).require_grad();
+        let y = f(t.clone());
+        // A loss whose gradient differs per element, so every slope is checked.
+        let w = matrix(
+            (0..4096).map(|k| 1.0 + k as f32 / 4096.0).collect(),
+            64,
+            64,
+            &device,
+        );
+        let grads = (y.clone() * w).sum().backward();
+        let g = t.grad(&grads).expect("gradient");
+        (values(y.inner()), values(g))
+    };
+    let (y0, g0) = run(&|t| elu(t, 1.0));
+    let (y1, g1) = run(&|t| fast_elu(t));
+    for k in 0..x.len() {
+        assert_eq!(y0[k].to_bits(), y1[k].to_bits(), "value at x = {}", x[k]);
+        assert_eq!(g0[k].to_bits(), g1[k].to_bits(), "slope at x = {}", x[k]);
+    }
+}
