@@ -10,13 +10,12 @@
 use anyhow::Result;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::elu;
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::nn::{Mlp, matrix, train_device, uniform, values};
+use super::nn::{Mlp, fast_elu, matrix, train_device, uniform, values};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -60,9 +59,9 @@ pub fn forward_with_input_grad(net: &Mlp, x: Tensor<2>) -> (Tensor<1>, Tensor<2>
         if i + 1 < n {
             // ELU'(z) = 1 for z > 0, exp(z) otherwise (= elu(z) + 1 there).
             let positive = z.clone().greater_elem(0.0);
-            let slope = (elu(z.clone(), 1.0) + 1.0).mask_fill(positive, 1.0);
+            let slope = (fast_elu(z.clone()) + 1.0).mask_fill(positive, 1.0);
             slopes.push(slope);
-            h = elu(z, 1.0);
+            h = fast_elu(z);
         } else {
             h = z;
         }
