@@ -74,8 +74,9 @@ impl StageKind for TrainSelectorKind {
         "train_selector"
     }
 
+    /// 4: a timeout transition bootstraps through its own state, not the reset one.
     fn version(&self) -> u32 {
-        3
+        4
     }
 
     fn summary(&self) -> &'static str {

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::env::locomotion::EnvShared;
+use crate::env::locomotion::{EnvShared, StepInfo};
 use crate::env::vec_env::VecEnv;
 use crate::learn::dqn::{Dqn, DqnConfig};
 use crate::learn::ppo::Ppo;
@@ -160,14 +160,9 @@ pub fn train_selector(
             let info = &vec.infos[e];
             let fell = info.fell || info.nan;
             let r = info.task_reward - if fell { spec.alpha } else { 0.0 };
-            dqn.push(
-                &sobs[e * a_dim..(e + 1) * a_dim],
-                choice[e],
-                r,
-                previous[e],
-                &next[e * a_dim..(e + 1) * a_dim],
-                fell,
-            );
+            let s = &sobs[e * a_dim..(e + 1) * a_dim];
+            let s2 = bootstrap_state(info, s, &next[e * a_dim..(e + 1) * a_dim]);
+            dqn.push(s, choice[e], r, previous[e], s2, fell);
             previous[e] = if info.done { None } else { Some(choice[e]) };
             if info.done {
                 dqn.end_episode();
@@ -199,4 +194,30 @@ pub fn train_selector(
         }
     }
     Ok((dqn, rows))
+}
+
+/// The state a transition bootstraps from. After a timeout the env has already reset, so
+/// `next` is the next episode's first state; the episode did not end in the MDP, so it
+/// bootstraps through the state it was in (as PPO's timeout bootstrap does). After a fall
+/// nothing is bootstrapped (`done`), and otherwise `next` is the true successor.
+fn bootstrap_state<'a>(info: &StepInfo, s: &'a [f32], next: &'a [f32]) -> &'a [f32] {
+    if info.timeout && !info.fell { s } else { next }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_timeout_bootstraps_through_its_own_state_not_the_reset_one() {
+        let (s, next) = ([1.0f32, 2.0], [9.0f32, 9.0]);
+        let mut info = StepInfo::default();
+        assert_eq!(bootstrap_state(&info, &s, &next), &next);
+        info.done = true;
+        info.timeout = true;
+        assert_eq!(bootstrap_state(&info, &s, &next), &s);
+        info.timeout = false;
+        info.fell = true;
+        assert_eq!(bootstrap_state(&info, &s, &next), &next);
+    }
 }
