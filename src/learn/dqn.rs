@@ -247,10 +247,10 @@ impl Dqn {
         let path = dir.join("replay.safetensors");
         let raw = std::fs::read(&path)
             .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
-        let st = safetensors::SafeTensors::deserialize(&raw)
+        let tensors = safetensors::SafeTensors::deserialize(&raw)
             .map_err(|e| anyhow::anyhow!("{}: not safetensors: {e}", path.display()))?;
         let col = |name: &str| -> Result<Vec<f32>> {
-            Ok(st
+            Ok(tensors
                 .tensor(name)?
                 .data()
                 .chunks_exact(4)
@@ -282,6 +282,14 @@ impl Dqn {
                 done: done[i] != 0.0,
             })
             .collect();
+        // `push` overwrites replay[next_slot] once the buffer is full.
+        anyhow::ensure!(
+            tr.next_slot < d.replay.len().max(1),
+            "{}: next replay slot {} outside a buffer of {}",
+            dir.join("training.json").display(),
+            tr.next_slot,
+            d.replay.len()
+        );
         d.next_slot = tr.next_slot;
         d.rng = super::nn::rng_at(tr.rng_seed, tr.rng_stream, tr.rng_word_pos);
         Ok(d)
