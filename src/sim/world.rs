@@ -743,3 +743,80 @@ fn body_finite(b: &RigidBody) -> bool {
         && b.linvel().is_finite()
         && b.angvel().is_finite()
 }
+
+#[cfg(test)]
+mod tests {
+    //! The vendored rapier's sparse mass-matrix assembly and its Cholesky inverse
+    //! (vendor/rapier3d/PATCHES.md), checked against the textbook dense sum over links.
+    use super::*;
+    use nalgebra::{DMatrix, Matrix6};
+
+    #[test]
+    fn patched_multibody_mass_matrix_matches_the_dense_sum_over_links() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        for name in ["h1", "g1"] {
+            let robot = crate::robot::spec::load(root, name).expect("robot");
+            let ctl = robot.control.as_ref().expect("control");
+            let base = Isometry3::translation(0.0, 0.0, ctl.nominal_base_height + 0.2);
+            let mut w = RobotWorld::new(
+                &robot,
+                &base,
+                &ctl.default_q,
+                &SimOptions::default(),
+                &Terrain::flat(),
+                &Dynamics::default(),
+            )
+            .expect("world");
+            // A moving, tilted, bent state: every link off its zero-pose axes.
+            let n = ctl.default_q.len();
+            let qd: Vec<f64> = (0..n).map(|d| ((d as f64) * 1.7).sin() * 2.0).collect();
+            w.set_velocities(Vector3::new(0.4, -0.2, 0.1), Vector3::new(0.8, -0.5, 1.1), &qd);
+            let targets: Vec<f64> = (0..n).map(|d| ((d as f64) * 0.9).cos() * 0.4).collect();
+            w.set_targets(&targets);
+            for _ in 0..10 {
+                w.step();
+            }
+            let (mb, _) = w
+                .multibody_joints
+                .get_mut(w.dof_joints[0])
+                .expect("multibody");
+            // Runs forward kinematics, the sparse assembly and the factorization (at dt = 0:
+            // no damping, spring or gyroscopic terms, as the reference below).
+            let inv_diag = mb.dof_inverse_inertia(&w.bodies);
+
+            let nd = mb.ndofs();
+            let mut m = DMatrix::<f64>::zeros(nd, nd);
+            for (i, link) in mb.links().enumerate() {
+                let mp = w.bodies[link.rigid_body_handle()].mass_properties();
+                let (mass, inertia) = (mp.effective_mass(), mp.effective_angular_inertia());
+                let mut rb = Matrix6::<f64>::zeros();
+                for (r, v) in [mass.x, mass.y, mass.z].iter().enumerate() {
+                    rb[(r, r)] = *v as f64;
+                }
+                let ii = [
+                    [inertia.m11, inertia.m12, inertia.m13],
+                    [inertia.m12, inertia.m22, inertia.m23],
+                    [inertia.m13, inertia.m23, inertia.m33],
+                ];
+                for (r, row) in ii.iter().enumerate() {
+                    for (c, v) in row.iter().enumerate() {
+                        rb[(3 + r, 3 + c)] = *v as f64;
+                    }
+                }
+                let j = mb.body_jacobian(i).map(|v| v as f64);
+                m += j.transpose() * rb * &j;
+            }
+            for d in 0..nd {
+                m[(d, d)] += mb.armature()[d] as f64;
+            }
+            let inv = m.try_inverse().expect("the mass matrix is invertible");
+            for d in 0..nd {
+                let (got, want) = (inv_diag[d] as f64, inv[(d, d)]);
+                assert!(
+                    (got - want).abs() <= 1e-4 * want.abs(),
+                    "{name}: (M^-1)[{d},{d}] = {got} vs dense {want}"
+                );
+            }
+        }
+    }
+}
