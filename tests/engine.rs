@@ -240,6 +240,48 @@ fn failing_command_reports_code_stderr_tail_and_log_and_commits_nothing() {
 }
 
 #[test]
+fn an_unfinished_run_keeps_the_lock_entries_it_did_not_reproduce() {
+    let ws = diamond();
+    ws.run_ok(&[P]);
+    let full = ws.read("pipelines/diamond.lock");
+    let block = |l: &str, id: &str| {
+        let start = l.find(&format!("[stages.{id}]")).expect("stage block");
+        let rest = &l[start + 1..];
+        l[start..start + 1 + rest.find("\n[stages.").unwrap_or(rest.len())].to_string()
+    };
+    // New input: every stage's key changes, and d now fails.
+    ws.write("data/input.txt", "input v2\n");
+    ws.write(
+        "pipelines/diamond.toml",
+        &common::DIAMOND.replace("cat $HWCPIPE_IN_B $HWCPIPE_IN_C > d.txt", "exit 4"),
+    );
+    let r = ws.hw(&["run", P]);
+    assert_eq!(r.code, 1);
+    assert_eq!(r.status_of("d").as_deref(), Some("failed"));
+    let after = ws.read("pipelines/diamond.lock");
+    // The stages that ran are recorded anew; d keeps the entry of the run that produced it.
+    assert_ne!(block(&after, "a"), block(&full, "a"));
+    assert_ne!(block(&after, "c"), block(&full, "c"));
+    assert_eq!(block(&after, "d"), block(&full, "d"), "{after}");
+    // A run restricted by --only leaves the other stages' entries alone too.
+    ws.write("pipelines/diamond.toml", common::DIAMOND);
+    ws.run_ok(&[P, "--only", "b"]);
+    assert_eq!(
+        block(&ws.read("pipelines/diamond.lock"), "d"),
+        block(&full, "d")
+    );
+    // Once the pipeline runs through, the lock is exactly the new run's.
+    ws.run_ok(&[P]);
+    let fresh = diamond();
+    fresh.write("data/input.txt", "input v2\n");
+    fresh.run_ok(&[P]);
+    assert_eq!(
+        ws.read("pipelines/diamond.lock"),
+        fresh.read("pipelines/diamond.lock")
+    );
+}
+
+#[test]
 fn failed_upstream_skips_descendants_but_independent_stages_finish() {
     let ws = diamond();
     ws.write(

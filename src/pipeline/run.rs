@@ -383,9 +383,20 @@ fn execute(
     }
 }
 
-/// Rewrites the lock file with every stage whose current key is in the store.
+/// Rewrites the lock file: every stage whose current key is in the store gets its entry;
+/// a stage of the pipeline that is not up to date (interrupted, failed, skipped or left out
+/// by `--only`) keeps the entry the lock already had, so an unfinished run never deletes
+/// what an earlier run recorded. Stages no longer in the pipeline are dropped.
 pub fn write_lock(planner: &Planner<'_>, dag: &Dag, store: &Store) -> Result<bool> {
     let p = planner.pipeline;
+    let path = super::lock::lock_path(&p.file);
+    let mut previous = match LockFile::read_if_exists(&path) {
+        Ok(lock) => lock.map(|l| l.stages).unwrap_or_default(),
+        Err(e) => {
+            tracing::warn!("{e:#}; writing a fresh lock");
+            BTreeMap::new()
+        }
+    };
     let mut lock = LockFile {
         version: LOCK_VERSION,
         pipeline: p.name.clone(),
@@ -403,7 +414,9 @@ pub fn write_lock(planner: &Planner<'_>, dag: &Dag, store: &Store) -> Result<boo
                     metrics: entry.metrics,
                 },
             );
+        } else if let Some(old) = previous.remove(&id) {
+            lock.stages.insert(id, old);
         }
     }
-    lock.write(&super::lock::lock_path(&p.file))
+    lock.write(&path)
 }
