@@ -97,7 +97,8 @@ impl StageKind for EvaluateKind {
     }
 
     fn version(&self) -> u32 {
-        3
+        // 4: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
+        4
     }
 
     fn summary(&self) -> &'static str {

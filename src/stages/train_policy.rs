@@ -137,7 +137,8 @@ impl StageKind for TrainPolicyKind {
     }
 
     fn version(&self) -> u32 {
-        4
+        // 5: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
+        5
     }
 
     fn summary(&self) -> &'static str {

@@ -76,7 +76,8 @@ impl StageKind for TrainSelectorKind {
 
     /// 4: a timeout transition bootstraps through its own state, not the reset one.
     fn version(&self) -> u32 {
-        4
+        // 5: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
+        5
     }
 
     fn summary(&self) -> &'static str {

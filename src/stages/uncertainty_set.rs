@@ -95,7 +95,8 @@ impl StageKind for UncertaintySetKind {
     }
 
     fn version(&self) -> u32 {
-        2
+        // 3: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
+        3
     }
 
     fn summary(&self) -> &'static str {
