@@ -770,7 +770,11 @@ mod tests {
             // A moving, tilted, bent state: every link off its zero-pose axes.
             let n = ctl.default_q.len();
             let qd: Vec<f64> = (0..n).map(|d| ((d as f64) * 1.7).sin() * 2.0).collect();
-            w.set_velocities(Vector3::new(0.4, -0.2, 0.1), Vector3::new(0.8, -0.5, 1.1), &qd);
+            w.set_velocities(
+                Vector3::new(0.4, -0.2, 0.1),
+                Vector3::new(0.8, -0.5, 1.1),
+                &qd,
+            );
             let targets: Vec<f64> = (0..n).map(|d| ((d as f64) * 0.9).cos() * 0.4).collect();
             w.set_targets(&targets);
             for _ in 0..10 {
