@@ -207,3 +207,99 @@ fn fast_elu_is_burns_elu_bit_for_bit_in_value_and_gradient() {
         assert_eq!(g0[k].to_bits(), g1[k].to_bits(), "slope at x = {}", x[k]);
     }
 }
+
+/// The minibatch gradient summed over parallel slices is the whole minibatch's: the
+/// same losses, gradient norm and (to rounding) weights after the update, with uneven
+/// slices and the estimator's masked reconstruction term in the loss.
+#[test]
+fn sliced_minibatch_gradients_add_up_to_the_whole_minibatch() {
+    use burn::module::{Module, ModuleVisitor, Param};
+    use hwcpipe::learn::estimator::{EstimatorConfig, EstimatorTargets};
+    use hwcpipe::learn::nn::{normal, values};
+    use hwcpipe::learn::policy::PolicySpec;
+    use hwcpipe::learn::ppo::{Ppo, PpoConfig, Rollout, Schedule};
+    use rand_chacha::ChaCha8Rng;
+    use rand_chacha::rand_core::SeedableRng;
+
+    struct Weights(Vec<f32>);
+    impl ModuleVisitor for Weights {
+        fn visit_float<const D: usize>(&mut self, p: &Param<burn::tensor::Tensor<D>>) {
+            self.0.extend(values(p.val()));
+        }
+    }
+    let (frame, frames, critic, act, envs, steps) = (10, 3, 12, 4, 7, 10);
+    let obs = frame * frames;
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| normal(&mut rng) as f32).collect() };
+    let b = envs * steps;
+    let mut r = Rollout {
+        envs,
+        actor_obs: draw(b * obs),
+        critic_obs: draw(b * critic),
+        rewards: draw(b),
+        values: draw(b),
+        ..Default::default()
+    };
+    r.dones = (0..b).map(|k| k % 9 == 4).collect();
+    r.timeouts = (0..b).map(|k| k % 23 == 11).collect();
+    let last = draw(envs);
+    let run = |shards: usize| {
+        let cfg = PpoConfig {
+            policy: PolicySpec::Gaussian {
+                hidden: vec![32, 16],
+                init_std: 0.5,
+            },
+            critic_hidden: vec![32],
+            estimator: Some(EstimatorConfig {
+                hidden: vec![16],
+                latent: 3,
+                ..EstimatorConfig::default()
+            }),
+            epochs: 2,
+            minibatches: 2,
+            schedule: Schedule::Fixed,
+            learning_rate: 1e-3,
+            shards,
+            ..PpoConfig::default()
+        };
+        let targets = EstimatorTargets {
+            columns: vec![0, 1, 2],
+            encoded_from: 2,
+            frame,
+        };
+        let mut ppo = Ppo::with_targets(cfg, obs, critic, act, Some(targets), 11).expect("ppo");
+        let mut ro = r.clone();
+        let (a, lp) = ppo.act(&ro.actor_obs);
+        ro.actions = a;
+        ro.log_probs = lp;
+        let st = ppo.update(&ro, &last).expect("update");
+        let mut w = Weights(Vec::new());
+        ppo.model.visit(&mut w);
+        (st, w.0)
+    };
+    let (whole, w1) = run(1);
+    for shards in [2, 3] {
+        let (sliced, ws) = run(shards);
+        let close = |a: f64, b: f64, what: &str| {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + a.abs()),
+                "{shards} slices: {what} {a} vs {b}"
+            )
+        };
+        close(whole.policy_loss, sliced.policy_loss, "policy loss");
+        close(whole.value_loss, sliced.value_loss, "value loss");
+        close(whole.entropy, sliced.entropy, "entropy");
+        close(whole.kl, sliced.kl, "kl");
+        close(whole.grad_norm, sliced.grad_norm, "grad norm");
+        let (e1, es) = (whole.estimator_mse.unwrap(), sliced.estimator_mse.unwrap());
+        close(e1, es, "estimator mse");
+        let worst = w1
+            .iter()
+            .zip(&ws)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        // Four Adam steps of 1e-3 each: rounding-level gradient differences stay far
+        // below one step.
+        assert!(worst < 1e-5, "{shards} slices: weights differ by {worst}");
+    }
+}

@@ -197,6 +197,8 @@ impl EstimatorNet {
         next_mask: Tensor<1>,
         explicit: Tensor<2>,
         eps: Tensor<2>,
+        weight: f64,
+        recon_rows: Option<f32>,
     ) -> EstimatorLoss {
         let [n, e] = explicit.dims();
         let [_, od] = obs.dims();
@@ -212,7 +214,7 @@ impl EstimatorNet {
         let recon = self.decoder.forward(Tensor::cat(vec![e_hat.clone(), z], 1));
         let explicit_mse = (e_hat - explicit).square().mean();
         let per_row = (recon - next_obs).square().sum_dim(1).reshape([n]);
-        let rows = values(next_mask.clone().sum())[0].max(1.0);
+        let rows = recon_rows.unwrap_or_else(|| values(next_mask.clone().sum())[0].max(1.0));
         let recon_mse = (per_row * next_mask).sum() / (rows * od as f32);
         // KL(N(mu, var) || N(p_mu, p_var)) per dim, summed, averaged over the batch.
         let kl = ((p_logvar.clone() - logvar.clone())
@@ -221,7 +223,11 @@ impl EstimatorNet {
             .sum_dim(1)
             .mean()
             * 0.5;
-        let loss = explicit_mse.clone() + recon_mse.clone() + kl.clone() * cfg.kl_weight;
+        // A slice of a larger batch (`weight` its share, `recon_rows` the batch's rows with a
+        // next frame) gives its part of the batch's loss: the parts sum to the whole.
+        let means = explicit_mse.clone() + kl.clone() * cfg.kl_weight;
+        let means = if weight != 1.0 { means * weight } else { means };
+        let loss = means + recon_mse.clone();
         EstimatorLoss {
             loss,
             stats: EstimatorStats {
@@ -301,6 +307,8 @@ impl Estimator {
             Tensor::ones([n], dev),
             matrix(explicit.to_vec(), n, e, dev),
             eps,
+            1.0,
+            None,
         );
         anyhow::ensure!(
             out.stats.explicit_mse.is_finite() && out.stats.kl.is_finite(),

@@ -28,6 +28,10 @@ pub struct PpoConfig {
     pub lam: f64,
     pub epochs: usize,
     pub minibatches: usize,
+    /// Each minibatch's gradient is summed over this many equal slices, computed in
+    /// parallel where threads allow (the networks' matrices are too small for the matrix
+    /// kernels to split). Results depend on it, never on the thread count.
+    pub shards: usize,
     pub clip: f64,
     pub value_coef: f64,
     /// Gaussian only (the flow has no closed-form entropy; NFPO drops the term).
@@ -86,6 +90,7 @@ impl Default for PpoConfig {
             lam: 0.95,
             epochs: 5,
             minibatches: 4,
+            shards: 2,
             clip: 0.2,
             value_coef: 1.0,
             entropy_coef: 0.005,
@@ -310,6 +315,161 @@ pub fn params_finite<M: Module>(m: &M) -> bool {
     let mut f = Finite(true);
     m.visit(&mut f);
     f.0
+}
+
+/// An update's inputs, shared by its minibatches: the rollout, its normalized
+/// observations, the normalized advantages and the returns, and the estimator's features
+/// and training data. `dims` is (actor obs, critic obs, action).
+struct UpdateData<'a> {
+    r: &'a Rollout,
+    obs: Vec<f32>,
+    cobs: Vec<f32>,
+    adv: Vec<f32>,
+    ret: Vec<f32>,
+    est: Option<Vec<f32>>,
+    est_w: usize,
+    est_batch: Option<EstimatorBatch>,
+    dims: (usize, usize, usize),
+}
+
+/// A gradient and its losses (each already weighted by the slice's share).
+struct MinibatchPass {
+    grads: GradientsParams,
+    loss: f64,
+    kl: f64,
+    policy_loss: f64,
+    value_loss: f64,
+    entropy: f64,
+    estimator_mse: f64,
+}
+
+/// PPO's loss on the samples `rows` (a slice of a minibatch whose share is `w`) and its
+/// gradient: the clipped surrogate, the clipped value loss, the entropy bonus, and the
+/// estimator's VAE loss when the policy has one.
+#[allow(clippy::too_many_arguments)]
+fn shard_pass(
+    model: &ActorCritic,
+    cfg: &PpoConfig,
+    dev: &Device,
+    d: &UpdateData,
+    rows: &[usize],
+    eps: Option<&[f32]>,
+    w: f64,
+    recon_rows: Option<f32>,
+) -> Result<MinibatchPass> {
+    let m = rows.len();
+    let (od, cd, ad) = d.dims;
+    let gather = |src: &[f32], dim: usize| -> Vec<f32> {
+        let mut v = Vec::with_capacity(m * dim);
+        for &i in rows {
+            v.extend_from_slice(&src[i * dim..(i + 1) * dim]);
+        }
+        v
+    };
+    let pick = |src: &[f32]| -> Vec<f32> { rows.iter().map(|&i| src[i]).collect() };
+    let r = d.r;
+    let obs = matrix(gather(&d.obs, od), m, od, dev);
+    let cobs = matrix(gather(&d.cobs, cd), m, cd, dev);
+    let act = matrix(gather(&r.actions, ad), m, ad, dev);
+    let old_lp = vector(pick(&r.log_probs), dev);
+    let old_v = vector(pick(&r.values), dev);
+    let a_t = vector(pick(&d.adv), dev);
+    let ret_t = vector(pick(&d.ret), dev);
+
+    let mut feats = model.actor_features(obs.clone());
+    if let Some(e) = &d.est {
+        feats = Tensor::cat(vec![feats, matrix(gather(e, d.est_w), m, d.est_w, dev)], 1);
+    }
+    let (lp, ent) = model.actor.log_prob(feats, act);
+    let log_ratio = lp - old_lp;
+    let ratio = log_ratio.clone().exp();
+    let s1 = ratio.clone() * a_t.clone();
+    let s2 = ratio.clone().clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * a_t;
+    let policy_loss = s1.min_pair(s2).mean() * (-1.0);
+    let v = model.critic.value(cobs);
+    let v_clipped = old_v.clone() + (v.clone() - old_v).clamp(-cfg.clip, cfg.clip);
+    let vl = (v - ret_t.clone())
+        .square()
+        .max_pair((v_clipped - ret_t).square())
+        .mean();
+    let entropy = ent.mean();
+    let mut loss = policy_loss.clone() + vl.clone() * cfg.value_coef;
+    if !model.actor.is_flow() && cfg.entropy_coef != 0.0 {
+        loss = loss - entropy.clone() * cfg.entropy_coef;
+    }
+    if w != 1.0 {
+        loss = loss * w;
+    }
+    let mut est_mse = 0.0;
+    if let (Some(net), Some(e), Some(ec), Some(eps)) = (
+        model.estimator.as_ref(),
+        d.est_batch.as_ref(),
+        cfg.estimator.as_ref(),
+        eps,
+    ) {
+        let (f, x) = (e.frame, e.explicit_dim);
+        let out = net.loss(
+            ec,
+            obs,
+            matrix(gather(&e.current, f), m, f, dev),
+            matrix(gather(&e.next, f), m, f, dev),
+            vector(pick(&e.next_mask), dev),
+            matrix(gather(&e.explicit, x), m, x, dev),
+            matrix(eps.to_vec(), m, ec.latent, dev),
+            w,
+            recon_rows,
+        );
+        est_mse = out.stats.explicit_mse * w;
+        loss = loss + out.loss * ec.loss_coef;
+    }
+    // Approximate KL (k3 estimator), for the adaptive schedule and the logs.
+    let kl = values(((ratio - 1.0) - log_ratio).mean().without_autodiff())[0] as f64;
+    let loss_v = values(loss.clone().without_autodiff())[0] as f64;
+    let gradients = loss.backward();
+    let grads = GradientsParams::from_grads(gradients, model);
+    let scalar = |t: Tensor<1>| values(t.without_autodiff())[0] as f64 * w;
+    Ok(MinibatchPass {
+        grads,
+        loss: loss_v,
+        kl: kl * w,
+        policy_loss: scalar(policy_loss),
+        value_loss: scalar(vl),
+        entropy: scalar(entropy),
+        estimator_mse: est_mse,
+    })
+}
+
+/// Detaches every parameter into a new autodiff leaf with the same id and values.
+struct FreshLeaves;
+
+impl burn::module::ModuleMapper for FreshLeaves {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let id = param.id;
+        Param::initialized(id, param.val().detach().require_grad())
+    }
+}
+
+/// `into += from`, parameter by parameter.
+fn add_grads<M: Module>(module: &M, into: &mut GradientsParams, mut from: GradientsParams) {
+    let mut ids = Ids(Vec::new());
+    module.visit(&mut ids);
+    for (id, d) in ids.0 {
+        macro_rules! add {
+            ($d:literal) => {
+                match (into.remove::<$d>(id), from.remove::<$d>(id)) {
+                    (Some(a), Some(b)) => into.register::<$d>(id, a + b),
+                    (Some(a), None) | (None, Some(a)) => into.register::<$d>(id, a),
+                    (None, None) => {}
+                }
+            };
+        }
+        match d {
+            1 => add!(1),
+            2 => add!(2),
+            3 => add!(3),
+            _ => add!(4),
+        }
+    }
 }
 
 impl Ppo {
@@ -602,7 +762,18 @@ impl Ppo {
             )
             .map(values);
         let est_w = est_all.as_ref().map_or(0, |e| e.len() / b.max(1));
-        let est_data = self.estimator_batch(r, &obs_all);
+        let est_batch = self.estimator_batch(r, &obs_all);
+        let data = UpdateData {
+            r,
+            obs: obs_all,
+            cobs: cobs_all,
+            adv,
+            ret,
+            est: est_all,
+            est_w,
+            est_batch,
+            dims: (od, cd, ad),
+        };
         let mut est_mse = 0.0;
         let mb = (b / self.cfg.minibatches.max(1)).max(1);
         let mut stats = UpdateStats {
@@ -620,77 +791,28 @@ impl Ppo {
                 perm.swap(i, j);
             }
             for chunk in perm.chunks(mb) {
-                let m = chunk.len();
-                let gather = |src: &[f32], d: usize| -> Vec<f32> {
-                    let mut v = Vec::with_capacity(m * d);
-                    for &i in chunk {
-                        v.extend_from_slice(&src[i * d..(i + 1) * d]);
-                    }
-                    v
-                };
-                let pick = |src: &[f32]| -> Vec<f32> { chunk.iter().map(|&i| src[i]).collect() };
-                let dev = &self.device;
-                let obs = matrix(gather(&obs_all, od), m, od, dev);
-                let cobs = matrix(gather(&cobs_all, cd), m, cd, dev);
-                let act = matrix(gather(&r.actions, ad), m, ad, dev);
-                let old_lp = vector(pick(&r.log_probs), dev);
-                let old_v = vector(pick(&r.values), dev);
-                let a_t = vector(pick(&adv), dev);
-                let ret_t = vector(pick(&ret), dev);
-
-                let mut feats = self.model.actor_features(obs.clone());
-                if let Some(e) = &est_all {
-                    feats = Tensor::cat(vec![feats, matrix(gather(e, est_w), m, est_w, dev)], 1);
-                }
-                let (lp, ent) = self.model.actor.log_prob(feats, act);
-                let log_ratio = lp - old_lp;
-                let ratio = log_ratio.clone().exp();
-                let s1 = ratio.clone() * a_t.clone();
-                let s2 = ratio
-                    .clone()
-                    .clamp(1.0 - self.cfg.clip, 1.0 + self.cfg.clip)
-                    * a_t;
-                let policy_loss = s1.min_pair(s2).mean() * (-1.0);
-                let v = self.model.critic.value(cobs);
-                let v_clipped =
-                    old_v.clone() + (v.clone() - old_v).clamp(-self.cfg.clip, self.cfg.clip);
-                let vl = (v - ret_t.clone())
-                    .square()
-                    .max_pair((v_clipped - ret_t).square())
-                    .mean();
-                let entropy = ent.mean();
-                let mut loss = policy_loss.clone() + vl.clone() * self.cfg.value_coef;
-                if !self.model.actor.is_flow() && self.cfg.entropy_coef != 0.0 {
-                    loss = loss - entropy.clone() * self.cfg.entropy_coef;
-                }
-                if let (Some(net), Some(d), Some(ec)) = (
-                    self.model.estimator.as_ref(),
-                    est_data.as_ref(),
-                    self.cfg.estimator.as_ref(),
-                ) {
-                    let (f, e) = (d.frame, d.explicit_dim);
-                    let eps = noise(&mut self.rng, m, ec.latent, dev);
-                    let out = net.loss(
-                        ec,
-                        obs,
-                        matrix(gather(&d.current, f), m, f, dev),
-                        matrix(gather(&d.next, f), m, f, dev),
-                        vector(pick(&d.next_mask), dev),
-                        matrix(gather(&d.explicit, e), m, e, dev),
-                        eps,
-                    );
-                    est_mse += out.stats.explicit_mse;
-                    loss = loss + out.loss * ec.loss_coef;
-                }
-                // Approximate KL (k3 estimator), for the adaptive schedule and the logs.
-                let kl = values(
-                    ((ratio.clone() - 1.0) - log_ratio)
-                        .mean()
-                        .without_autodiff(),
-                )[0] as f64;
-                let loss_v = values(loss.clone().without_autodiff())[0] as f64;
-                let gradients = loss.backward();
-                let mut grads = GradientsParams::from_grads(gradients, &self.model);
+                // The estimator's reparameterisation noise for the whole minibatch, drawn
+                // before the slices split it: the stream does not depend on `shards`.
+                let eps = self
+                    .cfg
+                    .estimator
+                    .as_ref()
+                    .filter(|_| data.est_batch.is_some())
+                    .map(|ec| {
+                        (0..chunk.len() * ec.latent)
+                            .map(|_| super::nn::normal(&mut self.rng) as f32)
+                            .collect::<Vec<f32>>()
+                    });
+                let pass = self.minibatch_pass(&data, chunk, eps.as_deref())?;
+                let MinibatchPass {
+                    mut grads,
+                    loss: loss_v,
+                    kl,
+                    policy_loss,
+                    value_loss,
+                    entropy,
+                    estimator_mse,
+                } = pass;
                 let grad_norm = clip_grad_norm(&self.model, &mut grads, self.cfg.max_grad_norm);
                 if !loss_v.is_finite() || !grad_norm.is_finite() || !kl.is_finite() {
                     self.trip(&mut stats, &last_good)?;
@@ -705,9 +827,10 @@ impl Ppo {
                 }
                 // Module clones share their tensors: this moves no weights.
                 self.model = self.optim.step(self.lr, self.model.clone(), grads);
-                stats.policy_loss += values(policy_loss.without_autodiff())[0] as f64;
-                stats.value_loss += values(vl.without_autodiff())[0] as f64;
-                stats.entropy += values(entropy.without_autodiff())[0] as f64;
+                est_mse += estimator_mse;
+                stats.policy_loss += policy_loss;
+                stats.value_loss += value_loss;
+                stats.entropy += entropy;
                 stats.kl += kl;
                 stats.grad_norm += grad_norm;
                 n_mb += 1.0;
@@ -725,7 +848,7 @@ impl Ppo {
             stats.entropy /= n_mb;
             stats.kl /= n_mb;
             stats.grad_norm /= n_mb;
-            if est_data.is_some() {
+            if data.est_batch.is_some() {
                 stats.estimator_mse = Some(est_mse / n_mb);
             }
         }
@@ -734,6 +857,68 @@ impl Ppo {
         self.observe_rollout(r);
         self.iteration += 1;
         Ok(stats)
+    }
+
+    /// One minibatch's gradient and losses, summed over `cfg.shards` equal slices computed
+    /// in parallel (rayon, in the caller's pool). The slices and their order depend only on
+    /// `shards`, never on the thread count, so the result is the same on any machine size;
+    /// each slice's terms are weighted by its share of the minibatch, so the sum is the
+    /// minibatch's mean loss.
+    fn minibatch_pass(
+        &self,
+        d: &UpdateData,
+        chunk: &[usize],
+        eps: Option<&[f32]>,
+    ) -> Result<MinibatchPass> {
+        use rayon::prelude::*;
+        let m = chunk.len();
+        let shards = self.cfg.shards.clamp(1, m.max(1));
+        let latent = self.cfg.estimator.as_ref().map_or(0, |e| e.latent);
+        // The estimator's next-frame reconstruction averages over the rows that have a
+        // next frame: the whole minibatch's count, so the slices add up to its mean.
+        let recon_rows = d
+            .est_batch
+            .as_ref()
+            .map(|e| chunk.iter().map(|&i| e.next_mask[i]).sum::<f32>().max(1.0));
+        let (cfg, dev) = (&self.cfg, &self.device);
+        // One copy of the weights per slice, each its own autodiff leaves (same ids, same
+        // values, no data copied): slices sharing leaves would share one autodiff graph,
+        // which burn merges and locks across threads (it deadlocked).
+        let copies: Vec<ActorCritic> = if shards == 1 {
+            vec![self.model.clone()]
+        } else {
+            (0..shards)
+                .map(|_| self.model.clone().map(&mut FreshLeaves))
+                .collect()
+        };
+        let parts: Vec<Result<MinibatchPass>> = (0..shards)
+            .into_par_iter()
+            .map(|k| {
+                let model = &copies[k];
+                let (a, z) = (k * m / shards, (k + 1) * m / shards);
+                let w = (z - a) as f64 / m as f64;
+                let eps = eps.map(|e| &e[a * latent..z * latent]);
+                shard_pass(model, cfg, dev, d, &chunk[a..z], eps, w, recon_rows)
+            })
+            .collect();
+        let mut total: Option<MinibatchPass> = None;
+        for part in parts {
+            let part = part?;
+            total = Some(match total {
+                None => part,
+                Some(mut t) => {
+                    add_grads(&self.model, &mut t.grads, part.grads);
+                    t.loss += part.loss;
+                    t.kl += part.kl;
+                    t.policy_loss += part.policy_loss;
+                    t.value_loss += part.value_loss;
+                    t.entropy += part.entropy;
+                    t.estimator_mse += part.estimator_mse;
+                    t
+                }
+            });
+        }
+        total.ok_or_else(|| anyhow::anyhow!("empty minibatch"))
     }
 
     /// The estimator's training data from a rollout: per sample the current frame, the

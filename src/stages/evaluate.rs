@@ -97,8 +97,9 @@ impl StageKind for EvaluateKind {
     }
 
     fn version(&self) -> u32 {
+        // 5: AVX-512 matrix kernels (burn-flex x86-v4);
         // 4: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        4
+        5
     }
 
     fn summary(&self) -> &'static str {

@@ -137,8 +137,9 @@ impl StageKind for TrainPolicyKind {
     }
 
     fn version(&self) -> u32 {
+        // 6: PPO's minibatch gradient summed over parallel slices, AVX-512 matrix kernels (burn-flex x86-v4);
         // 5: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        5
+        6
     }
 
     fn summary(&self) -> &'static str {

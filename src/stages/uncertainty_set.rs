@@ -95,8 +95,9 @@ impl StageKind for UncertaintySetKind {
     }
 
     fn version(&self) -> u32 {
+        // 4: AVX-512 matrix kernels (burn-flex x86-v4);
         // 3: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        3
+        4
     }
 
     fn summary(&self) -> &'static str {
