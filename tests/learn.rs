@@ -243,7 +243,7 @@ fn sliced_minibatch_gradients_add_up_to_the_whole_minibatch() {
     r.dones = (0..b).map(|k| k % 9 == 4).collect();
     r.timeouts = (0..b).map(|k| k % 23 == 11).collect();
     let last = draw(envs);
-    let run = |shards: usize| {
+    let run = |slices: usize| {
         let cfg = PpoConfig {
             policy: PolicySpec::Gaussian {
                 hidden: vec![32, 16],
@@ -259,7 +259,7 @@ fn sliced_minibatch_gradients_add_up_to_the_whole_minibatch() {
             minibatches: 2,
             schedule: Schedule::Fixed,
             learning_rate: 1e-3,
-            shards,
+            slices,
             ..PpoConfig::default()
         };
         let targets = EstimatorTargets {
@@ -278,12 +278,12 @@ fn sliced_minibatch_gradients_add_up_to_the_whole_minibatch() {
         (st, w.0)
     };
     let (whole, w1) = run(1);
-    for shards in [2, 3] {
-        let (sliced, ws) = run(shards);
+    for slices in [2, 3] {
+        let (sliced, ws) = run(slices);
         let close = |a: f64, b: f64, what: &str| {
             assert!(
                 (a - b).abs() <= 1e-5 * (1.0 + a.abs()),
-                "{shards} slices: {what} {a} vs {b}"
+                "{slices} slices: {what} {a} vs {b}"
             )
         };
         close(whole.policy_loss, sliced.policy_loss, "policy loss");
@@ -300,6 +300,6 @@ fn sliced_minibatch_gradients_add_up_to_the_whole_minibatch() {
             .fold(0.0f32, f32::max);
         // Four Adam steps of 1e-3 each: rounding-level gradient differences stay far
         // below one step.
-        assert!(worst < 1e-5, "{shards} slices: weights differ by {worst}");
+        assert!(worst < 1e-5, "{slices} slices: weights differ by {worst}");
     }
 }

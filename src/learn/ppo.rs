@@ -31,7 +31,7 @@ pub struct PpoConfig {
     /// Each minibatch's gradient is summed over this many equal slices, computed in
     /// parallel where threads allow (the networks' matrices are too small for the matrix
     /// kernels to split). Results depend on it, never on the thread count.
-    pub shards: usize,
+    pub slices: usize,
     pub clip: f64,
     pub value_coef: f64,
     /// Gaussian only (the flow has no closed-form entropy; NFPO drops the term).
@@ -90,7 +90,7 @@ impl Default for PpoConfig {
             lam: 0.95,
             epochs: 5,
             minibatches: 4,
-            shards: 2,
+            slices: 2,
             clip: 0.2,
             value_coef: 1.0,
             entropy_coef: 0.005,
@@ -347,7 +347,7 @@ struct MinibatchPass {
 /// gradient: the clipped surrogate, the clipped value loss, the entropy bonus, and the
 /// estimator's VAE loss when the policy has one.
 #[allow(clippy::too_many_arguments)]
-fn shard_pass(
+fn slice_pass(
     model: &ActorCritic,
     cfg: &PpoConfig,
     dev: &Device,
@@ -356,7 +356,7 @@ fn shard_pass(
     eps: Option<&[f32]>,
     w: f64,
     recon_rows: Option<f32>,
-) -> Result<MinibatchPass> {
+) -> MinibatchPass {
     let m = rows.len();
     let (od, cd, ad) = d.dims;
     let gather = |src: &[f32], dim: usize| -> Vec<f32> {
@@ -428,7 +428,7 @@ fn shard_pass(
     let gradients = loss.backward();
     let grads = GradientsParams::from_grads(gradients, model);
     let scalar = |t: Tensor<1>| values(t.without_autodiff())[0] as f64 * w;
-    Ok(MinibatchPass {
+    MinibatchPass {
         grads,
         loss: loss_v,
         kl: kl * w,
@@ -436,7 +436,7 @@ fn shard_pass(
         value_loss: scalar(vl),
         entropy: scalar(entropy),
         estimator_mse: est_mse,
-    })
+    }
 }
 
 /// Detaches every parameter into a new autodiff leaf with the same id and values.
@@ -792,7 +792,7 @@ impl Ppo {
             }
             for chunk in perm.chunks(mb) {
                 // The estimator's reparameterisation noise for the whole minibatch, drawn
-                // before the slices split it: the stream does not depend on `shards`.
+                // before the slices split it: the stream does not depend on `slices`.
                 let eps = self
                     .cfg
                     .estimator
@@ -859,9 +859,9 @@ impl Ppo {
         Ok(stats)
     }
 
-    /// One minibatch's gradient and losses, summed over `cfg.shards` equal slices computed
+    /// One minibatch's gradient and losses, summed over `cfg.slices` equal slices computed
     /// in parallel (rayon, in the caller's pool). The slices and their order depend only on
-    /// `shards`, never on the thread count, so the result is the same on any machine size;
+    /// `slices`, never on the thread count, so the result is the same on any machine size;
     /// each slice's terms are weighted by its share of the minibatch, so the sum is the
     /// minibatch's mean loss.
     fn minibatch_pass(
@@ -872,7 +872,7 @@ impl Ppo {
     ) -> Result<MinibatchPass> {
         use rayon::prelude::*;
         let m = chunk.len();
-        let shards = self.cfg.shards.clamp(1, m.max(1));
+        let slices = self.cfg.slices.clamp(1, m.max(1));
         let latent = self.cfg.estimator.as_ref().map_or(0, |e| e.latent);
         // The estimator's next-frame reconstruction averages over the rows that have a
         // next frame: the whole minibatch's count, so the slices add up to its mean.
@@ -884,26 +884,25 @@ impl Ppo {
         // One copy of the weights per slice, each its own autodiff leaves (same ids, same
         // values, no data copied): slices sharing leaves would share one autodiff graph,
         // which burn merges and locks across threads (it deadlocked).
-        let copies: Vec<ActorCritic> = if shards == 1 {
+        let copies: Vec<ActorCritic> = if slices == 1 {
             vec![self.model.clone()]
         } else {
-            (0..shards)
+            (0..slices)
                 .map(|_| self.model.clone().map(&mut FreshLeaves))
                 .collect()
         };
-        let parts: Vec<Result<MinibatchPass>> = (0..shards)
+        let parts: Vec<MinibatchPass> = (0..slices)
             .into_par_iter()
             .map(|k| {
                 let model = &copies[k];
-                let (a, z) = (k * m / shards, (k + 1) * m / shards);
+                let (a, z) = (k * m / slices, (k + 1) * m / slices);
                 let w = (z - a) as f64 / m as f64;
                 let eps = eps.map(|e| &e[a * latent..z * latent]);
-                shard_pass(model, cfg, dev, d, &chunk[a..z], eps, w, recon_rows)
+                slice_pass(model, cfg, dev, d, &chunk[a..z], eps, w, recon_rows)
             })
             .collect();
         let mut total: Option<MinibatchPass> = None;
         for part in parts {
-            let part = part?;
             total = Some(match total {
                 None => part,
                 Some(mut t) => {
