@@ -78,8 +78,12 @@ pub fn pick_actions(
     choice: &[usize],
     dofs: usize,
 ) -> Vec<f32> {
-    let a = goal.act_deterministic(obs);
-    let b = recovery.act_deterministic(obs);
+    // The two policies are independent: one each per thread of the stage's pool (each
+    // gives the same numbers on any thread).
+    let (a, b) = rayon::join(
+        || goal.act_deterministic(obs),
+        || recovery.act_deterministic(obs),
+    );
     let mut out = Vec::with_capacity(a.len());
     for (e, c) in choice.iter().enumerate() {
         let src = if *c == RECOVERY { &b } else { &a };
