@@ -486,6 +486,16 @@ fn bad_training_settings_are_located_errors() {
         err.contains("stages.recovery.env.disturbances: the perturbation model comes from"),
         "{err}"
     );
+    // Counts that cannot be zero are located too.
+    let ws = workspace(&PIPELINE.replace("steps_per_env = 8", "steps_per_env = 8\nslices = 0"));
+    let r = ws.hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
+    assert_ne!(r.code, 0);
+    assert!(
+        r.stderr
+            .contains("stages.walk.ppo.slices: must be at least 1"),
+        "{}",
+        r.stderr
+    );
     // Estimator settings are checked once the [ppo] table decodes.
     let ws = workspace(&PIPELINE.replace(
         "estimator = { hidden = [32], latent = 4 }",

@@ -254,8 +254,5 @@ impl Critic {
 
 /// Standard normal noise [rows, cols] from our stream.
 pub fn noise(rng: &mut ChaCha8Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    let v: Vec<f32> = (0..rows * cols)
-        .map(|_| super::nn::normal(rng) as f32)
-        .collect();
-    matrix(v, rows, cols, device)
+    matrix(super::nn::normals(rng, rows * cols), rows, cols, device)
 }

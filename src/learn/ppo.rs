@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::estimator::{EstimatorConfig, EstimatorNet, EstimatorTargets};
 use super::nn::Mlp;
-use super::nn::{matrix, train_device, values, vector};
+use super::nn::{matrix, normals, train_device, values, vector};
 use super::normalizer::Normalizer;
 use super::policy::{Actor, Critic, PolicySpec, noise};
 
@@ -109,6 +109,20 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
+    /// Counts that must be positive, as (key, message); the stage locates them in the file.
+    pub fn problems(&self) -> Vec<(&'static str, String)> {
+        [
+            ("epochs", self.epochs),
+            ("minibatches", self.minibatches),
+            ("slices", self.slices),
+            ("steps_per_env", self.steps_per_env),
+        ]
+        .into_iter()
+        .filter(|(_, v)| *v == 0)
+        .map(|(k, _)| (k, "must be at least 1".to_string()))
+        .collect()
+    }
+
     /// NFPO Table S1 (shared part), with the given policy.
     pub fn nfpo(policy: PolicySpec) -> PpoConfig {
         let is_flow = matches!(policy, PolicySpec::Flow { .. });
@@ -798,11 +812,7 @@ impl Ppo {
                     .estimator
                     .as_ref()
                     .filter(|_| data.est_batch.is_some())
-                    .map(|ec| {
-                        (0..chunk.len() * ec.latent)
-                            .map(|_| super::nn::normal(&mut self.rng) as f32)
-                            .collect::<Vec<f32>>()
-                    });
+                    .map(|ec| normals(&mut self.rng, chunk.len() * ec.latent));
                 let pass = self.minibatch_pass(&data, chunk, eps.as_deref())?;
                 let MinibatchPass {
                     mut grads,

@@ -217,6 +217,9 @@ impl StageKind for TrainPolicyKind {
                 errors.push(params.error(&k, msg));
             }
         }
+        for (key, msg) in ppo.iter().flat_map(|p| p.problems()) {
+            errors.push(params.error(&["ppo", key].map(|s| Seg::Key(s.into())), &msg));
+        }
         if let Some(est) = ppo.as_ref().and_then(|p| p.estimator.as_ref()) {
             for (key, msg) in est.problems() {
                 let k = ["ppo", "estimator", key].map(|s| Seg::Key(s.into()));
