@@ -170,41 +170,73 @@ fn a_history_spec_that_does_not_fit_the_observation_is_an_error() {
     assert!(Ppo::new(cfg, 68 * 5, 10, 19, 0).is_ok());
 }
 
+/// The fused ELU op (one pass each way, our own exp) against burn's composed `elu`: value
+/// and gradient agree to a few ulp everywhere, at exact zeros, underflow and large inputs,
+/// for a tensor big enough to be split over the pool and for a transposed (strided) view.
 #[test]
-fn fast_elu_is_burns_elu_bit_for_bit_in_value_and_gradient() {
-    use burn::tensor::activation::elu;
-    use hwcpipe::learn::nn::{fast_elu, matrix, normal, train_device, values};
+fn fused_elu_matches_burns_elu_in_value_and_gradient() {
+    use burn::tensor::activation::elu as burn_elu;
+    use hwcpipe::learn::elu::elu;
+    use hwcpipe::learn::nn::{matrix, normal, train_device, values};
     use rand_chacha::ChaCha8Rng;
     use rand_chacha::rand_core::SeedableRng;
     let device = train_device();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    // Both signs, exact zeros, tiny and large magnitudes.
-    let mut x: Vec<f32> = (0..4096).map(|_| (3.0 * normal(&mut rng)) as f32).collect();
-    for (k, v) in [0.0f32, -0.0, 1e-30, -1e-30, 80.0, -80.0]
-        .iter()
-        .enumerate()
+    let (rows, cols) = (512, 256);
+    let n = rows * cols;
+    // Both signs, exact zeros, tiny and large magnitudes, past exp's underflow.
+    let mut x: Vec<f32> = (0..n).map(|_| (3.0 * normal(&mut rng)) as f32).collect();
+    for (k, v) in [
+        0.0f32, -0.0, 1e-30, -1e-30, 80.0, -80.0, -87.5, -200.0, -1e-7,
+    ]
+    .iter()
+    .enumerate()
     {
         x[k] = *v;
     }
-    let run = |f: &dyn Fn(burn::tensor::Tensor<2>) -> burn::tensor::Tensor<2>| {
-        let t = matrix(x.clone(), 64, 64, &device).require_grad();
-        let y = f(t.clone());
-        // A loss whose gradient differs per element, so every slope is checked.
-        let w = matrix(
-            (0..4096).map(|k| 1.0 + k as f32 / 4096.0).collect(),
-            64,
-            64,
-            &device,
-        );
-        let grads = (y.clone() * w).sum().backward();
-        let g = t.grad(&grads).expect("gradient");
-        (values(y.inner()), values(g))
-    };
-    let (y0, g0) = run(&|t| elu(t, 1.0));
-    let (y1, g1) = run(&|t| fast_elu(t));
-    for k in 0..x.len() {
-        assert_eq!(y0[k].to_bits(), y1[k].to_bits(), "value at x = {}", x[k]);
-        assert_eq!(g0[k].to_bits(), g1[k].to_bits(), "slope at x = {}", x[k]);
+    for transposed in [false, true] {
+        let run = |f: &dyn Fn(burn::tensor::Tensor<2>) -> burn::tensor::Tensor<2>| {
+            let t = matrix(x.clone(), rows, cols, &device).require_grad();
+            let input = if transposed {
+                t.clone().transpose()
+            } else {
+                t.clone()
+            };
+            let y = f(input);
+            let y = if transposed { y.transpose() } else { y };
+            // A loss whose gradient differs per element, so every slope is checked.
+            let w = matrix(
+                (0..n).map(|k| 1.0 + k as f32 / n as f32).collect(),
+                rows,
+                cols,
+                &device,
+            );
+            let grads = (y.clone() * w).sum().backward();
+            let g = t.grad(&grads).expect("gradient");
+            (values(y.inner()), values(g))
+        };
+        let (y0, g0) = run(&|t| burn_elu(t, 1.0));
+        let (y1, g1) = run(&|t| elu(t));
+        let close = |a: f32, b: f32| (a - b).abs() <= 3e-7 * a.abs().max(1.0);
+        for k in 0..n {
+            assert!(
+                close(y0[k], y1[k]),
+                "value at x = {}: {} vs {}",
+                x[k],
+                y0[k],
+                y1[k]
+            );
+            assert!(
+                close(g0[k], g1[k]),
+                "slope at x = {}: {} vs {}",
+                x[k],
+                g0[k],
+                g1[k]
+            );
+            if x[k] >= 0.0 {
+                assert_eq!(y1[k], x[k], "identity for x >= 0");
+            }
+        }
     }
 }
 

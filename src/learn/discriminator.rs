@@ -15,7 +15,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::nn::{Mlp, fast_elu, matrix, train_device, uniform, values};
+use super::elu::{elu, elu_slope};
+use super::nn::{Mlp, matrix, train_device, uniform, values};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -57,11 +58,10 @@ pub fn forward_with_input_grad(net: &Mlp, x: Tensor<2>) -> (Tensor<1>, Tensor<2>
     for (i, l) in net.layers.iter().enumerate() {
         let z = l.forward(h);
         if i + 1 < n {
-            // ELU'(z) = 1 for z > 0, exp(z) otherwise (= elu(z) + 1 there).
-            let positive = z.clone().greater_elem(0.0);
-            let slope = (fast_elu(z.clone()) + 1.0).mask_fill(positive, 1.0);
-            slopes.push(slope);
-            h = fast_elu(z);
+            // ELU'(z) from ELU's output, differentiable through it: the penalty's
+            // gradient needs ELU''(z) = exp(z) below 0.
+            h = elu(z);
+            slopes.push(elu_slope(h.clone()));
         } else {
             h = z;
         }

@@ -5,6 +5,7 @@
 pub mod checkpoint;
 pub mod discriminator;
 pub mod dqn;
+pub mod elu;
 pub mod estimator;
 pub mod lagrangian;
 pub mod nn;

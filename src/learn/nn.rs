@@ -6,7 +6,6 @@
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::Rng;
@@ -80,15 +79,6 @@ pub fn linear(
     }
 }
 
-/// ELU (alpha = 1) as relu(x) + (exp(x - relu(x)) - 1): bit for bit burn's `elu` in value
-/// and gradient (at x = 0 too: the slope there is 1), without its `mask_where`, whose
-/// per-element branch on the sign mispredicts on half of a training batch (1.4x on a
-/// PPO update; `hwcpipe bench learn`).
-pub fn fast_elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    let r = relu(x.clone());
-    r.clone() + ((x - r).exp() - 1.0)
-}
-
 /// A multilayer perceptron with ELU between layers and a linear output.
 #[derive(Module, Debug)]
 pub struct Mlp {
@@ -125,7 +115,7 @@ impl Mlp {
         for (i, l) in self.layers.iter().enumerate() {
             x = l.forward(x);
             if i + 1 < n {
-                x = fast_elu(x);
+                x = super::elu::elu(x);
             }
         }
         x

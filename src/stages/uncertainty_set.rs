@@ -95,9 +95,10 @@ impl StageKind for UncertaintySetKind {
     }
 
     fn version(&self) -> u32 {
+        // 5: ELU as one fused op with its own exp (src/learn/elu.rs);
         // 4: AVX-512 matrix kernels (burn-flex x86-v4);
         // 3: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        4
+        5
     }
 
     fn summary(&self) -> &'static str {
