@@ -169,7 +169,7 @@ pub fn env(
 /// PPO update throughput for HWC-LoCo's Table 10 networks (Gaussian, obs 65 -> 19 actions)
 /// and NFPO's URG flow (4 couplings x [64], obs 47 -> 12), one minibatch of `batch`
 /// samples per update, on 1 and 2 threads; and actor inference latency for 64 observations.
-pub fn learn(batch: usize, repeat: usize, json_out: bool) -> Result<i32> {
+pub fn learn(batch: usize, repeat: usize, only: Option<&str>, json_out: bool) -> Result<i32> {
     use crate::learn::policy::{PolicySpec, ScaleBound};
     use crate::learn::ppo::{Ppo, PpoConfig, Rollout};
     let configs = [
@@ -197,7 +197,16 @@ pub fn learn(batch: usize, repeat: usize, json_out: bool) -> Result<i32> {
         ),
     ];
     let mut rows = Vec::new();
-    for (name, spec, critic, obs, act) in configs {
+    let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
+    if !configs.iter().any(|c| wanted(c.0)) {
+        let names: Vec<&str> = configs.iter().map(|c| c.0).collect();
+        bail!(
+            "--only {}: no configuration matches (there are {})",
+            only.unwrap_or(""),
+            names.join(", ")
+        );
+    }
+    for (name, spec, critic, obs, act) in configs.into_iter().filter(|c| wanted(c.0)) {
         for threads in [1usize, 2] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)

@@ -238,6 +238,9 @@ enum BenchCmd {
         /// Timed minibatch updates per configuration.
         #[arg(long, default_value_t = 5)]
         repeat: usize,
+        /// Only the configurations whose name contains this (`gaussian`, `flow`).
+        #[arg(long)]
+        only: Option<String>,
         #[arg(long)]
         json: bool,
     },
@@ -454,8 +457,9 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             BenchCmd::Learn {
                 batch,
                 repeat,
+                only,
                 json,
-            } => hwcpipe::bench::learn(batch, repeat, json),
+            } => hwcpipe::bench::learn(batch, repeat, only.as_deref(), json),
             BenchCmd::Env {
                 robot,
                 terrain,

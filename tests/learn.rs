@@ -170,16 +170,18 @@ fn a_history_spec_that_does_not_fit_the_observation_is_an_error() {
     assert!(Ppo::new(cfg, 68 * 5, 10, 19, 0).is_ok());
 }
 
-/// The fused ELU op (one pass each way, our own exp) against burn's composed `elu`: value
-/// and gradient agree to a few ulp everywhere, at exact zeros, underflow and large inputs,
-/// for a tensor big enough to be split over the pool and for a transposed (strided) view.
+/// The fused ELU and tanh ops (one pass each way, our own exp) against burn's own `elu`
+/// and `tanh`: value and gradient agree to a few ulp everywhere, at exact zeros, underflow
+/// and large inputs, for a tensor big enough to be split over the pool and for a
+/// transposed (strided) view.
 #[test]
-fn fused_elu_matches_burns_elu_in_value_and_gradient() {
-    use burn::tensor::activation::elu as burn_elu;
-    use hwcpipe::learn::elu::elu;
+fn fused_activations_match_burns_in_value_and_gradient() {
+    use burn::tensor::Tensor;
+    use hwcpipe::learn::activation;
     use hwcpipe::learn::nn::{matrix, normal, train_device, values};
     use rand_chacha::ChaCha8Rng;
     use rand_chacha::rand_core::SeedableRng;
+    type Op = fn(Tensor<2>) -> Tensor<2>;
     let device = train_device();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let (rows, cols) = (512, 256);
@@ -187,54 +189,71 @@ fn fused_elu_matches_burns_elu_in_value_and_gradient() {
     // Both signs, exact zeros, tiny and large magnitudes, past exp's underflow.
     let mut x: Vec<f32> = (0..n).map(|_| (3.0 * normal(&mut rng)) as f32).collect();
     for (k, v) in [
-        0.0f32, -0.0, 1e-30, -1e-30, 80.0, -80.0, -87.5, -200.0, -1e-7,
+        0.0f32, -0.0, 1e-30, -1e-30, 80.0, -80.0, -87.5, -200.0, -1e-7, 1e-4,
     ]
     .iter()
     .enumerate()
     {
         x[k] = *v;
     }
-    for transposed in [false, true] {
-        let run = |f: &dyn Fn(burn::tensor::Tensor<2>) -> burn::tensor::Tensor<2>| {
-            let t = matrix(x.clone(), rows, cols, &device).require_grad();
-            let input = if transposed {
-                t.clone().transpose()
-            } else {
-                t.clone()
+    let pairs: [(&str, Op, Op); 2] = [
+        (
+            "elu",
+            |t| burn::tensor::activation::elu(t, 1.0),
+            activation::elu,
+        ),
+        ("tanh", |t| t.tanh(), activation::tanh),
+    ];
+    for (name, theirs, ours) in pairs {
+        for transposed in [false, true] {
+            let run = |f: Op| {
+                let t = matrix(x.clone(), rows, cols, &device).require_grad();
+                let input = if transposed {
+                    t.clone().transpose()
+                } else {
+                    t.clone()
+                };
+                let y = f(input);
+                let y = if transposed { y.transpose() } else { y };
+                // A loss whose gradient differs per element, so every slope is checked.
+                let w = matrix(
+                    (0..n).map(|k| 1.0 + k as f32 / n as f32).collect(),
+                    rows,
+                    cols,
+                    &device,
+                );
+                let grads = (y.clone() * w).sum().backward();
+                let g = t.grad(&grads).expect("gradient");
+                (values(y.inner()), values(g))
             };
-            let y = f(input);
-            let y = if transposed { y.transpose() } else { y };
-            // A loss whose gradient differs per element, so every slope is checked.
-            let w = matrix(
-                (0..n).map(|k| 1.0 + k as f32 / n as f32).collect(),
-                rows,
-                cols,
-                &device,
-            );
-            let grads = (y.clone() * w).sum().backward();
-            let g = t.grad(&grads).expect("gradient");
-            (values(y.inner()), values(g))
-        };
-        let (y0, g0) = run(&|t| burn_elu(t, 1.0));
-        let (y1, g1) = run(&|t| elu(t));
-        let close = |a: f32, b: f32| (a - b).abs() <= 3e-7 * a.abs().max(1.0);
-        for k in 0..n {
-            assert!(
-                close(y0[k], y1[k]),
-                "value at x = {}: {} vs {}",
-                x[k],
-                y0[k],
-                y1[k]
-            );
-            assert!(
-                close(g0[k], g1[k]),
-                "slope at x = {}: {} vs {}",
-                x[k],
-                g0[k],
-                g1[k]
-            );
-            if x[k] >= 0.0 {
-                assert_eq!(y1[k], x[k], "identity for x >= 0");
+            let (y0, g0) = run(theirs);
+            let (y1, g1) = run(ours);
+            // Relative, plus burn's own rounding near 0 (its elu is exp(x) - 1, which
+            // loses tiny x; ours is expm1): the unit tests hold ours to f64 libm.
+            // The slope 1 - y^2 near |y| = 1 turns an ulp of y into ~1.2e-7 absolute.
+            let close =
+                |a: f32, b: f32, abs: f32| (a - b).abs() <= 4e-7 * a.abs().max(b.abs()) + abs;
+            for k in 0..n {
+                let (v, s) = (y0[k], g0[k]);
+                assert!(
+                    close(v, y1[k], 1.2e-7),
+                    "{name} at x = {}: {v} vs {}",
+                    x[k],
+                    y1[k]
+                );
+                assert!(
+                    close(s, g1[k], 8e-7),
+                    "{name}' at x = {}: {s} vs {}",
+                    x[k],
+                    g1[k]
+                );
+            }
+            if name == "elu" {
+                for k in 0..n {
+                    if x[k] >= 0.0 {
+                        assert_eq!(y1[k], x[k], "elu is the identity for x >= 0");
+                    }
+                }
             }
         }
     }

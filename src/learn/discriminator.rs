@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::elu::{elu, elu_slope};
+use super::activation::{elu, elu_slope};
 use super::nn::{Mlp, matrix, train_device, uniform, values};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]

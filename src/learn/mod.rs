@@ -2,10 +2,10 @@
 //! policies, PPO with GAE and a NaN guard, running normalizers, exact checkpoints, and the
 //! self-tests that prove it learns.
 
+pub mod activation;
 pub mod checkpoint;
 pub mod discriminator;
 pub mod dqn;
-pub mod elu;
 pub mod estimator;
 pub mod lagrangian;
 pub mod nn;

@@ -115,7 +115,7 @@ impl Mlp {
         for (i, l) in self.layers.iter().enumerate() {
             x = l.forward(x);
             if i + 1 < n {
-                x = super::elu::elu(x);
+                x = super::activation::elu(x);
             }
         }
         x

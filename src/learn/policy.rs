@@ -199,7 +199,7 @@ impl FlowActor {
         let s = match self.bound {
             ScaleBound::None => s,
             ScaleBound::Clip => s.clamp(-l, l),
-            ScaleBound::Tanh => s.tanh() * l,
+            ScaleBound::Tanh => super::activation::tanh(s) * l,
             ScaleBound::NoScale => s.zeros_like(),
         };
         let free = (c.mask.clone() * (-1.0) + 1.0).unsqueeze_dim::<2>(0);

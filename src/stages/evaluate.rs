@@ -97,10 +97,11 @@ impl StageKind for EvaluateKind {
     }
 
     fn version(&self) -> u32 {
-        // 6: ELU as one fused op with its own exp (src/learn/elu.rs);
+        // 7: ELU by our expm1, tanh fused (src/learn/activation.rs);
+        // 6: ELU as one fused op with its own exp;
         // 5: AVX-512 matrix kernels (burn-flex x86-v4);
         // 4: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        6
+        7
     }
 
     fn summary(&self) -> &'static str {
