@@ -296,25 +296,20 @@ mod tests {
     /// and the exact values at 0 and at large inputs.
     #[test]
     fn expm1_and_tanh_match_libm_to_a_few_ulp() {
-        let (mut worst_expm1, mut worst_tanh) = (0.0f64, 0.0f64);
-        let mut x = -90.0f32;
-        while x <= 0.0 {
-            let want = (x as f64).exp_m1();
-            let got = expm1_nonpositive(x) as f64;
-            if want != 0.0 {
-                worst_expm1 = worst_expm1.max(((got - want) / want).abs());
+        // Worst |ours - f64| / |f64| over [lo, hi], stepping 1e-6 near 0 and 1e-3 elsewhere.
+        let worst = |ours: fn(f32) -> f32, exact: fn(f64) -> f64, lo: f32, hi: f32| {
+            let (mut worst, mut x) = (0.0f64, lo);
+            while x <= hi {
+                let want = exact(x as f64);
+                if want != 0.0 {
+                    worst = worst.max(((ours(x) as f64 - want) / want).abs());
+                }
+                x += if x.abs() < 0.01 { 1e-6 } else { 1e-3 };
             }
-            x += if x.abs() < 0.01 { 1e-6 } else { 1e-3 };
-        }
-        let mut x = -12.0f32;
-        while x <= 12.0 {
-            let want = (x as f64).tanh();
-            let got = tanh_value(x) as f64;
-            if want != 0.0 {
-                worst_tanh = worst_tanh.max(((got - want) / want).abs());
-            }
-            x += if x.abs() < 0.01 { 1e-6 } else { 1e-3 };
-        }
+            worst
+        };
+        let worst_expm1 = worst(expm1_nonpositive, f64::exp_m1, -90.0, 0.0);
+        let worst_tanh = worst(tanh_value, f64::tanh, -12.0, 12.0);
         assert!(
             worst_expm1 < 1.5e-7,
             "expm1: worst relative error {worst_expm1}"
