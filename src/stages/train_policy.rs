@@ -326,26 +326,28 @@ impl Stage for TrainPolicyStage {
             threads: ctx.threads,
         };
         let started = std::time::Instant::now();
+        // The log pools the episodes of the last 10 iterations: once a policy stands, few
+        // episodes end in any one iteration (the curves keep the per-iteration figures).
+        let window = std::sync::Mutex::new(EpisodeWindow::default());
+        let window = || {
+            window
+                .lock()
+                .unwrap_or_else(|poisoned| poisoned.into_inner())
+        };
         let progress = |done: u64, total: u64, row: &CurveRow| {
+            window().push(row);
             ctx.set_progress(
                 done,
                 total,
-                &format!(
-                    "reward {:.3} r_T {:.3} episode {:.1} s",
-                    row.reward,
-                    row.task_reward,
-                    row.episode_s.unwrap_or(f64::NAN)
-                ),
+                &format!("reward {:.3} r_T {:.3}", row.reward, row.task_reward),
             );
             if done.is_multiple_of(10) || done == total {
                 ctx.log(&format!(
-                    "iteration {done}/{total}: reward {:.4}, r_T {:.4}, episode {:.2} s, falls {:.2}, \
-                     tracking {:.2}, level {:.2}, W {:.3}, kl {:.4}, {:.0} s",
+                    "iteration {done}/{total}: reward {:.4}, r_T {:.4}, {}, level {:.2}, W {:.3}, \
+                     kl {:.4}, {:.0} s",
                     row.reward,
                     row.task_reward,
-                    row.episode_s.unwrap_or(f64::NAN),
-                    row.fall_rate.unwrap_or(f64::NAN),
-                    row.tracking_ratio.unwrap_or(f64::NAN),
+                    window().take(),
                     row.terrain_level,
                     row.wasserstein.unwrap_or(f64::NAN),
                     row.kl,
@@ -433,4 +435,55 @@ pub fn load_trained(dir: &std::path::Path) -> Result<(crate::learn::ppo::Ppo, En
     let env_path = dir.join("env.toml");
     let env = EnvConfig::load(&env_path).map_err(|e| anyhow!("{}: {e}", env_path.display()))?;
     Ok((ppo, env))
+}
+
+/// Episodes that ended over the iterations since the log last printed them.
+#[derive(Default)]
+struct EpisodeWindow {
+    iterations: u64,
+    episodes: u64,
+    falls: f64,
+    seconds: f64,
+    tracking: f64,
+    tracked: u64,
+}
+
+impl EpisodeWindow {
+    fn push(&mut self, row: &CurveRow) {
+        self.iterations += 1;
+        let n = row.episodes;
+        self.episodes += n;
+        self.falls += row.fall_rate.unwrap_or(0.0) * n as f64;
+        self.seconds += row.episode_s.unwrap_or(0.0) * n as f64;
+        if let Some(t) = row.tracking_ratio {
+            self.tracking += t * n as f64;
+            self.tracked += n;
+        }
+    }
+
+    /// The summary for the log, and a fresh window.
+    fn take(&mut self) -> String {
+        let w = std::mem::take(self);
+        if w.episodes == 0 {
+            return format!("no episode ended in {} iterations", w.iterations);
+        }
+        let n = w.episodes as f64;
+        let tracking = if w.tracked > 0 {
+            format!("{:.2}", w.tracking / w.tracked as f64)
+        } else {
+            "n/a".into()
+        };
+        let noun = if w.episodes == 1 {
+            "episode"
+        } else {
+            "episodes"
+        };
+        format!(
+            "{} {noun} ended in {} iterations: {:.2} s, falls {:.2}, tracking {tracking}",
+            w.episodes,
+            w.iterations,
+            w.seconds / n,
+            w.falls / n
+        )
+    }
 }
