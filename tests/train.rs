@@ -460,6 +460,12 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
 
 #[test]
 fn bad_training_settings_are_located_errors() {
+    // A dry run of the pipeline fails; its stderr.
+    let dry_run_error = |pipeline: &str| {
+        let r = workspace(pipeline).hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
+        assert_ne!(r.code, 0);
+        r.stderr
+    };
     let bad = PIPELINE
         .replace(
             "steps_per_env = 8",
@@ -473,10 +479,7 @@ fn bad_training_settings_are_located_errors() {
             "[stages.recovery.ppo]",
             "[stages.recovery.env.disturbances]\nhz = 2.0\n\n[stages.recovery.ppo]",
         );
-    let ws = workspace(&bad);
-    let r = ws.hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
-    assert_ne!(r.code, 0);
-    let err = r.stderr;
+    let err = dry_run_error(&bad);
     assert!(
         err.contains("tiny.toml:") && err.contains("stages.walk.ppo.learning_rat: unknown field"),
         "{err}"
@@ -487,26 +490,19 @@ fn bad_training_settings_are_located_errors() {
         "{err}"
     );
     // Counts that cannot be zero are located too.
-    let ws = workspace(&PIPELINE.replace("steps_per_env = 8", "steps_per_env = 8\nslices = 0"));
-    let r = ws.hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
-    assert_ne!(r.code, 0);
+    let err =
+        dry_run_error(&PIPELINE.replace("steps_per_env = 8", "steps_per_env = 8\nslices = 0"));
     assert!(
-        r.stderr
-            .contains("stages.walk.ppo.slices: must be at least 1"),
-        "{}",
-        r.stderr
+        err.contains("stages.walk.ppo.slices: must be at least 1"),
+        "{err}"
     );
     // Estimator settings are checked once the [ppo] table decodes.
-    let ws = workspace(&PIPELINE.replace(
+    let err = dry_run_error(&PIPELINE.replace(
         "estimator = { hidden = [32], latent = 4 }",
         "estimator = { hidden = [32], latent = 4, fourier_bands = 40 }",
     ));
-    let r = ws.hw(&["run", "pipelines/tiny.toml", "--dry-run"]);
-    assert_ne!(r.code, 0);
     assert!(
-        r.stderr
-            .contains("stages.walk.ppo.estimator.fourier_bands: at most 16 bands"),
-        "{}",
-        r.stderr
+        err.contains("stages.walk.ppo.estimator.fourier_bands: at most 16 bands"),
+        "{err}"
     );
 }
