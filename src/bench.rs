@@ -269,6 +269,7 @@ pub fn learn(batch: usize, repeat: usize, only: Option<&str>, json_out: bool) ->
     if json_out {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
+        println!("{}", crate::numerics::describe());
         for r in &rows {
             println!(
                 "{:<30} {} thread(s): {:>9.0} samples/s per PPO minibatch of {}; actor on 64 obs {:.3} ms",

@@ -103,6 +103,9 @@ pub struct RunArgs<'a> {
 pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32> {
     let (p, dag) = ws.load(args.pipeline, args.sets)?;
     let store = Store::open(ws.store_dir.clone())?;
+    if let Some(why) = crate::numerics::portability_warning() {
+        eprintln!("warning: {why}");
+    }
     let _guard = if args.dry_run {
         None
     } else {

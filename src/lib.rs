@@ -10,6 +10,7 @@ pub mod env;
 pub mod eval;
 pub mod learn;
 pub mod motion;
+pub mod numerics;
 pub mod pipeline;
 pub mod record;
 pub mod report;

@@ -254,12 +254,21 @@ fn map_f32(
     Ok(out)
 }
 
-/// The loop, compiled for AVX-512 where the CPU has it (same bits: no FMA contraction).
+/// The loop, compiled for the widest SIMD the CPU has. Unlike a reduction it needs no cap
+/// in the portable numeric mode (src/numerics.rs): each element is computed alone, without
+/// FMA contraction, so AVX-512, AVX2 and SSE2 give the same bits (tests/determinism.rs
+/// runs it on an emulated AVX2-only CPU).
 fn kernel(out: &mut [f32], other: Option<&[f32]>, f: &(impl Fn(f32, f32) -> f32 + Sync)) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU has AVX-512F, checked just above.
         unsafe { kernel_avx512(out, other, f) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { kernel_avx2(out, other, f) };
         return;
     }
     kernel_plain(out, other, f);
@@ -284,6 +293,12 @@ fn kernel_plain(out: &mut [f32], other: Option<&[f32]>, f: &impl Fn(f32, f32) ->
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn kernel_avx512(out: &mut [f32], other: Option<&[f32]>, f: &impl Fn(f32, f32) -> f32) {
+    kernel_plain(out, other, f);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn kernel_avx2(out: &mut [f32], other: Option<&[f32]>, f: &impl Fn(f32, f32) -> f32) {
     kernel_plain(out, other, f);
 }
 
