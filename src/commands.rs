@@ -168,7 +168,7 @@ pub fn status(ws: &Workspace, pipeline: Option<&Path>, sets: &[String], json: bo
     let store = Store::existing(ws.store_dir.clone());
     let lock = LockFile::read_if_exists(&lock::lock_path(&p.file))?;
     let planner = Planner::new(&p);
-    let all = statuses(&planner, &dag, &store, lock.as_ref());
+    let all = statuses(&planner, &dag, &store, lock.as_ref(), true);
     if json {
         let v: Vec<_> = all
             .iter()
@@ -210,7 +210,7 @@ pub fn report(ws: &Workspace, pipeline: Option<&Path>, sets: &[String], open: bo
     let store = Store::existing(ws.store_dir.clone());
     let lock = LockFile::read_if_exists(&lock::lock_path(&p.file))?;
     let planner = Planner::new(&p);
-    let all = statuses(&planner, &dag, &store, lock.as_ref());
+    let all = statuses(&planner, &dag, &store, lock.as_ref(), false);
     let Some(id) = dag
         .order
         .iter()
@@ -379,7 +379,7 @@ pub fn show(
     run::check_ids(&p, &[id.to_string()], "show")?;
     let store = Store::existing(ws.store_dir.clone());
     let planner = Planner::new(&p);
-    let all = statuses(&planner, &dag, &store, None);
+    let all = statuses(&planner, &dag, &store, None, true);
     let Some((_, st)) = all.into_iter().find(|(s, _)| s == id) else {
         bail!("no stage named `{id}`");
     };
@@ -449,8 +449,17 @@ pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
         .filter(|e| !store.object_dir(&e.output).is_dir())
         .map(|e| e.output.clone())
         .collect();
+    let bad_index: Vec<String> = store
+        .bad_index_files()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    let intact = corrupted.is_empty() && missing.is_empty() && bad_index.is_empty();
     if json {
-        print_json(&json!({"checked": checked, "corrupted": corrupted, "missing": missing}))?;
+        print_json(&json!({
+            "checked": checked, "corrupted": corrupted, "missing": missing,
+            "corrupted_index": bad_index,
+        }))?;
     } else {
         for c in &corrupted {
             eprintln!("corrupted object: {}", store.object_dir(c).display());
@@ -458,21 +467,25 @@ pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
         for m in &missing {
             eprintln!("missing object (listed in the index): {m}");
         }
-        if corrupted.is_empty() && missing.is_empty() {
-            println!("verified {checked} objects: all intact");
+        for b in &bad_index {
+            eprintln!("corrupted index entry (unreadable): {b}");
+        }
+        if intact {
+            println!(
+                "verified {checked} objects and {} index entries: all intact",
+                entries.len()
+            );
         } else {
             println!(
-                "verified {checked} objects: {} corrupted, {} missing; `hwcpipe run` recomputes them",
+                "verified {checked} objects: {} corrupted, {} missing, {} index entries corrupted; \
+                 `hwcpipe run` recomputes them",
                 corrupted.len(),
-                missing.len()
+                missing.len(),
+                bad_index.len()
             );
         }
     }
-    Ok(if corrupted.is_empty() && missing.is_empty() {
-        0
-    } else {
-        EXIT_FAILED
-    })
+    Ok(if intact { 0 } else { EXIT_FAILED })
 }
 
 pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> Result<i32> {

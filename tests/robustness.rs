@@ -128,40 +128,56 @@ fn kill_9_mid_stage_then_resume_gives_the_same_lock() {
     assert_eq!(ws.hw(&["verify"]).code, 0);
 }
 
+/// SIGINT to hwcpipe alone, and to its whole process group as a terminal's Ctrl-C sends
+/// it: the same graceful stop, exit 130 and resume hint either way (the stage's command
+/// runs in a group of its own, so only hwcpipe sees the terminal's signal).
 #[test]
 fn ctrl_c_stops_gracefully_and_says_how_to_resume() {
-    let ws = counter();
-    let child = ws
-        .cmd(&["run", "pipelines/counter.toml", "--grace", "5"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn");
-    wait_for("progress >= 2", Duration::from_secs(30), || {
-        work_progress(&ws).is_some_and(|p| p >= 2)
-    });
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let out = child.wait_with_output().expect("wait");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(130), "{stdout}\n{stderr}");
-    assert!(
-        stdout.contains("interrupted") && stdout.contains("count"),
-        "{stdout}"
-    );
-    assert!(
-        stderr.contains("hwcpipe run pipelines/counter.toml") && stderr.contains("resume"),
-        "{stderr}"
-    );
-    assert!(work_progress(&ws).is_some(), "checkpoint kept");
-    let r = ws.run_ok(&["pipelines/counter.toml"]);
-    assert_eq!(
-        r.status_of("count").as_deref(),
-        Some("resumed"),
-        "{}",
-        r.stdout
-    );
+    for to_group in [false, true] {
+        let ws = counter();
+        let child = ws
+            .cmd(&["run", "pipelines/counter.toml", "--grace", "5"])
+            .process_group(0)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        wait_for("progress >= 2", Duration::from_secs(30), || {
+            work_progress(&ws).is_some_and(|p| p >= 2)
+        });
+        let target = if to_group {
+            -(child.id() as i32)
+        } else {
+            child.id() as i32
+        };
+        // SAFETY: signalling our own child (or the process group made for it).
+        unsafe { libc::kill(target, libc::SIGINT) };
+        let out = child.wait_with_output().expect("wait");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let how = if to_group { "group" } else { "pid" };
+        assert_eq!(
+            out.status.code(),
+            Some(130),
+            "SIGINT to {how}: {stdout}\n{stderr}"
+        );
+        assert!(
+            stdout.contains("interrupted") && stdout.contains("count"),
+            "SIGINT to {how}: {stdout}"
+        );
+        assert!(
+            stderr.contains("hwcpipe run pipelines/counter.toml") && stderr.contains("resume"),
+            "SIGINT to {how}: {stderr}"
+        );
+        assert!(work_progress(&ws).is_some(), "checkpoint kept");
+        let r = ws.run_ok(&["pipelines/counter.toml"]);
+        assert_eq!(
+            r.status_of("count").as_deref(),
+            Some("resumed"),
+            "{}",
+            r.stdout
+        );
+    }
 }
 
 #[test]
@@ -184,10 +200,86 @@ fn a_flipped_byte_is_found_by_verify_and_recomputed_by_run() {
     let bad = ws.hw(&["verify"]);
     assert_eq!(bad.code, 1);
     assert!(bad.stderr.contains(&object), "{}", bad.stderr);
+    // status tells the truth too.
+    let st = ws.hw(&["status", "pipelines/diamond.toml"]);
+    assert!(
+        st.stdout.contains("b  stale") && st.stdout.contains("is corrupted"),
+        "{}",
+        st.stdout
+    );
 
     let r = ws.run_ok(&["pipelines/diamond.toml"]);
     assert_eq!(r.status_of("b").as_deref(), Some("ran"), "{}", r.stdout);
     assert_eq!(r.with_status("cached"), ["a", "c", "d"]);
+    assert!(
+        r.stderr.contains("is corrupted; running `b` again"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(ws.hw(&["verify"]).code, 0);
+}
+
+/// A truncated index entry and a deleted object are each named for what they are, by
+/// verify, status and run (the index was not checked, and a deleted object was called
+/// corrupted).
+#[test]
+fn a_truncated_index_entry_and_a_deleted_object_are_named_as_such() {
+    let ws = diamond();
+    ws.run_ok(&["pipelines/diamond.toml"]);
+    let show = |stage: &str| -> serde_json::Value {
+        let r = ws.hw(&["show", "pipelines/diamond.toml", stage, "--json"]);
+        serde_json::from_str(&r.stdout).expect("json")
+    };
+    let (b, c) = (show("b"), show("c"));
+    // Truncate b's index entry.
+    let index = ws.path(&format!(
+        ".hwcpipe/index/{}.json",
+        b["key"].as_str().expect("key")
+    ));
+    let text = std::fs::read_to_string(&index).expect("index");
+    std::fs::write(&index, &text[..text.len() / 2]).expect("truncate");
+    // Delete c's object.
+    let object = std::path::PathBuf::from(c["path"].as_str().expect("path"));
+    for e in walkdir::WalkDir::new(&object).into_iter().flatten() {
+        if e.file_type().is_dir() {
+            let mut p = std::fs::metadata(e.path()).expect("meta").permissions();
+            #[allow(clippy::permissions_set_readonly_false)]
+            p.set_readonly(false);
+            std::fs::set_permissions(e.path(), p).expect("chmod");
+        }
+    }
+    std::fs::remove_dir_all(&object).expect("delete");
+
+    let v = ws.hw(&["verify"]);
+    assert_eq!(v.code, 1);
+    assert!(
+        v.stderr.contains("corrupted index entry")
+            && v.stderr.contains(&index.display().to_string()),
+        "{}",
+        v.stderr
+    );
+    assert!(v.stderr.contains("missing object"), "{}", v.stderr);
+    assert!(!v.stderr.contains("corrupted object"), "{}", v.stderr);
+
+    let st = ws.hw(&["status", "pipelines/diamond.toml"]).stdout;
+    assert!(
+        st.contains("index entry in the store is unreadable"),
+        "{st}"
+    );
+    assert!(st.contains("is missing"), "{st}");
+
+    let r = ws.run_ok(&["pipelines/diamond.toml"]);
+    assert!(
+        r.stderr.contains("index entry for stage `b`"),
+        "{}",
+        r.stderr
+    );
+    assert!(
+        r.stderr.contains("is missing; running `c` again"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(r.with_status("ran"), ["b", "c"], "{}", r.stdout);
     assert_eq!(ws.hw(&["verify"]).code, 0);
 }
 
@@ -267,5 +359,124 @@ fn independent_stages_overlap_with_two_jobs() {
     assert!(
         xs < ye && ys < xe,
         "intervals [{xs},{xe}] and [{ys},{ye}] do not overlap"
+    );
+}
+
+/// Everything works for a user who is not root: the store's commit moved a directory it
+/// had already made read-only, which only root may do. As root the test drops to
+/// `nobody` with setpriv (skipping, with a message, where it cannot).
+#[test]
+fn a_pipeline_runs_and_reruns_as_an_unprivileged_user() {
+    let ws = diamond();
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    let mut cmd = if root {
+        let probe = std::process::Command::new("setpriv")
+            .args(["--reuid=65534", "--regid=65534", "--clear-groups", "true"])
+            .output();
+        if !probe.is_ok_and(|o| o.status.success()) {
+            eprintln!("skipped: running as root and setpriv cannot drop to uid 65534 here");
+            return;
+        }
+        // The binary must be reachable by nobody: a copy in the workspace, all of it theirs.
+        std::fs::copy(common::bin(), ws.path("hwcpipe")).expect("copy binary");
+        let chown = std::process::Command::new("chown")
+            .args(["-R", "65534:65534"])
+            .arg(ws.root())
+            .status()
+            .expect("chown");
+        assert!(chown.success());
+        let mut c = std::process::Command::new("setpriv");
+        c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .arg(ws.path("hwcpipe"));
+        c
+    } else {
+        std::process::Command::new(common::bin())
+    };
+    cmd.current_dir(ws.root())
+        .args(["run", "pipelines/diamond.toml"])
+        .env_remove("HWCPIPE_STORE");
+    let run = |c: &mut std::process::Command| common::Run::from(c.output().expect("run"));
+    let first = run(&mut cmd);
+    assert_eq!(
+        first.code, 0,
+        "unprivileged run failed:\n{}\n{}",
+        first.stdout, first.stderr
+    );
+    assert_eq!(first.with_status("ran"), ["a", "b", "c", "d"]);
+    let again = run(&mut cmd);
+    assert_eq!(again.code, 0, "{}", again.stderr);
+    assert_eq!(again.with_status("cached"), ["a", "b", "c", "d"]);
+    // Its objects are read-only, top directory included.
+    use std::os::unix::fs::PermissionsExt;
+    let objects: Vec<_> = std::fs::read_dir(ws.path(".hwcpipe/objects"))
+        .expect("objects")
+        .flatten()
+        .collect();
+    assert_eq!(objects.len(), 4);
+    for o in objects {
+        let mode = o.metadata().expect("stat").permissions().mode();
+        assert_eq!(
+            mode & 0o222,
+            0,
+            "{} is writable ({mode:o})",
+            o.path().display()
+        );
+    }
+}
+
+/// The process group a command stage runs in, from its checkpoint's writer lock.
+fn stage_group(ws: &Ws) -> Option<i32> {
+    std::fs::read_dir(ws.path(".hwcpipe/work"))
+        .ok()?
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "writer"))
+        .find_map(|e| std::fs::read_to_string(e.path()).ok()?.trim().parse().ok())
+}
+
+/// kill -9 of `hwcpipe run` alone (not its process group) at five moments of a
+/// checkpointing stage: the stage's processes die with it every time (none writes the
+/// checkpoint beside the next run), and the resumed runs end in the lock an uninterrupted
+/// run writes.
+#[test]
+fn kill_9_at_five_moments_leaves_no_stage_process_and_resumes_to_the_same_lock() {
+    let ws = counter();
+    for target in [1, 3, 5, 6, 8] {
+        let mut child = ws
+            .cmd(&["run", "pipelines/counter.toml"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn");
+        wait_for(
+            &format!("progress >= {target}"),
+            Duration::from_secs(30),
+            || work_progress(&ws).is_some_and(|p| p >= target),
+        );
+        let group = stage_group(&ws).expect("the stage's writer lock names its group");
+        // SAFETY: signalling the hwcpipe process we started.
+        unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+        let _ = child.wait();
+        // SAFETY: kill(2) with signal 0 only asks whether the group has members.
+        wait_for(
+            &format!("the stage's process group {group} to die with hwcpipe"),
+            Duration::from_secs(3),
+            || unsafe { libc::kill(-group, 0) } != 0,
+        );
+        let saved = work_progress(&ws).expect("checkpoint survives");
+        assert!(saved >= target, "saved {saved} < {target}");
+    }
+    let r = ws.run_ok(&["pipelines/counter.toml"]);
+    assert_eq!(
+        r.status_of("count").as_deref(),
+        Some("resumed"),
+        "{}",
+        r.stdout
+    );
+    let straight = counter();
+    straight.run_ok(&["pipelines/counter.toml"]);
+    assert_eq!(
+        ws.read("pipelines/counter.lock"),
+        straight.read("pipelines/counter.lock")
     );
 }

@@ -138,12 +138,15 @@ pub enum StageStatus {
     },
 }
 
-/// The status of every stage, in topological order, without running anything.
+/// The status of every stage, in topological order, without running anything. With
+/// `verify`, a stored output counts only if it still hashes to its name (`status`, `show`);
+/// without, only if it is there (the lock writer, right after a run checked it).
 pub fn statuses(
     planner: &Planner<'_>,
     dag: &Dag,
     store: &Store,
     lock: Option<&LockFile>,
+    verify: bool,
 ) -> Vec<(String, StageStatus)> {
     let p = planner.pipeline;
     let mut done: BTreeMap<String, IndexEntry> = BTreeMap::new();
@@ -174,18 +177,31 @@ pub fn statuses(
                     key: None,
                     reasons: vec![format!("{e:#}")],
                 },
-                Ok(k) => match store
-                    .lookup(&k.key)
-                    .filter(|e| store.object_dir(&e.output).is_dir())
-                {
-                    Some(entry) => StageStatus::UpToDate { key: k.key, entry },
-                    None => match locked {
+                Ok(k) => match store.lookup(&k.key) {
+                    // Up to date only if the output is there and intact (status tells the
+                    // truth; a run would recompute it).
+                    Some(entry) if verify => match store.object_problem(&entry) {
+                        None => StageStatus::UpToDate { key: k.key, entry },
+                        Some(problem) => StageStatus::Stale {
+                            key: Some(k.key),
+                            reasons: vec![format!(
+                                "inputs unchanged, but its stored output {} is {problem}",
+                                super::hash::short(&entry.output)
+                            )],
+                        },
+                    },
+                    Some(entry) if store.object_dir(&entry.output).is_dir() => {
+                        StageStatus::UpToDate { key: k.key, entry }
+                    }
+                    _ => match locked {
                         None => StageStatus::NeverRun,
                         Some(l) if l.key == k.key => StageStatus::Stale {
+                            reasons: vec![if store.has_index_file(&k.key) {
+                                "inputs unchanged, but its index entry in the store is unreadable (corrupted)".into()
+                            } else {
+                                "inputs unchanged, but the output is not in the store".into()
+                            }],
                             key: Some(k.key),
-                            reasons: vec![
-                                "inputs unchanged, but the output is not in the store".into(),
-                            ],
                         },
                         Some(l) => {
                             let reasons = match store.lookup(&l.key) {

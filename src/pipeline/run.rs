@@ -7,7 +7,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -177,16 +177,27 @@ pub fn run(
                         }
                     };
                     if !force.contains(id)
+                        && store.lookup(&keyed.key).is_none()
+                        && store.has_index_file(&keyed.key)
+                    {
+                        mp.suspend(|| {
+                            eprintln!(
+                                "warning: the store's index entry for stage `{id}` (key {}) is unreadable; running `{id}` again",
+                                short(&keyed.key)
+                            )
+                        });
+                    }
+                    if !force.contains(id)
                         && let Some(entry) = store.lookup(&keyed.key)
                     {
-                        if store.verify_object(&entry) {
+                        let Some(problem) = store.object_problem(&entry) else {
                             emit(simple(id, "cached", Some(&entry), None), &mut out, &mp);
                             state.insert(id.clone(), St::Done(Box::new(entry)));
                             continue;
-                        }
+                        };
                         mp.suspend(|| {
                             eprintln!(
-                                "warning: the stored output {} of stage `{id}` is corrupted; running `{id}` again",
+                                "warning: the stored output {} of stage `{id}` is {problem}; running `{id}` again",
                                 short(&entry.output)
                             )
                         });
@@ -331,6 +342,7 @@ fn execute(
     progress: ProgressBar,
 ) -> Result<(IndexEntry, bool)> {
     let work = store.work_dir(&keyed.key);
+    let writer = lock_writer(&work, &def.id)?;
     let resumed = std::fs::read_dir(&work).is_ok_and(|mut d| d.next().is_some());
     std::fs::create_dir_all(&work)?;
     let tmp = store.new_tmp_dir(&keyed.key)?;
@@ -361,6 +373,7 @@ fn execute(
         threads,
         cancel,
         progress,
+        writer: &writer,
     };
     let started = std::time::Instant::now();
     let result = def.stage.run(&ctx).and_then(|()| {
@@ -370,6 +383,7 @@ fn execute(
     match result {
         Ok(entry) => {
             remove_dir_all_forced(&work)?;
+            let _ = std::fs::remove_file(work.with_extension("writer"));
             Ok((entry, resumed))
         }
         Err(e) => {
@@ -381,6 +395,51 @@ fn execute(
             Err(e)
         }
     }
+}
+
+/// Takes the exclusive lock on a stage's checkpoint directory (the file `<key>.writer`
+/// beside it). It is held by this run and by every process the stage starts (they inherit
+/// it), so it is still taken while a process of a killed run writes the directory.
+fn lock_writer(work: &std::path::Path, id: &str) -> Result<std::fs::File> {
+    use std::io::Read;
+    use std::os::fd::AsRawFd;
+    let path = work.with_extension("writer");
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)?;
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    // This run holds the store's lock, so a holder is left over from a killed run. One
+    // that is finishing a last short command (a `sleep`) lets go within moments: wait a
+    // little before refusing.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    // SAFETY (both calls): flock(2) on a descriptor this function owns.
+    while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0
+        && Instant::now() < deadline
+    {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let mut holder = String::new();
+        let _ = file.read_to_string(&mut holder);
+        let holder = holder.trim();
+        let how = if holder.is_empty() {
+            String::new()
+        } else {
+            format!(" (process group {holder}: `kill -- -{holder}`)")
+        };
+        bail!(
+            "stage `{id}`: a process of an earlier run still writes its checkpoint {}{how}; \
+             stop it, then run again",
+            work.display()
+        );
+    }
+    Ok(file)
 }
 
 /// Rewrites the lock file: every stage whose current key is in the store gets its entry;
@@ -402,7 +461,7 @@ pub fn write_lock(planner: &Planner<'_>, dag: &Dag, store: &Store) -> Result<boo
         pipeline: p.name.clone(),
         stages: BTreeMap::new(),
     };
-    for (id, status) in statuses(planner, dag, store, None) {
+    for (id, status) in statuses(planner, dag, store, None, false) {
         if let StageStatus::UpToDate { key, entry } = status {
             lock.stages.insert(
                 id.clone(),

@@ -160,6 +160,10 @@ pub struct StageCtx<'a> {
     pub threads: usize,
     pub cancel: &'a AtomicBool,
     pub progress: ProgressBar,
+    /// The exclusive lock on `checkpoint_dir` this run holds (`<key>.writer` beside it).
+    /// A stage that starts processes lets them inherit it, so a process outliving its
+    /// `hwcpipe` keeps the next run from writing the same checkpoint beside it.
+    pub writer: &'a std::fs::File,
 }
 
 impl StageCtx<'_> {

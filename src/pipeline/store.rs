@@ -83,11 +83,49 @@ impl Store {
 
     /// True when the object exists and its content still hashes to its name.
     pub fn verify_object(&self, entry: &IndexEntry) -> bool {
+        self.object_problem(entry).is_none()
+    }
+
+    /// What is wrong with an entry's object, if anything: "missing" (no such directory)
+    /// or "corrupted" (its content no longer hashes to its name).
+    pub fn object_problem(&self, entry: &IndexEntry) -> Option<&'static str> {
         let dir = self.object_dir(&entry.output);
-        match list_tree(&dir, false) {
-            Ok(files) => files == entry.files && tree_hash(&files) == entry.output,
-            Err(_) => false,
+        if !dir.is_dir() {
+            return Some("missing");
         }
+        match list_tree(&dir, false) {
+            Ok(files) if files == entry.files && tree_hash(&files) == entry.output => None,
+            _ => Some("corrupted"),
+        }
+    }
+
+    /// Index files that cannot be read as an entry for the key they are named after
+    /// (truncated, edited, or another key's entry).
+    pub fn bad_index_files(&self) -> Vec<PathBuf> {
+        let mut bad = Vec::new();
+        if let Ok(entries) = fs::read_dir(self.dir.join("index")) {
+            for e in entries.flatten() {
+                let path = e.path();
+                let key = path
+                    .file_stem()
+                    .and_then(|s| s.to_str())
+                    .unwrap_or_default();
+                let ok = fs::read_to_string(&path)
+                    .ok()
+                    .and_then(|t| serde_json::from_str::<IndexEntry>(&t).ok())
+                    .is_some_and(|entry| entry.key == key);
+                if !ok {
+                    bad.push(path);
+                }
+            }
+        }
+        bad.sort();
+        bad
+    }
+
+    /// Whether the store has an index file for this key (readable or not).
+    pub fn has_index_file(&self, key: &str) -> bool {
+        self.index_path(key).exists()
     }
 
     /// A fresh, empty directory to write a stage's output into.
@@ -143,14 +181,10 @@ impl Store {
                 remove_dir_all_forced(tmp)?;
             } else {
                 remove_dir_all_forced(&target)?;
-                make_read_only(tmp)?;
-                fs::rename(tmp, &target)?;
+                publish(tmp, &target)?;
             }
         } else {
-            make_read_only(tmp)?;
-            fs::rename(tmp, &target).with_context(|| {
-                format!("cannot move {} to {}", tmp.display(), target.display())
-            })?;
+            publish(tmp, &target)?;
         }
         write_atomic(
             &self.index_path(key),
@@ -283,13 +317,19 @@ fn set_mode(path: &Path, writable: bool, is_dir: bool) -> Result<()> {
     Ok(())
 }
 
-fn make_read_only(dir: &Path) -> Result<()> {
+/// Moves a finished temp directory into place as a read-only object. The top directory
+/// is made read-only only after the move: moving a directory to another parent rewrites
+/// its `..` entry, which needs write permission on it (root skips that check, other
+/// users do not).
+fn publish(tmp: &Path, target: &Path) -> Result<()> {
     // Children first: a read-only directory cannot have its entries changed.
-    for e in walkdir::WalkDir::new(dir).contents_first(true) {
+    for e in walkdir::WalkDir::new(tmp).min_depth(1).contents_first(true) {
         let e = e?;
         set_mode(e.path(), false, e.file_type().is_dir())?;
     }
-    Ok(())
+    fs::rename(tmp, target)
+        .with_context(|| format!("cannot move {} to {}", tmp.display(), target.display()))?;
+    set_mode(target, false, true)
 }
 
 pub fn remove_dir_all_forced(dir: &Path) -> Result<()> {

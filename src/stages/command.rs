@@ -12,6 +12,8 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, Write};
+use std::os::fd::AsRawFd;
+use std::os::unix::process::CommandExt;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -142,10 +144,35 @@ impl Stage for CommandStage {
         for (name, value) in &self.params {
             cmd.env(format!("HWCPIPE_PARAM_{}", name.to_uppercase()), value);
         }
+        // The command runs in a process group of its own, so a terminal's Ctrl-C reaches
+        // only hwcpipe, which stops the group with SIGTERM and the grace period (one path
+        // for both interrupts). It dies with the thread that started it (a kill -9 of
+        // hwcpipe included), and it and all it starts hold the checkpoint's writer lock.
+        let parent = std::process::id();
+        let writer = ctx.writer.as_raw_fd();
+        cmd.process_group(0);
+        // SAFETY: the hook only makes async-signal-safe calls (prctl, getppid, fcntl).
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0
+                    || libc::fcntl(writer, libc::F_SETFD, 0) != 0
+                {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if libc::getppid() as u32 != parent {
+                    // hwcpipe died between fork and prctl.
+                    return Err(std::io::Error::other("hwcpipe exited"));
+                }
+                Ok(())
+            });
+        }
         let mut child = cmd
             .spawn()
             .context("cannot start bash (is it installed?)")?;
         let pid = child.id() as libc::pid_t;
+        // The group to stop if a later run finds the lock still held.
+        let mut holder = ctx.writer;
+        let _ = holder.set_len(0).and_then(|()| write!(holder, "{pid}"));
 
         // stderr goes to the log and a short tail is kept for the error message.
         let tail = Arc::new(Mutex::new(VecDeque::<String>::new()));
@@ -179,13 +206,14 @@ impl Stage for CommandStage {
                     if ctx.cancelled() {
                         match signalled {
                             None => {
-                                // SAFETY: kill(2) on our own child's pid has no memory effects.
-                                unsafe { libc::kill(pid, libc::SIGTERM) };
+                                // SAFETY: kill(2) on our child's process group has no
+                                // memory effects.
+                                unsafe { libc::kill(-pid, libc::SIGTERM) };
                                 signalled = Some(Instant::now());
                             }
                             Some(t) if t.elapsed() > ctx.grace => {
                                 // SAFETY: as above.
-                                unsafe { libc::kill(pid, libc::SIGKILL) };
+                                unsafe { libc::kill(-pid, libc::SIGKILL) };
                             }
                             Some(_) => {}
                         }
