@@ -46,7 +46,7 @@ enum Cmd {
         #[arg(long, value_name = "ID")]
         force: Vec<String>,
         /// Stages run in parallel at most (default: number of cores).
-        #[arg(long, short = 'j', value_name = "N")]
+        #[arg(long, short = 'j', value_name = "N", value_parser = at_least_one)]
         jobs: Option<usize>,
         /// Override a value: --set stages.ID.key=VALUE (TOML syntax).
         #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -58,7 +58,7 @@ enum Cmd {
         #[arg(long)]
         wait: bool,
         /// Seconds a stage may take to checkpoint after Ctrl-C before it is killed.
-        #[arg(long, default_value_t = 30.0, value_name = "SECONDS")]
+        #[arg(long, default_value_t = 30.0, value_name = "SECONDS", value_parser = non_negative)]
         grace: f64,
         /// Threads each stage may use (default: one per core); outputs do not depend on it.
         #[arg(long, default_value_t = 0, value_name = "N")]
@@ -157,23 +157,24 @@ enum Cmd {
         /// directory.
         #[arg(long, default_value = "stand")]
         controller: String,
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = positive)]
         seconds: f64,
-        #[arg(long, default_value_t = 64)]
+        #[arg(long, default_value_t = 64, value_parser = at_least_one)]
         envs: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Worker threads (default: one per core); results do not depend on it.
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// Random force on the base, each component uniform in +- FORCE_N, resampled at 1 Hz.
-        #[arg(long, default_value_t = 0.0, value_name = "FORCE_N")]
+        /// A continuous random force on the base (not an impulse): each component uniform
+        /// in +- FORCE_N, resampled every second. 0 (the default) pushes nothing.
+        #[arg(long, default_value_t = 0.0, value_name = "FORCE_N", value_parser = non_negative)]
         push: f64,
         /// Solver iterations per physics step (each rebuilds the multibody mass matrix).
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = at_least_one)]
         solver_iterations: usize,
         /// Gauss-Seidel passes per solver iteration.
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, default_value_t = 4, value_parser = at_least_one)]
         pgs_iterations: usize,
         /// Record env 0 as MCAP (Foxglove).
         #[arg(long, value_name = "OUT.mcap")]
@@ -250,16 +251,16 @@ enum BenchCmd {
         robot: String,
         #[arg(long, default_value = "flat")]
         terrain: String,
-        #[arg(long, default_value_t = 64)]
+        #[arg(long, default_value_t = 64, value_parser = at_least_one)]
         envs: usize,
         /// Control steps per env.
         #[arg(long, default_value_t = 200)]
         steps: u64,
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = at_least_one)]
         solver_iterations: usize,
-        #[arg(long, default_value_t = 4)]
+        #[arg(long, default_value_t = 4, value_parser = at_least_one)]
         pgs_iterations: usize,
         #[arg(long)]
         json: bool,
@@ -277,6 +278,45 @@ enum BenchCmd {
 
 static CANCEL: AtomicBool = AtomicBool::new(false);
 static SIGNALS: AtomicUsize = AtomicUsize::new(0);
+
+/// Flag values: numbers that are finite and in range, or a clear error naming the value.
+fn finite(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}` is not a number"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is not a finite number"))
+    }
+}
+
+fn non_negative(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` is negative (must be >= 0)"))
+    }
+}
+
+fn positive(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("`{s}` must be positive"))
+    }
+}
+
+fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("`{s}` is not a whole number")),
+    }
+}
 
 fn main() {
     // Die quietly on a closed pipe (`hwcpipe dag X | head`), like other Unix tools.
@@ -345,9 +385,6 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             });
             let jobs =
                 jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-            if !grace.is_finite() || grace < 0.0 {
-                anyhow::bail!("--grace must be a non-negative number of seconds");
-            }
             commands::run(
                 &ws()?,
                 RunArgs {

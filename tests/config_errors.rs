@@ -194,3 +194,52 @@ fn a_bad_edit_after_a_good_run_loses_nothing() {
     assert_eq!(ws.read("pipelines/diamond.lock"), lock);
     assert_eq!(ws.hw(&["verify"]).code, 0);
 }
+
+/// Flag values out of range are refused before anything runs (clap's exit status 2),
+/// naming the flag and the value: a non-finite or negative push was ignored or gave NaN
+/// resets, `--jobs 0` was accepted.
+#[test]
+fn bad_flag_values_are_refused_with_the_flag_named() {
+    let ws = Ws::new();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["rollout", "--robot", "h1", "--push", "nan"],
+            "not a finite number",
+        ),
+        (
+            &["rollout", "--robot", "h1", "--push", "inf"],
+            "not a finite number",
+        ),
+        (&["rollout", "--robot", "h1", "--push=-5"], "is negative"),
+        (
+            &["rollout", "--robot", "h1", "--seconds", "0"],
+            "must be positive",
+        ),
+        (
+            &["rollout", "--robot", "h1", "--envs", "0"],
+            "must be at least 1",
+        ),
+        (
+            &["run", "pipelines/x.toml", "--jobs", "0"],
+            "must be at least 1",
+        ),
+        (&["run", "pipelines/x.toml", "--grace=-1"], "is negative"),
+        (&["bench", "env", "--envs", "0"], "must be at least 1"),
+    ];
+    for (args, expect) in cases {
+        let r = ws.hw(args);
+        assert_eq!(r.code, 2, "{args:?}: exit {}\n{}", r.code, r.stderr);
+        let flag = args
+            .iter()
+            .rev()
+            .find(|a| a.starts_with("--"))
+            .map(|a| a.split('=').next().unwrap_or(a))
+            .unwrap_or_default();
+        assert!(
+            r.stderr.contains(expect) && r.stderr.contains(flag),
+            "{args:?}: expected {expect:?} and {flag} in:\n{}",
+            r.stderr
+        );
+        assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    }
+}

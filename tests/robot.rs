@@ -213,6 +213,16 @@ fn bad_robot_toml_names_line_and_key() {
             "robot.physics_hz",
             "whole multiple",
         ),
+        (
+            base.replacen("stiffness = 200.0", "stiffness = nan", 1),
+            "pd[0].stiffness",
+            "must be a number >= 0",
+        ),
+        (
+            base.replacen("stiffness = 200.0", "stiffness = -5.0", 1),
+            "pd[0].stiffness",
+            "must be a number >= 0",
+        ),
     ];
     for (text, key, msg) in cases {
         write_robot(ws.root(), &text);
@@ -224,6 +234,54 @@ fn bad_robot_toml_names_line_and_key() {
             r.stderr
         );
         assert!(r.stderr.contains("robot.toml:"), "{}", r.stderr);
+    }
+}
+
+/// URDF joints that cannot be simulated are refused by `robot show` (and so before any
+/// rollout or stage), naming the file and the joint: swapped limits used to pass here and
+/// panic later inside the physics.
+#[test]
+fn bad_urdf_joints_are_refused_naming_file_and_joint() {
+    let toml = std::fs::read_to_string(root().join("robots/h1/robot.toml")).expect("toml");
+    let urdf = std::fs::read_to_string(root().join("robots/h1/h1.urdf")).expect("urdf");
+    let knee = r#"<limit lower="-0.26" upper="2.05" effort="300" velocity="14"/>"#;
+    assert!(urdf.contains(knee));
+    let knee_joint = r#"<joint name="left_knee_joint" type="revolute">"#;
+    let cases = [
+        (
+            urdf.replacen(
+                knee,
+                r#"<limit lower="2.05" upper="-0.26" effort="300" velocity="14"/>"#,
+                1,
+            ),
+            "joint `left_knee_joint`: limit lower 2.05 and upper -0.26",
+        ),
+        (
+            urdf.replacen(
+                knee,
+                r#"<limit lower="-0.26" upper="2.05" effort="-300" velocity="14"/>"#,
+                1,
+            ),
+            "joint `left_knee_joint`: limit effort -300 must be a number >= 0",
+        ),
+        (
+            urdf.replacen(
+                r#"<joint name="right_knee_joint" type="revolute">"#,
+                knee_joint,
+                1,
+            ),
+            "joint `left_knee_joint` is defined twice",
+        ),
+    ];
+    let ws = common::Ws::new();
+    for (text, msg) in cases {
+        write_robot(ws.root(), &toml);
+        std::fs::write(ws.path("robots/x/h1.urdf"), text).expect("write");
+        let r = ws.hw(&["robot", "show", "x"]);
+        assert_eq!(r.code, 2, "{msg}: {}", r.stderr);
+        assert!(r.stderr.contains(msg), "{msg}:\n{}", r.stderr);
+        assert!(r.stderr.contains("h1.urdf"), "{}", r.stderr);
+        assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
     }
 }
 

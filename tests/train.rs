@@ -506,3 +506,65 @@ fn bad_training_settings_are_located_errors() {
         "{err}"
     );
 }
+
+/// Out-of-range numbers and unknown reward terms, set from the command line, fail the
+/// dry run (and `status`) with the stage key named, before anything runs.
+#[test]
+fn bad_numbers_and_reward_terms_fail_the_dry_run_with_their_key() {
+    let ws = workspace(PIPELINE);
+    let cases = [
+        (
+            "ppo.learning_rate=nan",
+            "ppo.learning_rate: must be a positive number",
+        ),
+        (
+            "ppo.learning_rate=inf",
+            "ppo.learning_rate: must be a positive number",
+        ),
+        (
+            "ppo.learning_rate=-1.0",
+            "ppo.learning_rate: must be a positive number",
+        ),
+        ("ppo.gamma=nan", "ppo.gamma: a discount lies in [0, 1]"),
+        ("ppo.gamma=2.0", "ppo.gamma: a discount lies in [0, 1]"),
+        ("ppo.lam=-0.5", "ppo.lam: GAE's lambda lies in [0, 1]"),
+        ("ppo.clip=-1.0", "ppo.clip: must be a positive number"),
+        (
+            "ppo.entropy_coef=inf",
+            "ppo.entropy_coef: must be a number >= 0",
+        ),
+        (
+            "ppo.max_grad_norm=0.0",
+            "ppo.max_grad_norm: must be a positive number",
+        ),
+        (
+            "env.rewards.weights.alive=nan",
+            "env.rewards.weights.alive: the weight must be a finite number",
+        ),
+        (
+            "env.rewards.weights.alvie=1.0",
+            "env.rewards.weights.alvie: unknown reward term (known: ",
+        ),
+    ];
+    for (set, expect) in cases {
+        let set = format!("stages.walk.{set}");
+        for cmd in ["run", "status"] {
+            let mut args = vec![cmd, "pipelines/tiny.toml", "--set", &set];
+            if cmd == "run" {
+                args.push("--dry-run");
+            }
+            let r = ws.hw(&args);
+            assert_eq!(
+                r.code, 2,
+                "{cmd} --set {set}: exit {}\n{}",
+                r.code, r.stderr
+            );
+            assert!(
+                r.stderr.contains(&format!("stages.walk.{expect}")),
+                "{cmd} --set {set}:\n{}",
+                r.stderr
+            );
+            assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+        }
+    }
+}

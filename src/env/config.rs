@@ -83,7 +83,10 @@ impl EnvConfig {
         let errors: Vec<_> = cfg
             .problems()
             .into_iter()
-            .map(|(key, msg)| doc.error_at(&key, msg))
+            .map(|(key, msg)| {
+                let key: Vec<&str> = key.iter().map(String::as_str).collect();
+                doc.error_at(&key, msg)
+            })
             .collect();
         if errors.is_empty() {
             Ok(cfg)
@@ -93,13 +96,26 @@ impl EnvConfig {
     }
 
     /// Values out of range, as (key path, message).
-    pub fn problems(&self) -> Vec<(Vec<&'static str>, String)> {
+    pub fn problems(&self) -> Vec<(Vec<String>, String)> {
         let mut out = Vec::new();
-        let mut need = |ok: bool, key: &[&'static str], msg: &str| {
+        let mut need = |ok: bool, key: &[&str], msg: &str| {
             if !ok {
-                out.push((key.to_vec(), msg.to_string()));
+                out.push((key.iter().map(|k| k.to_string()).collect(), msg.to_string()));
             }
         };
+        for (name, w) in &self.rewards.weights {
+            let known = super::reward::TERMS.iter().any(|(n, _)| n == name);
+            let key = ["rewards", "weights", name.as_str()];
+            if !known {
+                let names: Vec<&str> = super::reward::TERMS.iter().map(|(n, _)| *n).collect();
+                need(
+                    false,
+                    &key,
+                    &format!("unknown reward term (known: {})", names.join(", ")),
+                );
+            }
+            need(w.is_finite(), &key, "the weight must be a finite number");
+        }
         let pos = |v: f64| v > 0.0 && v.is_finite();
         let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
         need(

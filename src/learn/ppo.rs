@@ -109,9 +109,9 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
-    /// Counts that must be positive, as (key, message); the stage locates them in the file.
+    /// Settings out of range, as (key, message); the stage locates them in the file.
     pub fn problems(&self) -> Vec<(&'static str, String)> {
-        [
+        let mut out: Vec<(&'static str, String)> = [
             ("epochs", self.epochs),
             ("minibatches", self.minibatches),
             ("slices", self.slices),
@@ -120,7 +120,50 @@ impl PpoConfig {
         .into_iter()
         .filter(|(_, v)| *v == 0)
         .map(|(k, _)| (k, "must be at least 1".to_string()))
-        .collect()
+        .collect();
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+        let unit = |v: f64| (0.0..=1.0).contains(&v);
+        for (key, ok, msg) in [
+            (
+                "learning_rate",
+                positive(self.learning_rate),
+                "must be a positive number",
+            ),
+            ("gamma", unit(self.gamma), "a discount lies in [0, 1]"),
+            ("lam", unit(self.lam), "GAE's lambda lies in [0, 1]"),
+            ("clip", positive(self.clip), "must be a positive number"),
+            (
+                "value_coef",
+                non_negative(self.value_coef),
+                "must be a number >= 0",
+            ),
+            (
+                "entropy_coef",
+                non_negative(self.entropy_coef),
+                "must be a number >= 0",
+            ),
+            (
+                "desired_kl",
+                positive(self.desired_kl),
+                "must be a positive number",
+            ),
+            (
+                "max_grad_norm",
+                positive(self.max_grad_norm),
+                "must be a positive number",
+            ),
+            (
+                "temperature",
+                positive(self.temperature),
+                "must be a positive number",
+            ),
+        ] {
+            if !ok {
+                out.push((key, msg.to_string()));
+            }
+        }
+        out
     }
 
     /// NFPO Table S1 (shared part), with the given policy.

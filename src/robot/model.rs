@@ -168,6 +168,9 @@ impl KinematicModel {
         let mut joint_index = BTreeMap::new();
         let mut dofs = Vec::new();
         for j in &robot.joints {
+            if joint_index.contains_key(&j.name) {
+                bail!("joint `{}` is defined twice", j.name);
+            }
             let parent = *link_index.get(&j.parent.link).with_context(|| {
                 format!(
                     "joint `{}`: unknown parent link `{}`",
@@ -203,6 +206,20 @@ impl KinematicModel {
                 JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
                 _ => (j.limit.lower, j.limit.upper),
             };
+            if matches!(kind, JointKind::Revolute | JointKind::Prismatic)
+                && !(lower.is_finite() && upper.is_finite() && lower <= upper)
+            {
+                bail!(
+                    "joint `{}`: limit lower {lower} and upper {upper} must be numbers with \
+                     lower <= upper",
+                    j.name
+                );
+            }
+            for (what, v) in [("effort", j.limit.effort), ("velocity", j.limit.velocity)] {
+                if kind != JointKind::Fixed && !(v.is_finite() && v >= 0.0) {
+                    bail!("joint `{}`: limit {what} {v} must be a number >= 0", j.name);
+                }
+            }
             joint_index.insert(j.name.clone(), index);
             joints.push(Joint {
                 name: j.name.clone(),

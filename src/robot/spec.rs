@@ -406,6 +406,19 @@ fn build(
     }
     // PD rules: the first whose `match` is a substring of the joint name wins.
     let gains = |rules: &[RawPd], table: &str, errors: &mut Vec<Diagnostic>| {
+        for (i, r) in rules.iter().enumerate() {
+            for (name, v) in [
+                ("stiffness", Some(r.stiffness)),
+                ("damping", Some(r.damping)),
+                ("torque_limit", r.torque_limit),
+            ] {
+                if v.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
+                    let mut path: Vec<Seg> = table.split('.').map(|k| Seg::Key(k.into())).collect();
+                    path.extend([Seg::Index(i), Seg::Key(name.into())]);
+                    errors.push(at(&path, "must be a number >= 0".into()));
+                }
+            }
+        }
         let (mut kp, mut kd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         for (d, &j) in model.dofs.iter().enumerate() {
             let joint = &model.joints[j];

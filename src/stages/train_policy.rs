@@ -216,7 +216,7 @@ impl StageKind for TrainPolicyKind {
         if let Some(e) = &env {
             for (key, msg) in e.problems() {
                 let mut k = vec![Seg::Key("env".into())];
-                k.extend(key.iter().map(|s| Seg::Key((*s).into())));
+                k.extend(key.into_iter().map(Seg::Key));
                 errors.push(params.error(&k, msg));
             }
         }
