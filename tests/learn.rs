@@ -18,13 +18,12 @@ fn ppo_learns_point_mass_control_with_both_policy_families() {
 
 #[test]
 fn the_flow_reaches_both_goals_of_the_gridworld() {
+    // Exactly what `hwcpipe selftest gridworld` reports to a user.
     let o = selftest::run("gridworld").expect("selftest");
+    assert!(o.passed, "selftest gridworld fails: {:?}", o.figures);
     let f = o.figures["flow_goal_fractions"].as_array().unwrap();
     let (l, r) = (f[0].as_f64().unwrap(), f[1].as_f64().unwrap());
-    assert!(l + r >= 0.8, "flow success {}", l + r);
     assert!(l.min(r) >= 0.2, "flow uses one goal: {l} / {r}");
-    let g = o.figures["gaussian_success_rate"].as_f64().unwrap();
-    assert!(g >= 0.8, "gaussian success {g}");
 }
 
 #[test]
