@@ -1,10 +1,42 @@
-//! ONNX export: onnxruntime (Python) loads the file and gives the Rust actions.
+//! ONNX export: the exported actors give the Rust actions in tract (a Rust ONNX runtime,
+//! so this always runs) and in onnxruntime (Python), which a plain `cargo test` skips with a
+//! message where it is not installed and CI requires (`HWCPIPE_REQUIRE_ONNXRUNTIME=1`).
 
 use hwcpipe::learn::estimator::{EstimatorConfig, EstimatorTargets};
 use hwcpipe::learn::policy::{PolicySpec, ScaleBound};
 use hwcpipe::learn::ppo::{HistorySpec, Ppo, PpoConfig};
+use tract_onnx::prelude::*;
 
-fn onnxruntime_actions(model: &std::path::Path, obs: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+fn tract_actions(model: &std::path::Path, obs: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let run = || -> TractResult<Vec<f32>> {
+        let plan = tract_onnx::onnx()
+            .model_for_path(model)?
+            .with_input_fact(0, f32::fact([rows, cols]).into())?
+            .into_optimized()?
+            .into_runnable()?;
+        let input: Tensor =
+            tract_ndarray::Array2::from_shape_vec((rows, cols), obs.to_vec())?.into();
+        let out = plan.run(tvec!(input.into()))?;
+        Ok(out[0]
+            .to_plain_array_view::<f32>()?
+            .iter()
+            .copied()
+            .collect())
+    };
+    run().unwrap_or_else(|e| panic!("tract cannot run {}: {e:?}", model.display()))
+}
+
+fn require_onnxruntime() -> bool {
+    std::env::var("HWCPIPE_REQUIRE_ONNXRUNTIME").is_ok_and(|v| v == "1")
+}
+
+/// None where onnxruntime is not installed (and not required).
+fn onnxruntime_actions(
+    model: &std::path::Path,
+    obs: &[f32],
+    rows: usize,
+    cols: usize,
+) -> Option<Vec<f32>> {
     let script = r#"
 import json, sys
 import numpy as np
@@ -13,6 +45,18 @@ obs = np.array(json.loads(sys.argv[2]), dtype=np.float32).reshape(int(sys.argv[3
 s = ort.InferenceSession(sys.argv[1], providers=["CPUExecutionProvider"])
 print(json.dumps(s.run(["action"], {"obs": obs})[0].reshape(-1).tolist()))
 "#;
+    let available = std::process::Command::new("python3")
+        .args(["-c", "import onnxruntime"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !available {
+        assert!(
+            !require_onnxruntime(),
+            "HWCPIPE_REQUIRE_ONNXRUNTIME=1 but python3 cannot import onnxruntime \
+             (pip install onnxruntime)"
+        );
+        return None;
+    }
     let out = std::process::Command::new("python3")
         .arg("-c")
         .arg(script)
@@ -24,14 +68,24 @@ print(json.dumps(s.run(["action"], {"obs": obs})[0].reshape(-1).tolist()))
         .expect("python3 runs");
     assert!(
         out.status.success(),
-        "onnxruntime failed (pip install onnxruntime; .ci/run installs it):\n{}",
+        "onnxruntime failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("actions")
+    Some(serde_json::from_slice(&out.stdout).expect("actions"))
+}
+
+fn assert_close(name: &str, runtime: &str, rust: &[f32], other: &[f32]) {
+    assert_eq!(rust.len(), other.len(), "{name} in {runtime}");
+    for (a, b) in rust.iter().zip(other) {
+        assert!(
+            (a - b).abs() < 1e-4 * (1.0 + a.abs()),
+            "{name} in {runtime}: {rust:?} vs {other:?}"
+        );
+    }
 }
 
 #[test]
-fn exported_actors_give_the_rust_actions_in_onnxruntime() {
+fn exported_actors_give_the_rust_actions_in_tract_and_onnxruntime() {
     let dir = tempfile::tempdir().expect("tmp");
     let specs = [
         (
@@ -127,13 +181,10 @@ fn exported_actors_give_the_rust_actions_in_onnxruntime() {
         let path = dir.path().join(format!("{name}.onnx"));
         hwcpipe::learn::onnx::export_actor(&ppo, &path).expect("export");
         let rust = ppo.act_deterministic(&obs);
-        let ort = onnxruntime_actions(&path, &obs, rows, od);
-        assert_eq!(rust.len(), ort.len(), "{name}");
-        for (a, b) in rust.iter().zip(&ort) {
-            assert!(
-                (a - b).abs() < 1e-4 * (1.0 + a.abs()),
-                "{name}: {rust:?} vs {ort:?}"
-            );
+        assert_close(&name, "tract", &rust, &tract_actions(&path, &obs, rows, od));
+        match onnxruntime_actions(&path, &obs, rows, od) {
+            Some(ort) => assert_close(&name, "onnxruntime", &rust, &ort),
+            None => eprintln!("{name}: onnxruntime check skipped (pip install onnxruntime)"),
         }
     }
 }
