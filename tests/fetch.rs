@@ -141,6 +141,20 @@ fn http_fetch_verifies_checksums_and_reports_corruption_and_404() {
         "{}",
         r.stderr
     );
+    // ... and the manifest line that pins it.
+    let text = corrupt.read("motions/mini.toml");
+    let line = text
+        .lines()
+        .position(|l| l.contains(&want))
+        .expect("pinned")
+        + 1;
+    assert!(
+        r.stderr.contains(&format!(
+            "mini.toml:{line}: the sha256 pinned for subjects/35/35_02.amc"
+        )),
+        "{}",
+        r.stderr
+    );
     assert!(
         !corrupt.path("pipelines/fetch.lock").exists()
             || !corrupt

@@ -90,6 +90,16 @@ pub fn parse(file: &str, text: &str, asf: &Asf) -> Result<Amc, ParseError> {
             let n: i64 = toks[0]
                 .parse()
                 .map_err(|_| err(ln, format!("bad frame number `{}`", toks[0])))?;
+            // Frames are consecutive: a gap or a repeat would silently shift the clip's
+            // timing (every later frame would play at the wrong time).
+            if let Some(&prev) = amc.frame_numbers.last()
+                && n != prev + 1
+            {
+                return Err(err(
+                    ln,
+                    format!("frame number {n} after {prev}: frames must be consecutive"),
+                ));
+            }
             amc.frame_numbers.push(n);
             current = Some((ln, None, vec![None; asf.bones.len()]));
             continue;
@@ -203,6 +213,16 @@ mod tests {
                 "1\nroot 1 2 3 0 0 0\na 0 0\n2\nroot 1 2 3 0 0 0\n",
                 5,
                 "truncated",
+            ),
+            (
+                "1\nroot 1 2 3 0 0 0\na 0 0\n3\nroot 1 2 3 0 0 0\na 0 0\n",
+                4,
+                "frame number 3 after 1: frames must be consecutive",
+            ),
+            (
+                "1\nroot 1 2 3 0 0 0\na 0 0\n1\nroot 1 2 3 0 0 0\na 0 0\n",
+                4,
+                "frame number 1 after 1",
             ),
         ];
         for (text, line, msg) in cases {

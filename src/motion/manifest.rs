@@ -100,6 +100,9 @@ pub struct MotionSet {
     /// sha256 of each subject's ASF, by subject.
     pub skeletons: BTreeMap<String, String>,
     pub clips: Vec<ClipSpec>,
+    /// Where each file's sha256 is pinned: relative path (`subjects/35/35_01.amc`) ->
+    /// `manifest:line`, for messages about that file.
+    pub pinned_at: BTreeMap<String, String>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -166,8 +169,14 @@ pub fn parse(shown: &str, text: &str) -> Result<MotionSet, Diagnostics> {
             "{shown}: motion_set.frame_rate_hz must be positive"
         )));
     }
+    let line_of = |span: std::ops::Range<usize>| {
+        let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+        format!("{shown}:{line}")
+    };
+    let mut pinned_at = BTreeMap::new();
     let mut skeletons = BTreeMap::new();
     for (i, s) in raw.skeleton.iter().enumerate() {
+        pinned_at.insert(asf_path(s.subject.get_ref()), line_of(s.sha256.span()));
         if !is_number_id(s.subject.get_ref()) {
             errors.push(at(
                 s.subject.span(),
@@ -245,6 +254,14 @@ pub fn parse(shown: &str, text: &str) -> Result<MotionSet, Diagnostics> {
                 format!("clip {name} listed twice"),
             ));
         }
+        pinned_at.insert(
+            format!(
+                "subjects/{0}/{0}_{1}.amc",
+                c.subject.get_ref(),
+                c.trial.get_ref()
+            ),
+            line_of(c.sha256.span()),
+        );
         clips.push(ClipSpec {
             subject: c.subject.into_inner(),
             trial: c.trial.into_inner(),
@@ -268,6 +285,7 @@ pub fn parse(shown: &str, text: &str) -> Result<MotionSet, Diagnostics> {
         description: raw.motion_set.description,
         skeletons,
         clips,
+        pinned_at,
     })
 }
 

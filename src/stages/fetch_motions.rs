@@ -149,7 +149,12 @@ impl Stage for FetchMotions {
             let staged = ctx.checkpoint_dir.join(rel);
             let have = std::fs::read(&staged).is_ok_and(|b| &sha256_hex(&b) == sha);
             if !have {
-                fetch_verified(&source, rel, sha, &staged)?;
+                fetch_verified(&source, rel, sha, &staged).map_err(|e| {
+                    match set.pinned_at.get(rel) {
+                        Some(at) => e.context(format!("{at}: the sha256 pinned for {rel}")),
+                        None => e,
+                    }
+                })?;
             }
             let dest = ctx.out_dir.join(rel);
             if let Some(parent) = dest.parent() {
