@@ -8,6 +8,7 @@ pub mod bench;
 pub mod commands;
 pub mod env;
 pub mod eval;
+pub mod files;
 pub mod learn;
 pub mod motion;
 pub mod numerics;

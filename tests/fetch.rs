@@ -136,12 +136,7 @@ fn http_fetch_verifies_checksums_and_reports_corruption_and_404() {
         "{}",
         r.stderr
     );
-    assert!(
-        r.stderr.contains(&format!("expected sha256 {want}, got ")),
-        "{}",
-        r.stderr
-    );
-    // ... and the manifest line that pins it.
+    // The expected hash and the manifest line that pins it.
     let text = corrupt.read("motions/mini.toml");
     let line = text
         .lines()
@@ -149,9 +144,9 @@ fn http_fetch_verifies_checksums_and_reports_corruption_and_404() {
         .expect("pinned")
         + 1;
     assert!(
-        r.stderr.contains(&format!(
-            "mini.toml:{line}: the sha256 pinned for subjects/35/35_02.amc"
-        )),
+        r.stderr
+            .contains(&format!("expected sha256 {want} (pinned at "))
+            && r.stderr.contains(&format!("mini.toml:{line}), got ")),
         "{}",
         r.stderr
     );

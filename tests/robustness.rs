@@ -480,3 +480,45 @@ fn kill_9_at_five_moments_leaves_no_stage_process_and_resumes_to_the_same_lock()
         straight.read("pipelines/counter.lock")
     );
 }
+
+/// A write refused by the file-size limit (`ulimit -f`, with SIGXFSZ ignored as a shell
+/// script may do) is an error naming the file; the store stays intact and the next run
+/// without the limit finishes.
+#[test]
+fn a_file_size_limit_error_names_the_file_and_loses_nothing() {
+    let ws = Ws::new();
+    ws.copy_from_repo(&["robots", "motions"]);
+    ws.write(
+        "pipelines/fs.toml",
+        "[pipeline]\nname = \"fs\"\n\n[stages.motions]\nkind = \"fetch_motions\"\nmanifest = \"cmu_locomotion\"\n",
+    );
+    let mirror = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cmu");
+    let limited = std::process::Command::new("bash")
+        .arg("-c")
+        // 1,500 KiB: below the largest clip of the set (131_09.amc, 1.8 MB).
+        .arg("trap '' XFSZ; ulimit -f 1500; exec \"$0\" run pipelines/fs.toml")
+        .arg(common::bin())
+        .current_dir(ws.root())
+        .env("HWCPIPE_MOCAP_MIRROR", &mirror)
+        .env_remove("HWCPIPE_STORE")
+        .output()
+        .expect("bash");
+    let r = common::Run::from(limited);
+    assert_eq!(r.code, 1, "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        r.stderr.contains("cannot write ") && r.stderr.contains(".amc: File too large"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(ws.hw(&["verify"]).code, 0);
+    let mut again = ws.cmd(&["run", "pipelines/fs.toml"]);
+    again.env("HWCPIPE_MOCAP_MIRROR", &mirror);
+    let again = common::Run::from(again.output().expect("run"));
+    assert_eq!(again.code, 0, "{}", again.stderr);
+    assert_eq!(
+        again.status_of("motions").as_deref(),
+        Some("resumed"),
+        "{}",
+        again.stdout
+    );
+}

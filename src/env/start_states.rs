@@ -131,7 +131,7 @@ pub fn save(path: &Path, tables: &[(&str, &StateTable)]) -> Result<()> {
     )]);
     let out = safetensors::tensor::serialize(views, Some(meta))
         .map_err(|e| anyhow!("safetensors: {e}"))?;
-    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
+    crate::files::write(path, out)
 }
 
 /// Reads one table back.

@@ -3,7 +3,7 @@
 //! a' and the target network valuing it, MSE loss, grad-norm clipping, periodic target
 //! sync, and the switch penalty hook.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::nn::Linear;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -135,7 +135,7 @@ impl Dqn {
             "format": 1, "config": self.cfg, "obs_dim": self.obs_dim,
             "updates": self.updates, "epsilon": self.epsilon,
         });
-        std::fs::write(
+        crate::files::write(
             dir.join("state.json"),
             serde_json::to_string_pretty(&state)?,
         )?;
@@ -202,14 +202,16 @@ impl Dqn {
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
-        safetensors::serialize_to_file(views, None, &dir.join("replay.safetensors"))?;
+        let replay = dir.join("replay.safetensors");
+        safetensors::serialize_to_file(views, None, &replay)
+            .with_context(|| format!("cannot write {}", replay.display()))?;
         let state = serde_json::json!({
             "next_slot": self.next_slot,
             "rng_seed": self.rng.get_seed(),
             "rng_stream": self.rng.get_stream(),
             "rng_word_pos": self.rng.get_word_pos(),
         });
-        std::fs::write(dir.join("training.json"), serde_json::to_string(&state)?)?;
+        crate::files::write(dir.join("training.json"), serde_json::to_string(&state)?)?;
         Ok(())
     }
 

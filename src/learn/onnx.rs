@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use burn::module::Module;
 use prost::Message;
 
@@ -409,6 +409,5 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
             version: 17,
         }],
     };
-    std::fs::write(path, model.encode_to_vec())
-        .with_context(|| format!("cannot write {}", path.display()))
+    crate::files::write(path, model.encode_to_vec())
 }

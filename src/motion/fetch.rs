@@ -38,7 +38,14 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 /// Fetches `rel` (e.g. `subjects/35/35_01.amc`), checks its sha256 and writes it to `dest`.
-pub fn fetch_verified(source: &Source, rel: &str, sha256: &str, dest: &Path) -> Result<()> {
+/// `pinned_at` (`manifest:line`) says where that sha256 comes from, for a mismatch.
+pub fn fetch_verified(
+    source: &Source,
+    rel: &str,
+    sha256: &str,
+    pinned_at: Option<&str>,
+    dest: &Path,
+) -> Result<()> {
     let bytes = match source {
         Source::Mirror(dir) => {
             let p = dir.join(rel);
@@ -57,15 +64,18 @@ pub fn fetch_verified(source: &Source, rel: &str, sha256: &str, dest: &Path) -> 
     };
     let got = sha256_hex(&bytes);
     if got != sha256 {
+        let pinned = pinned_at
+            .map(|at| format!(" (pinned at {at})"))
+            .unwrap_or_default();
         bail!(
-            "{rel}: checksum mismatch from {}: expected sha256 {sha256}, got {got}",
+            "{rel}: checksum mismatch from {}: expected sha256 {sha256}{pinned}, got {got}",
             source.describe()
         );
     }
     if let Some(parent) = dest.parent() {
         std::fs::create_dir_all(parent)?;
     }
-    std::fs::write(dest, &bytes).with_context(|| format!("cannot write {}", dest.display()))?;
+    crate::files::write(dest, &bytes)?;
     Ok(())
 }
 

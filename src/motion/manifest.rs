@@ -254,22 +254,17 @@ pub fn parse(shown: &str, text: &str) -> Result<MotionSet, Diagnostics> {
                 format!("clip {name} listed twice"),
             ));
         }
-        pinned_at.insert(
-            format!(
-                "subjects/{0}/{0}_{1}.amc",
-                c.subject.get_ref(),
-                c.trial.get_ref()
-            ),
-            line_of(c.sha256.span()),
-        );
-        clips.push(ClipSpec {
+        let pinned = line_of(c.sha256.span());
+        let clip = ClipSpec {
             subject: c.subject.into_inner(),
             trial: c.trial.into_inner(),
             label: c.label,
             sha256: c.sha256.into_inner(),
             frames: c.frames.map(Spanned::into_inner),
             description: c.description,
-        });
+        };
+        pinned_at.insert(clip.amc_path(), pinned);
+        clips.push(clip);
     }
     if clips.is_empty() {
         errors.push(Diagnostic::new(format!(

@@ -347,7 +347,7 @@ fn execute(
     std::fs::create_dir_all(&work)?;
     let tmp = store.new_tmp_dir(&keyed.key)?;
     let log_path = store.log_path(&def.id, &keyed.key);
-    std::fs::write(
+    crate::files::write(
         &log_path,
         format!(
             "# hwcpipe stage {} (kind {}, key {}){}\n",

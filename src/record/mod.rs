@@ -14,6 +14,8 @@ pub struct Recorder {
     writer: mcap::Writer<BufWriter<File>>,
     channels: BTreeMap<String, u16>,
     sequence: u32,
+    /// For error messages (a full disk or a file-size limit shows up on a later write).
+    path: std::path::PathBuf,
 }
 
 impl Recorder {
@@ -30,6 +32,7 @@ impl Recorder {
             writer,
             channels: BTreeMap::new(),
             sequence: 0,
+            path: path.to_path_buf(),
         })
     }
 
@@ -51,11 +54,11 @@ impl Recorder {
                 "jsonschema",
                 serde_json::to_string(json_schema)?.as_bytes(),
             )
-            .map_err(|e| anyhow!("mcap: {e}"))?;
+            .map_err(|e| anyhow!("{}: {e}", self.path.display()))?;
         let id = self
             .writer
             .add_channel(schema_id, topic, "json", &BTreeMap::new())
-            .map_err(|e| anyhow!("mcap: {e}"))?;
+            .map_err(|e| anyhow!("{}: {e}", self.path.display()))?;
         self.channels.insert(topic.to_string(), id);
         Ok(id)
     }
@@ -72,11 +75,13 @@ impl Recorder {
         };
         self.writer
             .write_to_known_channel(&header, serde_json::to_string(message)?.as_bytes())
-            .map_err(|e| anyhow!("mcap: {e}"))
+            .map_err(|e| anyhow!("{}: {e}", self.path.display()))
     }
 
     pub fn finish(mut self) -> Result<()> {
-        self.writer.finish().map_err(|e| anyhow!("mcap: {e}"))?;
+        self.writer
+            .finish()
+            .map_err(|e| anyhow!("{}: {e}", self.path.display()))?;
         Ok(())
     }
 }

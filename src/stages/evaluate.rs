@@ -337,11 +337,11 @@ impl Stage for EvaluateStage {
                 m["selector_alpha"] = serde_json::json!(a);
             }
         }
-        std::fs::write(
+        crate::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;
-        std::fs::write(out.join("tables.md"), tables::markdown(&cells))?;
+        crate::files::write(out.join("tables.md"), tables::markdown(&cells))?;
         tables::write_csv(&out.join("tables.csv"), &cells)?;
         Ok(())
     }

@@ -149,12 +149,8 @@ impl Stage for FetchMotions {
             let staged = ctx.checkpoint_dir.join(rel);
             let have = std::fs::read(&staged).is_ok_and(|b| &sha256_hex(&b) == sha);
             if !have {
-                fetch_verified(&source, rel, sha, &staged).map_err(|e| {
-                    match set.pinned_at.get(rel) {
-                        Some(at) => e.context(format!("{at}: the sha256 pinned for {rel}")),
-                        None => e,
-                    }
-                })?;
+                let pinned = set.pinned_at.get(rel).map(String::as_str);
+                fetch_verified(&source, rel, sha, pinned, &staged)?;
             }
             let dest = ctx.out_dir.join(rel);
             if let Some(parent) = dest.parent() {
@@ -208,7 +204,7 @@ impl Stage for FetchMotions {
         let summary = json!({
             "name": set.name, "frame_rate_hz": set.frame_rate_hz, "clips": clips,
         });
-        std::fs::write(
+        crate::files::write(
             ctx.out_dir.join("motions.json"),
             serde_json::to_string_pretty(&summary)?,
         )?;
@@ -220,7 +216,7 @@ impl Stage for FetchMotions {
             metrics[format!("{label}_clips")] = json!(n);
             metrics[format!("{label}_duration_s")] = json!(s);
         }
-        std::fs::write(
+        crate::files::write(
             ctx.out_dir.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;

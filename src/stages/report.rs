@@ -91,9 +91,9 @@ impl Stage for ReportStage {
         }
         let built = report::build(&self.p.title, &sources)?;
         let out = &ctx.out_dir;
-        std::fs::write(out.join("report.html"), &built.html)?;
-        std::fs::write(out.join("summary.md"), &built.markdown)?;
-        std::fs::write(
+        crate::files::write(out.join("report.html"), &built.html)?;
+        crate::files::write(out.join("summary.md"), &built.markdown)?;
+        crate::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&json!({
                 "plots": built.plots,

@@ -194,11 +194,11 @@ impl Stage for RetargetStage {
                 "duration_s": r.dof_pos.len() as f64 / r.rate_hz, "source_frames": c.frames,
             })).collect::<Vec<_>>(),
         });
-        std::fs::write(
+        crate::files::write(
             ctx.out_dir.join("clips.json"),
             serde_json::to_string_pretty(&listing_json)?,
         )?;
-        std::fs::write(
+        crate::files::write(
             ctx.out_dir.join("metrics.json"),
             serde_json::to_string_pretty(&metrics(&clips, &results))?,
         )?;
@@ -280,7 +280,7 @@ fn write_safetensors(ctx: &StageCtx<'_>, clips: &[&ClipJson], results: &[RobotCl
         std::collections::HashMap::from([("format".to_string(), "hwcpipe-clips/1".to_string())]);
     let bytes = safetensors::tensor::serialize(views, Some(meta))
         .map_err(|e| anyhow!("safetensors: {e}"))?;
-    std::fs::write(ctx.out_dir.join("clips.safetensors"), bytes)?;
+    crate::files::write(ctx.out_dir.join("clips.safetensors"), bytes)?;
     Ok(())
 }
 

@@ -371,13 +371,13 @@ impl Stage for TrainPolicyStage {
         if let Some(d) = &trained.discriminator {
             d.save(&out.join("discriminator"), false)?;
         }
-        std::fs::write(
+        crate::files::write(
             out.join("env.toml"),
             toml::to_string(&env).context("env.toml")?,
         )?;
         train::curves::write_csv(&out.join("curves.csv"), &trained.curves)?;
         let metrics = metrics(self, &robot.name, &shared, &trained);
-        std::fs::write(
+        crate::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;

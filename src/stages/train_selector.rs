@@ -202,7 +202,7 @@ impl Stage for TrainSelectorStage {
         dqn.save(&out.join("selector"))?;
         copy_policy(goal_dir, &out.join("goal_tracking"))?;
         copy_policy(rec_dir, &out.join("recovery"))?;
-        std::fs::write(
+        crate::files::write(
             out.join("controller.json"),
             serde_json::to_string_pretty(&json!({
                 "kind": "hwcloco", "robot": robot.name, "alpha": self.p.alpha,
@@ -218,7 +218,7 @@ impl Stage for TrainSelectorStage {
         let mean = |f: &dyn Fn(&SelectorRow) -> f64| {
             tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64
         };
-        std::fs::write(
+        crate::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&json!({
                 "steps": self.p.steps, "envs": self.p.envs, "alpha": self.p.alpha,

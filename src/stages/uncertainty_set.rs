@@ -189,12 +189,12 @@ impl Stage for UncertaintySetStage {
             &out.join("states.safetensors"),
             &[("extreme", &c.extreme), ("normal", &c.normal)],
         )?;
-        std::fs::write(
+        crate::files::write(
             out.join("perturbation.toml"),
             toml::to_string(&env).context("perturbation.toml")?,
         )?;
         let stats = stats(&c);
-        std::fs::write(
+        crate::files::write(
             out.join("stats.json"),
             serde_json::to_string_pretty(&stats)?,
         )?;
@@ -218,7 +218,7 @@ impl Stage for UncertaintySetStage {
                 metrics[format!("{set}.{}.std", col.name)] = json!(s.std);
             }
         }
-        std::fs::write(
+        crate::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;

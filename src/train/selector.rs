@@ -146,7 +146,7 @@ pub fn train_selector(
                         step: t,
                         rows: rows.clone(),
                     };
-                    std::fs::write(tmp.join("selector.json"), serde_json::to_string(&c)?)?;
+                    crate::files::write(tmp.join("selector.json"), serde_json::to_string(&c)?)?;
                     Ok(())
                 })?;
             }
