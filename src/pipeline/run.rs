@@ -7,7 +7,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -342,7 +342,7 @@ fn execute(
     progress: ProgressBar,
 ) -> Result<(IndexEntry, bool)> {
     let work = store.work_dir(&keyed.key);
-    let writer = lock_writer(&work, &def.id)?;
+    let writer = store.lock_checkpoint(&keyed.key, &def.id)?;
     let resumed = std::fs::read_dir(&work).is_ok_and(|mut d| d.next().is_some());
     std::fs::create_dir_all(&work)?;
     let tmp = store.new_tmp_dir(&keyed.key)?;
@@ -383,7 +383,7 @@ fn execute(
     match result {
         Ok(entry) => {
             remove_dir_all_forced(&work)?;
-            let _ = std::fs::remove_file(work.with_extension("writer"));
+            store.remove_checkpoint_lock(&keyed.key);
             Ok((entry, resumed))
         }
         Err(e) => {
@@ -395,51 +395,6 @@ fn execute(
             Err(e)
         }
     }
-}
-
-/// Takes the exclusive lock on a stage's checkpoint directory (the file `<key>.writer`
-/// beside it). It is held by this run and by every process the stage starts (they inherit
-/// it), so it is still taken while a process of a killed run writes the directory.
-fn lock_writer(work: &std::path::Path, id: &str) -> Result<std::fs::File> {
-    use std::io::Read;
-    use std::os::fd::AsRawFd;
-    let path = work.with_extension("writer");
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent)?;
-    }
-    let mut file = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .with_context(|| format!("cannot open {}", path.display()))?;
-    // This run holds the store's lock, so a holder is left over from a killed run. One
-    // that is finishing a last short command (a `sleep`) lets go within moments: wait a
-    // little before refusing.
-    let deadline = Instant::now() + Duration::from_secs(5);
-    // SAFETY (both calls): flock(2) on a descriptor this function owns.
-    while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0
-        && Instant::now() < deadline
-    {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-        let mut holder = String::new();
-        let _ = file.read_to_string(&mut holder);
-        let holder = holder.trim();
-        let how = if holder.is_empty() {
-            String::new()
-        } else {
-            format!(" (process group {holder}: `kill -- -{holder}`)")
-        };
-        bail!(
-            "stage `{id}`: a process of an earlier run still writes its checkpoint {}{how}; \
-             stop it, then run again",
-            work.display()
-        );
-    }
-    Ok(file)
 }
 
 /// Rewrites the lock file: every stage whose current key is in the store gets its entry;

@@ -66,6 +66,51 @@ impl Store {
         self.dir.join("work").join(key)
     }
 
+    fn checkpoint_lock_path(&self, key: &str) -> PathBuf {
+        self.work_dir(key).with_extension("writer")
+    }
+
+    /// Takes the exclusive lock on a stage's checkpoint directory (`work/<key>.writer`).
+    /// The run holds it, and so does every process the stage starts (they inherit it), so
+    /// it is still taken while a process of a killed run writes that directory. The caller
+    /// holds the store's lock, so a holder is left over from a killed run; one finishing a
+    /// last short command lets go within moments, so this waits 5 s before refusing.
+    pub fn lock_checkpoint(&self, key: &str, stage: &str) -> Result<File> {
+        let path = self.checkpoint_lock_path(key);
+        if let Some(parent) = path.parent() {
+            fs::create_dir_all(parent)?;
+        }
+        let mut file = open_lock_file(&path)?;
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        loop {
+            match file.try_lock() {
+                Ok(()) => return Ok(file),
+                Err(fs::TryLockError::WouldBlock) if std::time::Instant::now() < deadline => {
+                    std::thread::sleep(std::time::Duration::from_millis(50));
+                }
+                Err(fs::TryLockError::WouldBlock) => {
+                    let how = match read_pid(&mut file) {
+                        Some(group) => format!(" (process group {group}: `kill -- -{group}`)"),
+                        None => String::new(),
+                    };
+                    bail!(
+                        "stage `{stage}`: a process of an earlier run still writes its checkpoint \
+                         {}{how}; stop it, then run again",
+                        self.work_dir(key).display()
+                    );
+                }
+                Err(fs::TryLockError::Error(e)) => {
+                    return Err(e).with_context(|| format!("cannot lock {}", path.display()));
+                }
+            }
+        }
+    }
+
+    /// Drops a finished stage's checkpoint lock file.
+    pub fn remove_checkpoint_lock(&self, key: &str) {
+        let _ = fs::remove_file(self.checkpoint_lock_path(key));
+    }
+
     pub fn log_path(&self, stage: &str, key: &str) -> PathBuf {
         self.dir
             .join("logs")
@@ -345,6 +390,17 @@ pub fn remove_dir_all_forced(dir: &Path) -> Result<()> {
     fs::remove_dir_all(dir).with_context(|| format!("cannot remove {}", dir.display()))
 }
 
+/// A file used only for its lock (and the holder's pid written in it).
+fn open_lock_file(path: &Path) -> Result<File> {
+    OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))
+}
+
 /// Exclusive use of a store by one `hwcpipe run` (or `gc`). The OS releases the lock when
 /// its holder dies, so a lock left by a killed process is simply taken over.
 pub struct WorkspaceLock {
@@ -355,13 +411,7 @@ pub struct WorkspaceLock {
 impl WorkspaceLock {
     pub fn acquire(store: &Store, wait: bool) -> Result<WorkspaceLock> {
         let path = store.dir.join("lock");
-        let mut file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .with_context(|| format!("cannot open {}", path.display()))?;
+        let mut file = open_lock_file(&path)?;
         match file.try_lock() {
             Ok(()) => {}
             Err(fs::TryLockError::WouldBlock) => {
