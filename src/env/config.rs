@@ -103,18 +103,8 @@ impl EnvConfig {
                 out.push((key.iter().map(|k| k.to_string()).collect(), msg.to_string()));
             }
         };
-        for (name, w) in &self.rewards.weights {
-            let known = super::reward::TERMS.iter().any(|(n, _)| n == name);
-            let key = ["rewards", "weights", name.as_str()];
-            if !known {
-                let names: Vec<&str> = super::reward::TERMS.iter().map(|(n, _)| *n).collect();
-                need(
-                    false,
-                    &key,
-                    &format!("unknown reward term (known: {})", names.join(", ")),
-                );
-            }
-            need(w.is_finite(), &key, "the weight must be a finite number");
+        for (name, msg) in super::reward::weight_problems(&self.rewards.weights) {
+            need(false, &["rewards", "weights", name.as_str()], &msg);
         }
         let pos = |v: f64| v > 0.0 && v.is_finite();
         let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];

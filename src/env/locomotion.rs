@@ -69,11 +69,11 @@ impl EnvShared {
                 robot.name
             );
         };
-        let rewards = RewardSet::new(&cfg.rewards)?;
         // Configs built in code get the same checks as files (which also name the line).
         if let Some((key, msg)) = cfg.problems().into_iter().next() {
             bail!("env.{}: {msg}", key.join("."));
         }
+        let rewards = RewardSet::new(&cfg.rewards)?;
         let m = &robot.model;
         let n = m.dof_count();
         let soft = cfg.rewards.soft_dof_limit.clamp(0.0, 1.0);

@@ -2,6 +2,8 @@
 //! what each term measures (HWC-LoCo A.2 r_T and stand reward, Table 6, and
 //! unitree_rl_gym's terms for the NFPO URG tasks).
 
+use std::collections::BTreeMap;
+
 use anyhow::{Result, bail};
 use nalgebra::Vector3;
 
@@ -136,6 +138,26 @@ pub struct RewardSet {
     termination: Option<usize>,
 }
 
+/// What is wrong with reward weights, as (term name, message): a name that is no term, a
+/// weight that is not a finite number. The env config checks them on load; `RewardSet`
+/// checks them again for configs built in code.
+pub fn weight_problems(weights: &BTreeMap<String, f64>) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for (name, w) in weights {
+        if !TERMS.iter().any(|(n, _)| n == name) {
+            let known: Vec<&str> = TERMS.iter().map(|(n, _)| *n).collect();
+            out.push((
+                name.clone(),
+                format!("unknown reward term (known: {})", known.join(", ")),
+            ));
+        }
+        if !w.is_finite() {
+            out.push((name.clone(), "the weight must be a finite number".into()));
+        }
+    }
+    out
+}
+
 impl RewardSet {
     pub fn new(cfg: &Rewards) -> Result<RewardSet> {
         let mut set = RewardSet {
@@ -146,17 +168,13 @@ impl RewardSet {
             ang: None,
             termination: None,
         };
+        if let Some((name, msg)) = weight_problems(&cfg.weights).into_iter().next() {
+            bail!("rewards.weights.{name}: {msg}");
+        }
         for (name, w) in &cfg.weights {
             let Some((_, f)) = TERMS.iter().find(|(n, _)| n == name) else {
-                let known: Vec<&str> = TERMS.iter().map(|(n, _)| *n).collect();
-                bail!(
-                    "rewards.weights.{name}: unknown reward term (known: {})",
-                    known.join(", ")
-                );
+                unreachable!("weight_problems checked every name")
             };
-            if !w.is_finite() {
-                bail!("rewards.weights.{name}: the weight must be a finite number");
-            }
             if *w == 0.0 {
                 continue;
             }

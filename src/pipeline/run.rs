@@ -176,10 +176,10 @@ pub fn run(
                             continue;
                         }
                     };
-                    if !force.contains(id)
-                        && store.lookup(&keyed.key).is_none()
-                        && store.has_index_file(&keyed.key)
-                    {
+                    let cached = (!force.contains(id))
+                        .then(|| store.lookup(&keyed.key))
+                        .flatten();
+                    if cached.is_none() && !force.contains(id) && store.has_index_file(&keyed.key) {
                         mp.suspend(|| {
                             eprintln!(
                                 "warning: the store's index entry for stage `{id}` (key {}) is unreadable; running `{id}` again",
@@ -187,9 +187,7 @@ pub fn run(
                             )
                         });
                     }
-                    if !force.contains(id)
-                        && let Some(entry) = store.lookup(&keyed.key)
-                    {
+                    if let Some(entry) = cached {
                         let Some(problem) = store.object_problem(&entry) else {
                             emit(simple(id, "cached", Some(&entry), None), &mut out, &mp);
                             state.insert(id.clone(), St::Done(Box::new(entry)));
