@@ -7,8 +7,8 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use serde_json::json;
 
+use crate::core::diag::Diagnostics;
 use crate::pipeline::config::{self, Pipeline, display_path};
-use crate::pipeline::diag::Diagnostics;
 use crate::pipeline::graph::Dag;
 use crate::pipeline::hash::short;
 use crate::pipeline::lock::{self, LockFile};
@@ -300,7 +300,18 @@ pub fn dag(
         let stages: Vec<_> = dag
             .order
             .iter()
-            .map(|id| json!({"stage": id, "kind": p.stages[id].kind, "needs": dag.parents(id)}))
+            .map(|id| {
+                let s = &p.stages[id];
+                // The parameters and inputs as the cache key sees them, so a reader can
+                // check what an `extends` or a matrix expanded to.
+                let inputs: serde_json::Map<String, serde_json::Value> = s
+                    .inputs
+                    .iter()
+                    .map(|i| (i.name.clone(), json!(i.spec)))
+                    .collect();
+                json!({"stage": id, "kind": s.kind, "needs": dag.parents(id),
+                       "params": s.params, "inputs": inputs})
+            })
             .collect();
         print_json(&json!({"pipeline": p.name, "description": p.description, "stages": stages}))?;
     } else {

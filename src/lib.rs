@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod commands;
+pub mod core;
 pub mod env;
 pub mod eval;
 pub mod files;

@@ -330,7 +330,7 @@ fn main() {
             if let Some(c) = e.downcast_ref::<ConfigError>() {
                 eprintln!("{c}");
                 EXIT_CONFIG
-            } else if let Some(d) = e.downcast_ref::<hwcpipe::pipeline::diag::Diagnostics>() {
+            } else if let Some(d) = e.downcast_ref::<hwcpipe::core::diag::Diagnostics>() {
                 eprintln!("{d}");
                 EXIT_CONFIG
             } else {

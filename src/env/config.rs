@@ -78,8 +78,8 @@ impl EnvConfig {
     /// Reads an env file (the keys of this struct at the top level); errors name the
     /// file, line and key.
     pub fn load(path: &std::path::Path) -> anyhow::Result<EnvConfig> {
-        let (cfg, doc): (EnvConfig, crate::pipeline::value::Document) =
-            crate::pipeline::value::Document::load(path)?;
+        let (cfg, doc): (EnvConfig, crate::core::value::Document) =
+            crate::core::value::Document::load(path)?;
         let errors: Vec<_> = cfg
             .problems()
             .into_iter()
@@ -91,7 +91,7 @@ impl EnvConfig {
         if errors.is_empty() {
             Ok(cfg)
         } else {
-            Err(crate::pipeline::diag::Diagnostics(errors).into())
+            Err(crate::core::diag::Diagnostics(errors).into())
         }
     }
 

@@ -263,7 +263,7 @@ fn sym(rng: &mut ChaCha8Rng, a: f64) -> f64 {
 
 impl LocoEnv {
     pub fn new(shared: &EnvShared, index: u64, seed: u64) -> Result<LocoEnv> {
-        let mut rng = ChaCha8Rng::seed_from_u64(crate::pipeline::hash::derive_seed(
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::core::seed::derive_seed(
             seed,
             &format!("env/{index}"),
         ));
@@ -329,7 +329,7 @@ impl LocoEnv {
     /// terrain level: training restarts every env this way at each checkpoint, so a
     /// resumed run needs only the levels to continue exactly.
     pub fn restart(&mut self, shared: &EnvShared, seed: u64, epoch: u64) -> Result<()> {
-        self.rng = ChaCha8Rng::seed_from_u64(crate::pipeline::hash::derive_seed(
+        self.rng = ChaCha8Rng::seed_from_u64(crate::core::seed::derive_seed(
             seed,
             &format!("env/{}/epoch/{epoch}", self.index),
         ));

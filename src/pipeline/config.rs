@@ -9,9 +9,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use super::diag::{Diagnostic, Diagnostics, Origin, Sources};
 use super::stage::{InputDecl, InputKind, Params, Stage, find_kind, registry};
-use super::value::{Node, SVal, Seg, parse_document, path_string};
+use crate::core::diag::{Diagnostic, Diagnostics, Origin, Sources};
+use crate::core::value::{Node, SVal, Seg, parse_document, path_string};
 
 /// A pipeline ready to plan: validated stages with resolved inputs.
 pub struct Pipeline {
@@ -317,7 +317,7 @@ fn build(doc: SVal, file: PathBuf, root: &Path, sources: Sources) -> Result<Pipe
     })
 }
 
-fn table_has_stage(table: &BTreeMap<String, super::value::Entry>, id: &str) -> bool {
+fn table_has_stage(table: &BTreeMap<String, crate::core::value::Entry>, id: &str) -> bool {
     table.get("stages").and_then(|s| s.value.get(id)).is_some()
 }
 
@@ -330,7 +330,7 @@ fn valid_id(id: &str) -> bool {
 
 fn build_stage(
     id: &str,
-    entry: &super::value::Entry,
+    entry: &crate::core::value::Entry,
     root: &Path,
     sources: &Sources,
 ) -> Result<StageDef, Vec<Diagnostic>> {

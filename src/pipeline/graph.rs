@@ -6,7 +6,7 @@ use petgraph::algo::{tarjan_scc, toposort};
 use petgraph::graph::{DiGraph, NodeIndex};
 
 use super::config::Pipeline;
-use super::diag::{Diagnostic, Diagnostics, Origin};
+use crate::core::diag::{Diagnostic, Diagnostics, Origin};
 
 pub struct Dag {
     graph: DiGraph<String, (Origin, String)>,

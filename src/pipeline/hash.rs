@@ -170,18 +170,6 @@ pub fn hash_json(domain: &str, v: &serde_json::Value) -> String {
     h.finalize().to_hex().to_string()
 }
 
-/// The seed of one stage, derived from the pipeline seed and the stage id.
-pub fn derive_seed(pipeline_seed: u64, stage: &str) -> u64 {
-    let mut h = blake3::Hasher::new();
-    h.update(b"hwcpipe-seed-v1\0");
-    h.update(&pipeline_seed.to_le_bytes());
-    h.update(stage.as_bytes());
-    let bytes = h.finalize();
-    let mut first = [0u8; 8];
-    first.copy_from_slice(&bytes.as_bytes()[..8]);
-    u64::from_le_bytes(first)
-}
-
 pub fn short(hash: &str) -> &str {
     let h = hash.rsplit(':').next().unwrap_or(hash);
     &h[..h.len().min(12)]

@@ -1,7 +1,6 @@
 //! The pipeline engine: config -> DAG -> keys -> scheduler -> store and lock files.
 
 pub mod config;
-pub mod diag;
 pub mod graph;
 pub mod hash;
 pub mod lock;
@@ -9,4 +8,3 @@ pub mod plan;
 pub mod run;
 pub mod stage;
 pub mod store;
-pub mod value;

@@ -9,9 +9,10 @@ use serde_json::{Value as J, json};
 
 use super::config::{InputSource, Pipeline, StageDef};
 use super::graph::Dag;
-use super::hash::{derive_seed, hash_json, hash_path, subtree, toml_to_json};
+use super::hash::{hash_json, hash_path, subtree, toml_to_json};
 use super::lock::LockFile;
 use super::store::{IndexEntry, Store};
+use crate::core::seed::derive_seed;
 
 /// Bump to invalidate every key (a change in how keys are computed).
 const KEY_DOMAIN: &str = "hwcpipe-key-v1";

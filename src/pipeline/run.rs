@@ -16,8 +16,9 @@ use super::graph::Dag;
 use super::hash::short;
 use super::lock::{LOCK_VERSION, LockFile, LockedStage};
 use super::plan::{Keyed, Planner, StageStatus, statuses};
-use super::stage::{Interrupted, StageCtx};
+use super::stage::StageCtx;
 use super::store::{IndexEntry, Store, remove_dir_all_forced};
+use crate::core::cancel::Interrupted;
 
 pub struct RunOptions {
     pub jobs: usize,

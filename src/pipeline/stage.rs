@@ -10,8 +10,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use indicatif::ProgressBar;
 
-use super::diag::{Diagnostic, Sources};
-use super::value::{SVal, Seg};
+use crate::core::diag::{Diagnostic, Sources};
+use crate::core::value::{SVal, Seg};
 
 /// How the engine resolves an input's plain (non-`@`) value.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -102,7 +102,7 @@ impl Params<'_> {
         Diagnostic::at(
             self.sources,
             self.value.origin_of(key, false),
-            &super::value::path_string(&full),
+            &crate::core::value::path_string(&full),
             message,
         )
     }
@@ -127,19 +127,6 @@ pub trait Stage: Send + Sync {
     /// metrics. Returns [`Interrupted`] (via anyhow) when it stopped on `ctx.cancelled()`.
     fn run(&self, ctx: &StageCtx<'_>) -> anyhow::Result<()>;
 }
-
-/// Returned by a stage that stopped early because the run was interrupted; its checkpoint
-/// directory is kept for the next run.
-#[derive(Debug)]
-pub struct Interrupted;
-
-impl std::fmt::Display for Interrupted {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "interrupted")
-    }
-}
-
-impl std::error::Error for Interrupted {}
 
 /// What a running stage gets from the engine.
 pub struct StageCtx<'a> {

@@ -11,8 +11,8 @@ use anyhow::{Context, Result, anyhow};
 use serde::Deserialize;
 
 use super::model::KinematicModel;
-use crate::pipeline::diag::{Diagnostic, Diagnostics, Sources};
-use crate::pipeline::value::{SVal, Seg, parse_document, path_string};
+use crate::core::diag::{Diagnostic, Diagnostics, Sources};
+use crate::core::value::{SVal, Seg, parse_document, path_string};
 
 #[derive(Deserialize)]
 struct RawSpec {

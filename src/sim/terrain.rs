@@ -15,8 +15,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::diag::Diagnostics;
-use crate::pipeline::value::Document;
+use crate::core::diag::Diagnostics;
+use crate::core::value::Document;
 
 /// The terrain types, in the order columns are allotted to them.
 pub const TYPES: [&str; 5] = ["flat", "rough", "slopes", "stairs", "obstacles"];

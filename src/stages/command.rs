@@ -22,11 +22,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 
-use crate::pipeline::diag::Diagnostic;
-use crate::pipeline::stage::{
-    InputDecl, InputKind, Interrupted, Params, Stage, StageCtx, StageKind,
-};
-use crate::pipeline::value::Seg;
+use crate::core::cancel::Interrupted;
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
+use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 
 pub struct CommandKind;
 

@@ -13,13 +13,12 @@ use std::collections::BTreeMap;
 use anyhow::{Result, anyhow};
 use serde::Deserialize;
 
+use crate::core::cancel::Interrupted;
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
 use crate::eval::tables::{self, Cell};
 use crate::eval::{self, Agent, EvalOptions, PushKind, PushSpec, Scenario, Speed};
-use crate::pipeline::diag::Diagnostic;
-use crate::pipeline::stage::{
-    InputDecl, InputKind, Interrupted, Params, Stage, StageCtx, StageKind,
-};
-use crate::pipeline::value::Seg;
+use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::robot::spec;
 use crate::sim::terrain::{self, Terrain};
 
@@ -230,7 +229,7 @@ impl Stage for EvaluateStage {
         let mut terrains: BTreeMap<String, Terrain> = BTreeMap::new();
         for t in self.terrain_names() {
             let file = terrain::load_file(ctx.input(&format!("terrain_{t}"))?)?;
-            let seed = crate::pipeline::hash::derive_seed(ctx.seed, &format!("terrain/{t}"));
+            let seed = crate::core::seed::derive_seed(ctx.seed, &format!("terrain/{t}"));
             terrains.insert(t.clone(), Terrain::build(&file, seed)?);
         }
         let mut scenarios = Vec::new();
@@ -274,7 +273,7 @@ impl Stage for EvaluateStage {
                     }
                     // The same envs and commands for every controller.
                     let seed =
-                        crate::pipeline::hash::derive_seed(ctx.seed, &format!("{}/{s}", sc.name));
+                        crate::core::seed::derive_seed(ctx.seed, &format!("{}/{s}", sc.name));
                     // Recordings: the first terrain scenario and the first push, seed 0.
                     let record = p.record
                         && s == 0

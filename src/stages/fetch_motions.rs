@@ -12,15 +12,14 @@ use anyhow::{Context, Result, anyhow};
 use serde::Deserialize;
 use serde_json::json;
 
+use crate::core::cancel::Interrupted;
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
 use crate::motion::fetch::{CMU_BASE_URL, MIRROR_ENV, Source, fetch_verified, sha256_hex};
 use crate::motion::manifest::{self, asf_path};
 use crate::motion::skeleton::{Skeleton, mean_root_speed};
 use crate::motion::{amc, asf};
-use crate::pipeline::diag::Diagnostic;
-use crate::pipeline::stage::{
-    InputDecl, InputKind, Interrupted, Params, Stage, StageCtx, StageKind,
-};
-use crate::pipeline::value::Seg;
+use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 
 pub struct FetchMotionsKind;
 

@@ -17,6 +17,6 @@ pub fn robot_and_terrain(
 ) -> anyhow::Result<(crate::robot::spec::Robot, crate::sim::terrain::Terrain)> {
     let robot = crate::robot::spec::load_robot_input(ctx.input("robot")?)?;
     let file = crate::sim::terrain::load_file(ctx.input("terrain")?)?;
-    let seed = crate::pipeline::hash::derive_seed(ctx.seed, "terrain");
+    let seed = crate::core::seed::derive_seed(ctx.seed, "terrain");
     Ok((robot, crate::sim::terrain::Terrain::build(&file, seed)?))
 }

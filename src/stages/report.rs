@@ -11,9 +11,9 @@ use anyhow::Result;
 use serde::Deserialize;
 use serde_json::json;
 
-use crate::pipeline::diag::Diagnostic;
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
-use crate::pipeline::value::Seg;
 use crate::report::{self, Source};
 
 pub struct ReportKind;

@@ -14,13 +14,12 @@ use rayon::prelude::*;
 use serde::Deserialize;
 use serde_json::json;
 
+use crate::core::cancel::Interrupted;
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
 use crate::motion::retarget::{Quality, Retargeter, RobotClip};
 use crate::motion::{amc, asf};
-use crate::pipeline::diag::Diagnostic;
-use crate::pipeline::stage::{
-    InputDecl, InputKind, Interrupted, Params, Stage, StageCtx, StageKind,
-};
-use crate::pipeline::value::Seg;
+use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::robot::spec;
 
 pub struct RetargetKind;

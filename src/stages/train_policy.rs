@@ -11,14 +11,14 @@ use anyhow::{Context, Result, anyhow};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
 use crate::env::config::EnvConfig;
 use crate::env::locomotion::EnvShared;
 use crate::learn::discriminator::DiscriminatorConfig;
 use crate::learn::lagrangian::LagrangianConfig;
 use crate::learn::ppo::PpoConfig;
-use crate::pipeline::diag::Diagnostic;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
-use crate::pipeline::value::Seg;
 use crate::sim::world::{Drive, SimOptions};
 use crate::train::{self, Constraint, CostSignal, CurveRow, Hooks, MotionPrior, TrainSpec};
 

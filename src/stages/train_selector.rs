@@ -13,10 +13,10 @@ use anyhow::{Result, anyhow};
 use serde::Deserialize;
 use serde_json::json;
 
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
 use crate::learn::dqn::DqnConfig;
-use crate::pipeline::diag::Diagnostic;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
-use crate::pipeline::value::Seg;
 use crate::sim::world::{Drive, SimOptions};
 use crate::stages::train_policy::load_trained;
 use crate::train::selector::{SELECTOR_ROW_STEPS, SelectorRow, SelectorSpec, train_selector};

@@ -18,14 +18,14 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
+use crate::core::diag::Diagnostic;
+use crate::core::value::Seg;
 use crate::env::config::EnvConfig;
 use crate::env::locomotion::EnvShared;
 use crate::env::start_states::{self, BASE_COLUMNS, StateTable};
 use crate::env::vec_env::VecEnv;
 use crate::eval::agent::Agent;
-use crate::pipeline::diag::Diagnostic;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
-use crate::pipeline::value::Seg;
 use crate::sim::world::SimOptions;
 
 pub struct UncertaintySetKind;
@@ -322,7 +322,7 @@ fn collect(
     };
     for t in 0..steps {
         if ctx.cancel.load(std::sync::atomic::Ordering::SeqCst) {
-            return Err(crate::pipeline::stage::Interrupted.into());
+            return Err(crate::core::cancel::Interrupted.into());
         }
         for (e, env) in batch.envs.iter().enumerate() {
             let st = env.start_state(shared);

@@ -17,13 +17,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
+use crate::core::cancel::Interrupted;
 use crate::env::locomotion::EnvShared;
 use crate::env::vec_env::VecEnv;
 use crate::learn::checkpoint;
 use crate::learn::discriminator::{Discriminator, DiscriminatorConfig};
 use crate::learn::lagrangian::{Lagrangian, LagrangianConfig};
 use crate::learn::ppo::{Ppo, PpoConfig, Rollout};
-use crate::pipeline::stage::Interrupted;
 pub use curves::CurveRow;
 
 /// The motion prior: expert s^d rows and the discriminator's settings.
@@ -160,7 +160,7 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
     let new_disc = |p: &MotionPrior, seed: u64| {
         Discriminator::new(p.config.clone(), p.dim, p.expert.clone(), seed)
     };
-    let disc_seed = crate::pipeline::hash::derive_seed(spec.seed, "discriminator");
+    let disc_seed = crate::core::seed::derive_seed(spec.seed, "discriminator");
     let (mut ppo, mut disc, mut state, resumed_from) =
         match latest_checkpoint(hooks.checkpoint_dir, "trainer.json") {
             Some((it, dir)) => {

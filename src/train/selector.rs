@@ -9,11 +9,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
+use crate::core::cancel::Interrupted;
 use crate::env::locomotion::{EnvShared, StepInfo};
 use crate::env::vec_env::VecEnv;
 use crate::learn::dqn::{Dqn, DqnConfig};
 use crate::learn::ppo::Ppo;
-use crate::pipeline::stage::Interrupted;
 
 /// Index of each option in the selector's output.
 pub const GOAL_TRACKING: usize = 0;
@@ -125,7 +125,7 @@ pub fn train_selector(
         None => {
             let mut cfg = spec.dqn.clone();
             cfg.actions = 2;
-            let seed = crate::pipeline::hash::derive_seed(spec.seed, "selector");
+            let seed = crate::core::seed::derive_seed(spec.seed, "selector");
             (Dqn::new(cfg, a_dim, seed), Vec::new(), 0)
         }
     };
