@@ -121,7 +121,7 @@ impl Discriminator {
         let device = train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let net = Mlp::new(&mut rng, dim, &cfg.hidden, 1, 1.0, &device)
-            .map(&mut super::ppo::RenumberIds(0));
+            .map(&mut super::nn::RenumberIds(0));
         // The expert buffer keeps at most `expert_buffer` rows, spread over the data.
         let rows = expert.len() / dim.max(1);
         let keep = rows.min(cfg.expert_buffer.max(1));

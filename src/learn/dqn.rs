@@ -107,7 +107,7 @@ impl Dqn {
         let device = train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let online =
-            QNet::new(obs_dim, cfg.actions, &mut rng, &device).map(&mut super::ppo::RenumberIds(0));
+            QNet::new(obs_dim, cfg.actions, &mut rng, &device).map(&mut super::nn::RenumberIds(0));
         Dqn {
             target: online.clone(),
             online,
@@ -411,7 +411,7 @@ impl Dqn {
             );
         }
         let mut grads = GradientsParams::from_grads(loss.backward(), &self.online);
-        super::ppo::clip_grad_norm(&self.online, &mut grads, self.cfg.max_grad_norm);
+        super::nn::clip_grad_norm(&self.online, &mut grads, self.cfg.max_grad_norm);
         let online = self.online.clone();
         self.online = self.optim.step(self.cfg.learning_rate, online, grads);
         self.updates += 1;

@@ -272,7 +272,7 @@ impl Estimator {
         let device = train_device();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let net = EstimatorNet::new(&cfg, history_dim, obs_dim, explicit_dim, &mut rng, &device)
-            .map(&mut super::ppo::RenumberIds(0));
+            .map(&mut super::nn::RenumberIds(0));
         Estimator {
             net,
             optim: AdamConfig::new().with_epsilon(1e-8).init(),

@@ -6,7 +6,7 @@
 //! the last good weights and optimizer state; repeated trips fail the training clearly.
 
 use anyhow::{Result, bail};
-use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
@@ -14,8 +14,10 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::estimator::{EstimatorConfig, EstimatorNet, EstimatorTargets};
-use super::nn::Mlp;
-use super::nn::{matrix, normals, train_device, values, vector};
+use super::nn::{
+    FreshLeaves, Mlp, RenumberIds, add_grads, clip_grad_norm, matrix, normals, params_finite,
+    train_device, values, vector,
+};
 use super::normalizer::Normalizer;
 use super::policy::{Actor, Critic, PolicySpec, noise};
 
@@ -282,96 +284,9 @@ pub struct Ppo {
     pub estimator_targets: Option<EstimatorTargets>,
 }
 
-/// Sums squared gradients of every float parameter.
-struct GradNorm<'a> {
-    grads: &'a GradientsParams,
-    sum: f64,
-}
-
-impl ModuleVisitor for GradNorm<'_> {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        if let Some(g) = self.grads.get::<D>(param.id) {
-            let s: Vec<f32> = values(g.square().sum());
-            self.sum += s.first().copied().unwrap_or(0.0) as f64;
-        }
-    }
-}
-
-/// Every float parameter's id, in module order.
-struct Ids(Vec<(ParamId, usize)>);
-
-impl ModuleVisitor for Ids {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.push((param.id, D));
-    }
-}
-
-/// Whether every parameter is finite.
-struct Finite(bool);
-
-impl ModuleVisitor for Finite {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        if self.0 && values(param.val()).iter().any(|v| !v.is_finite()) {
-            self.0 = false;
-        }
-    }
-}
-
-fn scale_grads<M: Module>(module: &M, grads: &mut GradientsParams, k: f64) {
-    let mut ids = Ids(Vec::new());
-    module.visit(&mut ids);
-    for (id, d) in ids.0 {
-        macro_rules! scale {
-            ($d:literal) => {
-                if let Some(g) = grads.remove::<$d>(id) {
-                    grads.register::<$d>(id, g * k);
-                }
-            };
-        }
-        match d {
-            1 => scale!(1),
-            2 => scale!(2),
-            3 => scale!(3),
-            _ => scale!(4),
-        }
-    }
-}
-
-/// Numbers every parameter 1, 2, ... in module order: burn draws random ids, but the
-/// optimizer's saved moments are keyed by id, so a restored model must get the same ones.
-/// Gives parameters ids 1, 2, ... in module order. burn's fresh ids come from a global
-/// generator, and Adam's saved state is keyed by id: without this a restored optimizer
-/// would match nothing.
-pub struct RenumberIds(pub u64);
-
-impl burn::module::ModuleMapper for RenumberIds {
-    fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        self.0 += 1;
-        param.id = ParamId::from(self.0);
-        param
-    }
-}
-
 /// Adam with PyTorch's epsilon (burn defaults to 1e-5).
 fn new_optim() -> ModuleOptimizer {
     AdamConfig::new().with_epsilon(1e-8).init()
-}
-
-/// The global L2 norm of the gradients, and rescales them to `max_norm` when above it.
-pub fn clip_grad_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f64) -> f64 {
-    let mut gn = GradNorm { grads, sum: 0.0 };
-    module.visit(&mut gn);
-    let norm = gn.sum.sqrt();
-    if norm.is_finite() && norm > max_norm {
-        scale_grads(module, grads, max_norm / norm);
-    }
-    norm
-}
-
-pub fn params_finite<M: Module>(m: &M) -> bool {
-    let mut f = Finite(true);
-    m.visit(&mut f);
-    f.0
 }
 
 /// An update's inputs, shared by its minibatches: the rollout, its normalized
@@ -493,39 +408,6 @@ fn slice_pass(
         value_loss: scalar(vl),
         entropy: scalar(entropy),
         estimator_mse: est_mse,
-    }
-}
-
-/// Detaches every parameter into a new autodiff leaf with the same id and values.
-struct FreshLeaves;
-
-impl burn::module::ModuleMapper for FreshLeaves {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let id = param.id;
-        Param::initialized(id, param.val().detach().require_grad())
-    }
-}
-
-/// `into += from`, parameter by parameter.
-fn add_grads<M: Module>(module: &M, into: &mut GradientsParams, mut from: GradientsParams) {
-    let mut ids = Ids(Vec::new());
-    module.visit(&mut ids);
-    for (id, d) in ids.0 {
-        macro_rules! add {
-            ($d:literal) => {
-                match (into.remove::<$d>(id), from.remove::<$d>(id)) {
-                    (Some(a), Some(b)) => into.register::<$d>(id, a + b),
-                    (Some(a), None) | (None, Some(a)) => into.register::<$d>(id, a),
-                    (None, None) => {}
-                }
-            };
-        }
-        match d {
-            1 => add!(1),
-            2 => add!(2),
-            3 => add!(3),
-            _ => add!(4),
-        }
     }
 }
 

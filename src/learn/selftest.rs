@@ -447,7 +447,7 @@ fn nan_guard() -> Result<Outcome> {
         let lv = vec![0.0f32; envs];
         let s = ppo.update(&r, &lv)?;
         trips = s.nan_trips;
-        finite &= super::ppo::params_finite(&ppo.model);
+        finite &= super::nn::params_finite(&ppo.model);
     }
     // And the repeat limit fails training clearly.
     let mut strict_cfg = small(flow(ScaleBound::None), 50.0);
