@@ -117,7 +117,7 @@ pub fn env(
     pgs_iterations: usize,
     json_out: bool,
 ) -> Result<i32> {
-    use crate::sim::rollout::{Controller, RolloutOptions, rollout};
+    use crate::eval::rollout::{RolloutOptions, rollout};
     let robot = crate::robot::spec::load(root, robot)?;
     let hz = robot.control.as_ref().map_or(100.0, |c| c.control_hz);
     let opts = RolloutOptions {
@@ -131,11 +131,11 @@ pub fn env(
             pgs_iterations,
         },
         terrain: crate::sim::terrain::load(root, terrain, 0)?,
-        env: crate::env::config::EnvConfig::nominal(),
+        env: None,
         record: None,
     };
     let t = Instant::now();
-    let r = rollout(&robot, Controller::Stand, &opts)?;
+    let r = rollout(&robot, crate::eval::Agent::stand(), &opts)?;
     let secs = t.elapsed().as_secs_f64();
     let env_steps = r.control_steps as f64 * envs as f64 / secs;
     let physics = r.physics_steps as f64 / secs;

@@ -687,17 +687,14 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
     let poses = m.forward(&q0, &Isometry3::identity());
     let com = m.com(&poses);
     // Standing height: root frame above the lowest sole corner (or link origin) in the default pose.
-    let lowest = match ctl {
-        Some(c) => c
-            .feet
-            .iter()
-            .flat_map(|&f| c.sole_corners().map(|p| (poses[f] * p).z))
-            .fold(f64::INFINITY, f64::min),
-        None => poses
-            .iter()
-            .map(|p| p.translation.z)
-            .fold(f64::INFINITY, f64::min),
-    };
+    let standing = robot
+        .height_over_ground(&q0, &Isometry3::identity(), |_, _| 0.0, 0.0)
+        .unwrap_or_else(|| {
+            -poses
+                .iter()
+                .map(|p| p.translation.z)
+                .fold(f64::INFINITY, f64::min)
+        });
     let joints: Vec<serde_json::Value> = m
         .dofs
         .iter()
@@ -709,9 +706,9 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
                 "lower": jt.lower, "upper": jt.upper, "effort": jt.effort, "velocity": jt.velocity,
             });
             if let Some(c) = ctl {
-                v["stiffness"] = json!(c.stiffness[d]);
-                v["damping"] = json!(c.damping[d]);
-                v["torque_limit"] = json!(c.torque_limit[d]);
+                v["stiffness"] = json!(c.pd.stiffness[d]);
+                v["damping"] = json!(c.pd.damping[d]);
+                v["torque_limit"] = json!(c.pd.torque_limit[d]);
                 v["default"] = json!(c.default_q[d]);
             }
             v
@@ -725,7 +722,7 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
     let info = json!({
         "name": robot.name, "description": robot.description, "urdf": robot.urdf,
         "dof": m.dof_count(), "links": m.links.len(), "total_mass_kg": m.total_mass(),
-        "com_default_pose": [com.x, com.y, com.z], "standing_height_m": -lowest,
+        "com_default_pose": [com.x, com.y, com.z], "standing_height_m": standing,
         "sole_centres_default_pose": ctl.map(|c| c.feet.iter().map(|&f| {
             let p = poses[f] * c.sole_centre();
             [p.x, p.y, p.z]
@@ -756,7 +753,7 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
     );
     println!(
         "standing  root {:.3} m above the soles in the default pose; CoM at z {:+.3} m",
-        -lowest, com.z
+        standing, com.z
     );
     if let Some(c) = ctl {
         println!(
@@ -795,18 +792,18 @@ pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
     Ok(0)
 }
 
-/// `hwcpipe rollout`: a scripted controller on many envs.
+/// `hwcpipe rollout`: a controller on many envs.
 pub fn rollout(
     ws: &Workspace,
     robot: &str,
     controller: &str,
-    opts: &crate::sim::rollout::RolloutOptions,
+    opts: &crate::eval::rollout::RolloutOptions,
     json: bool,
 ) -> Result<i32> {
     let robot = crate::robot::spec::load(&ws.root, robot)?;
-    let controller: crate::sim::rollout::Controller = controller.parse()?;
+    let agent = crate::artifacts::controller::load(controller, None)?;
     let t = std::time::Instant::now();
-    let r = crate::sim::rollout::rollout(&robot, controller, opts)?;
+    let r = crate::eval::rollout::rollout(&robot, agent, opts)?;
     let secs = t.elapsed().as_secs_f64();
     if json {
         print_json(&r)?;

@@ -4,6 +4,7 @@
 //! The layout follows the data: [`pipeline`] (config, DAG, store, scheduler) runs
 //! [`stages`], which call the science modules and write artifacts.
 
+pub mod artifacts;
 pub mod bench;
 pub mod commands;
 pub mod core;

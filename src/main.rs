@@ -454,7 +454,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             json,
         } => {
             let ws = ws()?;
-            let opts = hwcpipe::sim::rollout::RolloutOptions {
+            let opts = hwcpipe::eval::rollout::RolloutOptions {
                 envs,
                 seconds,
                 seed,
@@ -466,8 +466,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 },
                 terrain: hwcpipe::sim::terrain::load(&ws.root, &terrain, seed)?,
                 env: match &env {
-                    Some(p) => hwcpipe::env::config::EnvConfig::load(p)?,
-                    None => hwcpipe::env::config::EnvConfig::nominal(),
+                    Some(p) => Some(hwcpipe::env::config::EnvConfig::load(p)?),
+                    None => None,
                 },
                 record,
             };

@@ -110,9 +110,9 @@ fn our_h1_matches_the_published_figures() {
         .expect("knee");
     assert_eq!(
         (
-            ctl.stiffness[knee],
-            ctl.damping[knee],
-            ctl.torque_limit[knee]
+            ctl.pd.stiffness[knee],
+            ctl.pd.damping[knee],
+            ctl.pd.torque_limit[knee]
         ),
         (300.0, 6.0, 255.0)
     );

@@ -4,8 +4,9 @@ mod common;
 
 use std::path::PathBuf;
 
+use hwcpipe::eval::Agent;
+use hwcpipe::eval::rollout::{RolloutOptions, rollout};
 use hwcpipe::robot::spec;
-use hwcpipe::sim::rollout::{Controller, RolloutOptions, rollout};
 use hwcpipe::sim::world::SimOptions;
 
 fn root() -> PathBuf {
@@ -21,7 +22,7 @@ fn opts(envs: usize, seconds: f64, push_n: f64, threads: usize) -> RolloutOption
         push_n,
         sim: SimOptions::default(),
         terrain: hwcpipe::sim::terrain::Terrain::flat(),
-        env: hwcpipe::env::config::EnvConfig::nominal(),
+        env: None,
         record: None,
     }
 }
@@ -31,7 +32,7 @@ fn h1_and_g1_stand_for_ten_seconds_at_their_nominal_height() {
     for name in ["h1", "g1"] {
         let robot = spec::load(&root(), name).expect("robot");
         let nominal = robot.control.as_ref().expect("control").nominal_base_height;
-        let r = rollout(&robot, Controller::Stand, &opts(8, 10.0, 0.0, 0)).expect("rollout");
+        let r = rollout(&robot, Agent::stand(), &opts(8, 10.0, 0.0, 0)).expect("rollout");
         assert_eq!(r.fell_fraction, 0.0, "{name}: {r:?}");
         assert_eq!(r.nan_resets, 0, "{name}");
         assert!(
@@ -55,7 +56,7 @@ fn h1_and_g1_stand_for_ten_seconds_at_their_nominal_height() {
 #[test]
 fn without_joint_torque_the_robot_collapses_without_exploding() {
     let robot = spec::load(&root(), "h1").expect("h1");
-    let r = rollout(&robot, Controller::Zero, &opts(4, 3.0, 0.0, 0)).expect("rollout");
+    let r = rollout(&robot, Agent::zero(), &opts(4, 3.0, 0.0, 0)).expect("rollout");
     // Every env falls and is terminated (and reset) by the env's fall checks.
     assert_eq!(r.fell_fraction, 1.0, "{r:?}");
     assert_eq!(r.nan_resets, 0);
@@ -66,7 +67,7 @@ fn without_joint_torque_the_robot_collapses_without_exploding() {
     drop.env.terminations.max_roll = 10.0;
     drop.env.terminations.max_pitch = 10.0;
     drop.env.terminations.contact_force = f64::INFINITY;
-    let r = rollout(&robot, Controller::Zero, &drop).expect("rollout");
+    let r = rollout(&robot, Agent::zero(), &drop).expect("rollout");
     assert_eq!(r.nan_resets, 0);
     assert!(r.base_height_min < 0.3, "{r:?}");
     assert!(r.base_height_max < 1.1, "{r:?}");
@@ -75,10 +76,10 @@ fn without_joint_torque_the_robot_collapses_without_exploding() {
 #[test]
 fn pushes_of_up_to_200_newtons_topple_some_envs_but_not_all() {
     let robot = spec::load(&root(), "h1").expect("h1");
-    let r = rollout(&robot, Controller::Stand, &opts(16, 1.0, 200.0, 0)).expect("rollout");
+    let r = rollout(&robot, Agent::stand(), &opts(16, 1.0, 200.0, 0)).expect("rollout");
     assert!(r.fell_fraction > 0.0 && r.fell_fraction < 1.0, "{r:?}");
     // Pushed robots' ZMPs wander further from the support centre than quiet ones'.
-    let quiet = rollout(&robot, Controller::Stand, &opts(16, 1.0, 0.0, 0)).expect("quiet");
+    let quiet = rollout(&robot, Agent::stand(), &opts(16, 1.0, 0.0, 0)).expect("quiet");
     assert!(
         r.zmp_phi_mean > quiet.zmp_phi_mean,
         "{} vs {}",
@@ -90,9 +91,9 @@ fn pushes_of_up_to_200_newtons_topple_some_envs_but_not_all() {
 #[test]
 fn results_are_identical_for_one_and_two_threads_and_across_runs() {
     let robot = spec::load(&root(), "h1").expect("h1");
-    let a = rollout(&robot, Controller::Stand, &opts(4, 1.0, 150.0, 1)).expect("1 thread");
-    let b = rollout(&robot, Controller::Stand, &opts(4, 1.0, 150.0, 2)).expect("2 threads");
-    let c = rollout(&robot, Controller::Stand, &opts(4, 1.0, 150.0, 2)).expect("again");
+    let a = rollout(&robot, Agent::stand(), &opts(4, 1.0, 150.0, 1)).expect("1 thread");
+    let b = rollout(&robot, Agent::stand(), &opts(4, 1.0, 150.0, 2)).expect("2 threads");
+    let c = rollout(&robot, Agent::stand(), &opts(4, 1.0, 150.0, 2)).expect("again");
     assert_eq!(a.state_hash, b.state_hash);
     assert_eq!(b.state_hash, c.state_hash);
     let other_seed = RolloutOptions {
@@ -100,7 +101,7 @@ fn results_are_identical_for_one_and_two_threads_and_across_runs() {
         ..opts(4, 1.0, 150.0, 2)
     };
     assert_ne!(
-        rollout(&robot, Controller::Stand, &other_seed)
+        rollout(&robot, Agent::stand(), &other_seed)
             .expect("seed 4")
             .state_hash,
         a.state_hash
@@ -176,7 +177,7 @@ fn a_recorded_rollout_reads_back_with_foxglove_schemas_and_every_channel() {
     let mut o = opts(2, 0.5, 100.0, 2);
     o.terrain = hwcpipe::sim::terrain::load(&root(), "stairs", 0).expect("stairs");
     o.record = Some(out.clone());
-    rollout(&robot, Controller::Stand, &o).expect("rollout");
+    rollout(&robot, Agent::stand(), &o).expect("rollout");
     let bytes = std::fs::read(&out).expect("mcap written");
     let mut counts = std::collections::BTreeMap::<String, (String, usize)>::new();
     let mut last_time = 0;

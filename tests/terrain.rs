@@ -136,13 +136,14 @@ fn a_bad_terrain_file_names_file_line_and_key() {
 #[test]
 fn the_stand_controller_holds_on_the_centre_platform_of_stairs() {
     use hwcpipe::env::config::EnvConfig;
-    use hwcpipe::sim::rollout::{Controller, RolloutOptions, rollout};
+    use hwcpipe::eval::Agent;
+    use hwcpipe::eval::rollout::{RolloutOptions, rollout};
     let robot = hwcpipe::robot::spec::load(&root(), "h1").expect("h1");
     let mut env = EnvConfig::nominal();
     env.init.position = 0.3;
     let r = rollout(
         &robot,
-        Controller::Stand,
+        Agent::stand(),
         &RolloutOptions {
             envs: 4,
             seconds: 3.0,
@@ -163,7 +164,8 @@ fn the_stand_controller_holds_on_the_centre_platform_of_stairs() {
 #[test]
 fn feet_on_a_flat_heightfield_carry_exactly_the_robot_weight() {
     use hwcpipe::env::config::EnvConfig;
-    use hwcpipe::sim::rollout::{Controller, RolloutOptions, rollout};
+    use hwcpipe::eval::Agent;
+    use hwcpipe::eval::rollout::{RolloutOptions, rollout};
     // A heightfield with zero relief: contact forces must read as on the plane (rapier's
     // contact clustering once made this 1.33 x weight).
     let dir = tempfile::tempdir().expect("tmp");
@@ -178,7 +180,7 @@ fn feet_on_a_flat_heightfield_carry_exactly_the_robot_weight() {
     let robot = hwcpipe::robot::spec::load(&root(), "h1").expect("h1");
     let r = rollout(
         &robot,
-        Controller::Stand,
+        Agent::stand(),
         &RolloutOptions {
             envs: 2,
             seconds: 1.0,
@@ -187,7 +189,7 @@ fn feet_on_a_flat_heightfield_carry_exactly_the_robot_weight() {
             push_n: 0.0,
             sim: Default::default(),
             terrain: level,
-            env: EnvConfig::nominal(),
+            env: Some(EnvConfig::nominal()),
             record: None,
         },
     )

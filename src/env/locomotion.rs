@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use anyhow::{Result, bail};
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 
@@ -18,8 +18,8 @@ use super::config::{DisturbedBodies, EnvConfig, Profile};
 use super::reward::{FootState, RewardInput, RewardSet};
 use super::start_states::{self, StartState, StateTable};
 use crate::learn::estimator::EstimatorTargets;
+use crate::robot::spec::PdGains;
 use crate::robot::spec::Robot;
-use crate::sim::rollout::standing_height;
 use crate::sim::terrain::Terrain;
 use crate::sim::world::{Drive, Dynamics, RobotWorld, SimOptions};
 use crate::sim::zmp::{CONTACT_FORCE_N, ZmpTracker};
@@ -61,7 +61,7 @@ impl EnvShared {
         cfg: EnvConfig,
         sim: SimOptions,
         drive: Drive,
-        gains: Option<(Vec<f64>, Vec<f64>, Vec<f64>)>,
+        gains: Option<PdGains>,
     ) -> Result<Arc<EnvShared>> {
         let Some(ctl) = &robot.control else {
             bail!(
@@ -96,13 +96,11 @@ impl EnvShared {
             .filter(|(_, n)| n.contains("hip_roll") || n.contains("hip_yaw"))
             .map(|(i, _)| i)
             .collect();
-        let (kp, kd, tau_max) = gains.unwrap_or_else(|| {
-            (
-                ctl.stiffness.clone(),
-                ctl.damping.clone(),
-                ctl.torque_limit.clone(),
-            )
-        });
+        let PdGains {
+            stiffness: kp,
+            damping: kd,
+            torque_limit: tau_max,
+        } = gains.unwrap_or_else(|| ctl.pd.clone());
         let proprio_dim = 11 + 3 * n;
         let height_points = cfg.height_samples.points();
         let critic_dim = match cfg.profile {
@@ -1024,20 +1022,9 @@ pub struct EnvFrame {
 /// Root height that puts the lowest sole corner on the terrain (plus 2 mm) for a base at
 /// `base`'s x, y and rotation.
 fn spawn_height(shared: &EnvShared, q: &[f64], base: &Isometry3<f64>) -> f64 {
-    let Some(ctl) = &shared.robot.control else {
-        return standing_height(&shared.robot, q);
-    };
-    let poses = shared.robot.model.forward(q, base);
-    let mut need = f64::NEG_INFINITY;
-    for &f in &ctl.feet {
-        for c in ctl.sole_corners() {
-            let p: Point3<f64> = poses[f] * c;
-            need = need.max(shared.terrain.height_at(p.x, p.y) - p.z);
-        }
-    }
-    if need.is_finite() {
-        need + 0.002
-    } else {
-        standing_height(&shared.robot, q)
-    }
+    let terrain = &shared.terrain;
+    shared
+        .robot
+        .height_over_ground(q, base, |x, y| terrain.height_at(x, y), 0.002)
+        .unwrap_or_else(|| shared.robot.standing_height(q))
 }

@@ -1,23 +1,21 @@
 //! What acts in an evaluation: a scripted controller, a trained policy, or (with the
 //! selector) the hierarchical controller switching between two policies.
 
-use std::path::Path;
-
 use anyhow::{Result, bail};
 
 use crate::env::config::EnvConfig;
 use crate::env::locomotion::EnvShared;
 use crate::learn::dqn::Dqn;
 use crate::learn::ppo::Ppo;
-use crate::robot::spec::Control;
+use crate::robot::spec::{Control, PdGains};
 use crate::sim::world::Drive;
 use crate::train::selector::{RECOVERY, pick_actions, selector_obs};
-
-type Gains = Option<(Vec<f64>, Vec<f64>, Vec<f64>)>;
 
 pub enum Agent {
     /// PD to the standing pose with the robot's stand gains.
     Stand { env: EnvConfig, dofs: usize },
+    /// PD to the default pose with the walking gains: what a policy that outputs zero does.
+    Hold { env: EnvConfig, dofs: usize },
     /// No joint torque.
     Zero { env: EnvConfig, dofs: usize },
     /// A trained policy, acting deterministically, in the env it was trained in.
@@ -34,75 +32,61 @@ pub enum Agent {
 }
 
 impl Agent {
-    /// `stand`, `zero`, a `train_policy` output directory (`policy/` + `env.toml`) or a
-    /// bare PPO checkpoint directory (`state.json`; default env settings).
-    pub fn load(spec: &str, path: Option<&Path>) -> Result<Agent> {
-        match (spec, path) {
-            // Scripted controllers read no observations: a quiet env.
-            ("stand", None) => Ok(Agent::Stand {
-                env: EnvConfig::nominal(),
-                dofs: 0,
-            }),
-            ("zero", None) => Ok(Agent::Zero {
-                env: EnvConfig::nominal(),
-                dofs: 0,
-            }),
-            (_, Some(dir)) if dir.join("controller.json").is_file() => {
-                let (goal, env) =
-                    crate::stages::train_policy::load_trained(&dir.join("goal_tracking"))?;
-                let (recovery, _) =
-                    crate::stages::train_policy::load_trained(&dir.join("recovery"))?;
-                Ok(Agent::Hierarchical {
-                    selector: Box::new(Dqn::load(&dir.join("selector"))?),
-                    goal: Box::new(goal),
-                    recovery: Box::new(recovery),
-                    env,
-                    dofs: 0,
-                })
-            }
-            (_, Some(dir)) if dir.join("policy").join("state.json").is_file() => {
-                let (ppo, env) = crate::stages::train_policy::load_trained(dir)?;
-                Ok(Agent::Policy {
-                    ppo: Box::new(ppo),
-                    env,
-                })
-            }
-            (_, Some(dir)) if dir.join("state.json").is_file() => Ok(Agent::Policy {
-                ppo: Box::new(crate::learn::checkpoint::load(dir)?),
-                env: EnvConfig::default(),
-            }),
-            (_, Some(dir)) => bail!(
-                "{}: not a controller (a train_policy output with policy/ and env.toml, or a \
-                 checkpoint with state.json)",
-                dir.display()
-            ),
-            (other, None) => bail!(
-                "unknown controller `{other}` (scripted: stand, zero; or `@stage` of a trained policy)"
-            ),
+    /// The scripted controllers, each in a quiet env (they read no observations).
+    pub fn stand() -> Agent {
+        Agent::Stand {
+            env: EnvConfig::nominal(),
+            dofs: 0,
+        }
+    }
+
+    pub fn hold() -> Agent {
+        Agent::Hold {
+            env: EnvConfig::nominal(),
+            dofs: 0,
+        }
+    }
+
+    pub fn zero() -> Agent {
+        Agent::Zero {
+            env: EnvConfig::nominal(),
+            dofs: 0,
         }
     }
 
     pub fn env_config(&self) -> &EnvConfig {
         match self {
             Agent::Stand { env, .. }
+            | Agent::Hold { env, .. }
             | Agent::Zero { env, .. }
             | Agent::Policy { env, .. }
             | Agent::Hierarchical { env, .. } => env,
         }
     }
 
-    pub fn drive(&self, ctl: &Control) -> (Drive, Gains) {
+    /// How the joints are driven, and the gains when not the robot's walking gains.
+    pub fn drive(&self, ctl: &Control) -> (Drive, Option<PdGains>) {
         match self {
             Agent::Stand { .. } => (Drive::Pd, ctl.stand_gains.clone()),
             Agent::Zero { .. } => (Drive::Limp, None),
-            Agent::Policy { .. } | Agent::Hierarchical { .. } => (Drive::Pd, None),
+            Agent::Hold { .. } | Agent::Policy { .. } | Agent::Hierarchical { .. } => {
+                (Drive::Pd, None)
+            }
         }
+    }
+
+    /// A scripted controller: it reads no observations and follows no command.
+    pub fn is_scripted(&self) -> bool {
+        matches!(
+            self,
+            Agent::Stand { .. } | Agent::Hold { .. } | Agent::Zero { .. }
+        )
     }
 
     /// Checks the agent's sizes against the env it is about to act in.
     pub fn check(&mut self, shared: &EnvShared) -> Result<()> {
         match self {
-            Agent::Stand { dofs, .. } | Agent::Zero { dofs, .. } => {
+            Agent::Stand { dofs, .. } | Agent::Hold { dofs, .. } | Agent::Zero { dofs, .. } => {
                 *dofs = shared.dofs();
                 Ok(())
             }
@@ -137,7 +121,7 @@ impl Agent {
         _critic_obs: &[f32],
     ) -> Result<(Vec<f32>, Vec<bool>)> {
         match self {
-            Agent::Stand { dofs, .. } | Agent::Zero { dofs, .. } => {
+            Agent::Stand { dofs, .. } | Agent::Hold { dofs, .. } | Agent::Zero { dofs, .. } => {
                 Ok((vec![0.0; envs * *dofs], Vec::new()))
             }
             Agent::Policy { ppo, .. } => Ok((ppo.act_deterministic(actor_obs), Vec::new())),
@@ -163,6 +147,7 @@ impl Agent {
     pub fn active_name(&self, recovery: bool) -> String {
         match self {
             Agent::Stand { .. } => "stand".into(),
+            Agent::Hold { .. } => "hold".into(),
             Agent::Zero { .. } => "zero".into(),
             Agent::Policy { .. } => "policy".into(),
             Agent::Hierarchical { .. } if recovery => "recovery".into(),

@@ -8,6 +8,8 @@
 //! thread count.
 
 pub mod agent;
+pub mod recording;
+pub mod rollout;
 pub mod tables;
 
 use anyhow::{Result, bail};

@@ -4,9 +4,6 @@
 //! simulated robot are both turned into rows by [`write_row`], so the two sides of the
 //! motion prior cannot drift apart.
 
-use std::path::Path;
-
-use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 
 use crate::robot::spec::Robot;
@@ -88,97 +85,4 @@ impl ExpertSet {
     pub fn frames(&self) -> usize {
         self.rows.len() / self.dim.max(1)
     }
-}
-
-#[derive(serde::Deserialize)]
-struct ClipsJson {
-    robot: String,
-    clips: Vec<ClipEntry>,
-}
-
-#[derive(serde::Deserialize)]
-struct ClipEntry {
-    name: String,
-}
-
-/// Loads every clip of a retarget output as s^d rows, checked against `robot`.
-pub fn load_expert(dir: &Path, robot: &Robot) -> Result<ExpertSet> {
-    let listing_path = dir.join("clips.json");
-    let listing: ClipsJson =
-        serde_json::from_str(&std::fs::read_to_string(&listing_path).with_context(|| {
-            format!(
-                "cannot read {} (is it a retarget output?)",
-                listing_path.display()
-            )
-        })?)
-        .with_context(|| format!("{}: not a clip listing", listing_path.display()))?;
-    if listing.robot != robot.name {
-        bail!(
-            "{}: the clips were retargeted to robot `{}`, the policy trains robot `{}`",
-            listing_path.display(),
-            listing.robot,
-            robot.name
-        );
-    }
-    let st_path = dir.join("clips.safetensors");
-    let raw =
-        std::fs::read(&st_path).with_context(|| format!("cannot read {}", st_path.display()))?;
-    let st = safetensors::SafeTensors::deserialize(&raw)
-        .with_context(|| format!("{}: not safetensors", st_path.display()))?;
-    let get = |clip: &str, field: &str| -> Result<(Vec<usize>, Vec<f64>)> {
-        let name = format!("{clip}.{field}");
-        let t = st
-            .tensor(&name)
-            .map_err(|_| anyhow!("{}: no tensor `{name}`", st_path.display()))?;
-        let v = t
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64)
-            .collect();
-        Ok((t.shape().to_vec(), v))
-    };
-    let n = robot.model.dof_count();
-    let k = robot.control.as_ref().map_or(0, |c| c.keypoints.len());
-    let d = dim(n, k);
-    let mut rows = Vec::new();
-    for c in &listing.clips {
-        let (qs, q) = get(&c.name, "dof_pos")?;
-        let (_, lin) = get(&c.name, "base_lin_vel")?;
-        let (_, ang) = get(&c.name, "base_ang_vel")?;
-        let (_, roll) = get(&c.name, "roll")?;
-        let (_, pitch) = get(&c.name, "pitch")?;
-        let (ks, kp) = get(&c.name, "keypoints_base")?;
-        if qs.get(1) != Some(&n) || ks.get(1) != Some(&k) {
-            bail!(
-                "{}: clip {} has shape {qs:?} joints and {ks:?} keypoints; robot {} has {n} and {k}",
-                st_path.display(),
-                c.name,
-                robot.name
-            );
-        }
-        for t in 0..qs[0] {
-            let v3 = |a: &[f64]| [a[3 * t], a[3 * t + 1], a[3 * t + 2]];
-            write_row(
-                &q[t * n..(t + 1) * n],
-                v3(&lin),
-                v3(&ang),
-                roll[t],
-                pitch[t],
-                (0..k).map(|j| {
-                    let o = (t * k + j) * 3;
-                    [kp[o], kp[o + 1], kp[o + 2]]
-                }),
-                &mut rows,
-            );
-        }
-    }
-    if rows.is_empty() {
-        bail!("{}: no frames", st_path.display());
-    }
-    Ok(ExpertSet {
-        dim: d,
-        rows,
-        clips: listing.clips.len(),
-        robot: listing.robot,
-    })
 }

@@ -208,14 +208,21 @@ pub struct Keypoint {
     pub offset: [f64; 3],
 }
 
-#[derive(Clone, Debug)]
-pub struct Control {
-    pub default_q: Vec<f64>,
+/// Joint-space PD gains and torque limits, one entry per dof.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PdGains {
     pub stiffness: Vec<f64>,
     pub damping: Vec<f64>,
     pub torque_limit: Vec<f64>,
-    /// (stiffness, damping, torque limit) per dof for the scripted stand controller.
-    pub stand_gains: Option<(Vec<f64>, Vec<f64>, Vec<f64>)>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Control {
+    pub default_q: Vec<f64>,
+    /// The walking gains (robot.toml `[[pd]]`): what a policy's actions drive.
+    pub pd: PdGains,
+    /// The scripted stand controller's gains (`[[stand.pd]]`), when given.
+    pub stand_gains: Option<PdGains>,
     pub action_scale: f64,
     pub control_hz: f64,
     pub physics_hz: f64,
@@ -251,6 +258,38 @@ pub struct Robot {
     /// None for a bare URDF.
     pub control: Option<Control>,
     pub retarget: Option<RetargetSpec>,
+}
+
+impl Robot {
+    /// The base height that puts the lowest sole corner `clearance` above the ground in
+    /// pose `q`, for a base at `base`'s x, y and rotation (its z is ignored) on the ground
+    /// `ground_z(x, y)`; None for a robot without feet (a bare URDF).
+    pub fn height_over_ground(
+        &self,
+        q: &[f64],
+        base: &nalgebra::Isometry3<f64>,
+        ground_z: impl Fn(f64, f64) -> f64,
+        clearance: f64,
+    ) -> Option<f64> {
+        let ctl = self.control.as_ref()?;
+        let mut at_origin = *base;
+        at_origin.translation.vector.z = 0.0;
+        let poses = self.model.forward(q, &at_origin);
+        let mut need = f64::NEG_INFINITY;
+        for &f in &ctl.feet {
+            for c in ctl.sole_corners() {
+                let p = poses[f] * c;
+                need = need.max(ground_z(p.x, p.y) - p.z);
+            }
+        }
+        need.is_finite().then_some(need + clearance)
+    }
+
+    /// The base height that stands pose `q` on flat ground at z = 0 (1 m without feet).
+    pub fn standing_height(&self, q: &[f64]) -> f64 {
+        self.height_over_ground(q, &nalgebra::Isometry3::identity(), |_, _| 0.0, 0.0)
+            .unwrap_or(1.0)
+    }
 }
 
 /// Where a robot argument points: `(robot.toml or None, urdf)`.
@@ -437,9 +476,13 @@ fn build(
                 }
             }
         }
-        (kp, kd, tau)
+        PdGains {
+            stiffness: kp,
+            damping: kd,
+            torque_limit: tau,
+        }
     };
-    let (kp, kd, tau) = gains(&raw.pd, "pd", &mut errors);
+    let pd = gains(&raw.pd, "pd", &mut errors);
     let stand_gains = raw
         .stand
         .as_ref()
@@ -643,9 +686,7 @@ fn build(
         model,
         control: Some(Control {
             default_q,
-            stiffness: kp,
-            damping: kd,
-            torque_limit: tau,
+            pd,
             stand_gains,
             action_scale: h.action_scale,
             control_hz: h.control_hz,

@@ -345,10 +345,10 @@ impl RobotWorld {
                 .motor_position(
                     JointAxis::AngX,
                     ctl.default_q[d] as f32,
-                    ctl.stiffness[d] as f32,
-                    ctl.damping[d] as f32,
+                    ctl.pd.stiffness[d] as f32,
+                    ctl.pd.damping[d] as f32,
                 )
-                .motor_max_force(JointAxis::AngX, ctl.torque_limit[d] as f32);
+                .motor_max_force(JointAxis::AngX, ctl.pd.torque_limit[d] as f32);
             if joint.lower.is_finite() && joint.upper.is_finite() {
                 builder = builder.limits(JointAxis::AngX, [joint.lower as f32, joint.upper as f32]);
             }
@@ -381,9 +381,9 @@ impl RobotWorld {
             link_owner,
             feet,
             dof_joints,
-            kp: ctl.stiffness.iter().map(|v| *v as f32).collect(),
-            kd: ctl.damping.iter().map(|v| *v as f32).collect(),
-            tau: ctl.torque_limit.iter().map(|v| *v as f32).collect(),
+            kp: ctl.pd.stiffness.iter().map(|v| *v as f32).collect(),
+            kd: ctl.pd.damping.iter().map(|v| *v as f32).collect(),
+            tau: ctl.pd.torque_limit.iter().map(|v| *v as f32).collect(),
             substeps,
             drive: Drive::Pd,
             steps: 0,

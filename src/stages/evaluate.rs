@@ -17,7 +17,7 @@ use crate::core::cancel::Interrupted;
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::eval::tables::{self, Cell};
-use crate::eval::{self, Agent, EvalOptions, PushKind, PushSpec, Scenario, Speed};
+use crate::eval::{self, EvalOptions, PushKind, PushSpec, Scenario, Speed};
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::robot::spec;
 use crate::sim::terrain::{self, Terrain};
@@ -220,7 +220,7 @@ impl Stage for EvaluateStage {
             .ok_or_else(|| anyhow!("robot {} has no control settings", robot.name))?
             .control_hz;
         let expert = match &p.expert {
-            Some(_) => Some(crate::motion::features::load_expert(
+            Some(_) => Some(crate::artifacts::expert_clips::read(
                 ctx.input("expert")?,
                 &robot,
             )?),
@@ -264,7 +264,7 @@ impl Stage for EvaluateStage {
             } else {
                 None
             };
-            let mut agent = Agent::load(spec, path)?;
+            let mut agent = crate::artifacts::controller::load(spec, path)?;
             for (si, sc) in scenarios.iter().enumerate() {
                 let mut seeds = Vec::new();
                 for s in 0..p.seeds {
@@ -293,7 +293,7 @@ impl Stage for EvaluateStage {
                             &rec,
                             hz,
                         )?;
-                        crate::sim::rollout::record(
+                        crate::eval::recording::record(
                             &rec_dir.join(format!("{label}_{}.mcap", sc.name)),
                             &robot,
                             &sc.terrain,

@@ -14,6 +14,7 @@ use rayon::prelude::*;
 use serde::Deserialize;
 use serde_json::json;
 
+use crate::artifacts::expert_clips::{self, ClipSource};
 use crate::core::cancel::Interrupted;
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
@@ -175,112 +176,24 @@ impl Stage for RetargetStage {
         });
         let results: Vec<RobotClip> = results.into_iter().collect::<Result<_>>()?;
 
-        write_safetensors(ctx, &clips, &results)?;
+        let sources: Vec<ClipSource<'_>> = clips
+            .iter()
+            .map(|c| ClipSource {
+                name: &c.name,
+                label: &c.label,
+                source_frames: c.frames,
+            })
+            .collect();
+        expert_clips::write(&ctx.out_dir, &robot, &sources, &results)?;
         if self.record > 0 {
             record_preview(&ctx.out_dir.join("preview.mcap"), &robot, &clips, &results)?;
         }
-        let dof_names = robot.model.dof_names();
-        let control = robot
-            .control
-            .as_ref()
-            .ok_or_else(|| anyhow!("robot has no control settings"))?;
-        let kp_names: Vec<&str> = control.keypoints.iter().map(|k| k.name.as_str()).collect();
-        let listing_json = json!({
-            "robot": robot.name, "rate_hz": control.control_hz, "dof_names": dof_names,
-            "keypoint_names": kp_names,
-            "clips": clips.iter().zip(&results).map(|(c, r)| json!({
-                "name": c.name, "label": c.label, "frames": r.dof_pos.len(),
-                "duration_s": r.dof_pos.len() as f64 / r.rate_hz, "source_frames": c.frames,
-            })).collect::<Vec<_>>(),
-        });
-        crate::files::write(
-            ctx.out_dir.join("clips.json"),
-            serde_json::to_string_pretty(&listing_json)?,
-        )?;
         crate::files::write(
             ctx.out_dir.join("metrics.json"),
             serde_json::to_string_pretty(&metrics(&clips, &results))?,
         )?;
         Ok(())
     }
-}
-
-fn write_safetensors(ctx: &StageCtx<'_>, clips: &[&ClipJson], results: &[RobotClip]) -> Result<()> {
-    use safetensors::Dtype;
-    use safetensors::tensor::TensorView;
-    let mut buffers: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
-    let mut add = |name: String, shape: Vec<usize>, values: Vec<f64>| {
-        let bytes: Vec<u8> = values
-            .iter()
-            .flat_map(|v| (*v as f32).to_le_bytes())
-            .collect();
-        buffers.push((name, shape, bytes));
-    };
-    for (c, r) in clips.iter().zip(results) {
-        let t = r.dof_pos.len();
-        let n = r.dof_pos.first().map_or(0, Vec::len);
-        let k = r.keypoints_base.first().map_or(0, Vec::len);
-        let flat3 = |v: &[[f64; 3]]| v.iter().flatten().copied().collect::<Vec<f64>>();
-        add(
-            format!("{}.root_pos", c.name),
-            vec![t, 3],
-            flat3(&r.root_pos),
-        );
-        add(
-            format!("{}.root_quat_xyzw", c.name),
-            vec![t, 4],
-            r.root_quat_xyzw.iter().flatten().copied().collect(),
-        );
-        add(
-            format!("{}.dof_pos", c.name),
-            vec![t, n],
-            r.dof_pos.iter().flatten().copied().collect(),
-        );
-        add(
-            format!("{}.dof_vel", c.name),
-            vec![t, n],
-            r.dof_vel.iter().flatten().copied().collect(),
-        );
-        add(
-            format!("{}.keypoints_base", c.name),
-            vec![t, k, 3],
-            r.keypoints_base
-                .iter()
-                .flatten()
-                .flatten()
-                .copied()
-                .collect(),
-        );
-        add(
-            format!("{}.base_lin_vel", c.name),
-            vec![t, 3],
-            flat3(&r.base_lin_vel),
-        );
-        add(
-            format!("{}.base_ang_vel", c.name),
-            vec![t, 3],
-            flat3(&r.base_ang_vel),
-        );
-        add(format!("{}.roll", c.name), vec![t], r.roll.clone());
-        add(format!("{}.pitch", c.name), vec![t], r.pitch.clone());
-    }
-    let views = buffers
-        .iter()
-        .map(|(name, shape, bytes)| {
-            Ok((
-                name.clone(),
-                TensorView::new(Dtype::F32, shape.clone(), bytes)?,
-            ))
-        })
-        .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
-        .map_err(|e| anyhow!("safetensors: {e}"))?;
-    // One metadata entry only: the header must serialize identically every time.
-    let meta =
-        std::collections::HashMap::from([("format".to_string(), "hwcpipe-clips/1".to_string())]);
-    let bytes = safetensors::tensor::serialize(views, Some(meta))
-        .map_err(|e| anyhow!("safetensors: {e}"))?;
-    crate::files::write(ctx.out_dir.join("clips.safetensors"), bytes)?;
-    Ok(())
 }
 
 /// Quality per clip, the mean over all clips, and the mean over walking clips (the

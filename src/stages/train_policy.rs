@@ -7,7 +7,7 @@
 //! `discriminator/` (with a motion prior), `env.toml` (the env as trained), `curves.csv`
 //! (one row per iteration) and `metrics.json`.
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
@@ -271,7 +271,7 @@ impl Stage for TrainPolicyStage {
         let (robot, terrain) = super::robot_and_terrain(ctx)?;
         let prior = match &self.expert {
             Some(_) => {
-                let set = crate::motion::features::load_expert(ctx.input("expert")?, &robot)?;
+                let set = crate::artifacts::expert_clips::read(ctx.input("expert")?, &robot)?;
                 ctx.log(&format!(
                     "motion prior: {} clips, {} frames of {} values",
                     set.clips,
@@ -291,7 +291,7 @@ impl Stage for TrainPolicyStage {
         let states = match &self.uncertainty {
             Some(_) => {
                 let (model, states) =
-                    crate::stages::uncertainty_set::load(ctx.input("uncertainty")?)?;
+                    crate::artifacts::uncertainty_set::read(ctx.input("uncertainty")?)?;
                 crate::stages::uncertainty_set::apply_perturbation(&mut env, &model);
                 ctx.log(&format!(
                     "uncertainty set: {} extreme start states",
@@ -366,16 +366,13 @@ impl Stage for TrainPolicyStage {
             ctx.log(&format!("resumed from the checkpoint of iteration {it}"));
         }
         let out = &ctx.out_dir;
-        crate::learn::checkpoint::save_policy(&trained.ppo, &out.join("policy"))?;
-        crate::learn::onnx::export_actor(&trained.ppo, &out.join("actor.onnx"))?;
-        if let Some(d) = &trained.discriminator {
-            d.save(&out.join("discriminator"), false)?;
-        }
-        crate::files::write(
-            out.join("env.toml"),
-            toml::to_string(&env).context("env.toml")?,
+        crate::artifacts::policy::write(
+            out,
+            &trained.ppo,
+            &env,
+            trained.discriminator.as_ref(),
+            &trained.curves,
         )?;
-        train::curves::write_csv(&out.join("curves.csv"), &trained.curves)?;
         let metrics = metrics(self, &robot.name, &shared, &trained);
         crate::files::write(
             out.join("metrics.json"),
@@ -427,15 +424,6 @@ fn metrics(
         "nan_trips": trained.ppo.nan_trips_total,
         "nan_resets": rows.iter().map(|r| r.nan_resets).sum::<u64>(),
     })
-}
-
-/// Loads a `train_policy` output for rollouts and evaluation: the learner and the env it
-/// was trained in.
-pub fn load_trained(dir: &std::path::Path) -> Result<(crate::learn::ppo::Ppo, EnvConfig)> {
-    let ppo = crate::learn::checkpoint::load(&dir.join("policy"))?;
-    let env_path = dir.join("env.toml");
-    let env = EnvConfig::load(&env_path).map_err(|e| anyhow!("{}: {e}", env_path.display()))?;
-    Ok((ppo, env))
 }
 
 /// Episodes that ended over the iterations since the log last printed them.

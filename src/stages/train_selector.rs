@@ -7,18 +7,16 @@
 //! `recovery/` (copies of the two policies with their env files), `curves.csv` and
 //! `metrics.json`.
 
-use std::path::Path;
-
 use anyhow::{Result, anyhow};
 use serde::Deserialize;
 use serde_json::json;
 
+use crate::artifacts::{controller, policy};
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::learn::dqn::DqnConfig;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::sim::world::{Drive, SimOptions};
-use crate::stages::train_policy::load_trained;
 use crate::train::selector::{SELECTOR_ROW_STEPS, SelectorRow, SelectorSpec, train_selector};
 
 pub struct TrainSelectorKind;
@@ -116,19 +114,6 @@ impl StageKind for TrainSelectorKind {
     }
 }
 
-fn copy_policy(from: &Path, to: &Path) -> Result<()> {
-    std::fs::create_dir_all(to.join("policy"))?;
-    for f in [
-        "policy/state.json",
-        "policy/weights.safetensors",
-        "env.toml",
-    ] {
-        std::fs::copy(from.join(f), to.join(f))
-            .map_err(|e| anyhow!("cannot copy {}: {e}", from.join(f).display()))?;
-    }
-    Ok(())
-}
-
 impl Stage for TrainSelectorStage {
     fn inputs(&self) -> Vec<InputDecl> {
         vec![
@@ -142,8 +127,11 @@ impl Stage for TrainSelectorStage {
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
         let (robot, terrain) = super::robot_and_terrain(ctx)?;
         let (goal_dir, rec_dir) = (ctx.input("goal_tracking")?, ctx.input("recovery")?);
-        let (goal, _) = load_trained(goal_dir)?;
-        let (recovery, rec_env) = load_trained(rec_dir)?;
+        let goal = policy::read(goal_dir)?.ppo;
+        let policy::TrainedPolicy {
+            ppo: recovery,
+            env: rec_env,
+        } = policy::read(rec_dir)?;
         if goal.obs_norm.dim() != recovery.obs_norm.dim() || goal.act_dim != recovery.act_dim {
             return Err(anyhow!(
                 "the goal-tracking policy ({} obs, {} actions) and the recovery policy ({} obs, {} \
@@ -199,16 +187,7 @@ impl Stage for TrainSelectorStage {
             )
         })?;
         let out = &ctx.out_dir;
-        dqn.save(&out.join("selector"))?;
-        copy_policy(goal_dir, &out.join("goal_tracking"))?;
-        copy_policy(rec_dir, &out.join("recovery"))?;
-        crate::files::write(
-            out.join("controller.json"),
-            serde_json::to_string_pretty(&json!({
-                "kind": "hwcloco", "robot": robot.name, "alpha": self.p.alpha,
-                "options": ["goal_tracking", "recovery"],
-            }))?,
-        )?;
+        controller::write(out, &dqn, goal_dir, rec_dir, &robot.name, self.p.alpha)?;
         let mut w = csv::Writer::from_path(out.join("curves.csv"))?;
         for r in &rows {
             w.serialize(r)?;

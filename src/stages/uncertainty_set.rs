@@ -14,17 +14,18 @@
 
 use std::collections::VecDeque;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
+use crate::artifacts::{controller, uncertainty_set};
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::env::config::EnvConfig;
 use crate::env::locomotion::EnvShared;
 use crate::env::start_states::{self, BASE_COLUMNS, StateTable};
 use crate::env::vec_env::VecEnv;
-use crate::eval::agent::Agent;
+use crate::eval::Agent;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::sim::world::SimOptions;
 
@@ -165,7 +166,7 @@ impl Stage for UncertaintySetStage {
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
         let (robot, terrain) = super::robot_and_terrain(ctx)?;
-        let mut agent = Agent::load(&self.p.policy, Some(ctx.input("policy")?))?;
+        let mut agent = controller::load(&self.p.policy, Some(ctx.input("policy")?))?;
         let env = perturbed(agent.env_config(), &self.env);
         let ctl = robot
             .control
@@ -185,19 +186,8 @@ impl Stage for UncertaintySetStage {
             .pool()?
             .install(|| collect(&shared, &mut agent, &self.p, ctx))?;
         let out = &ctx.out_dir;
-        start_states::save(
-            &out.join("states.safetensors"),
-            &[("extreme", &c.extreme), ("normal", &c.normal)],
-        )?;
-        crate::files::write(
-            out.join("perturbation.toml"),
-            toml::to_string(&env).context("perturbation.toml")?,
-        )?;
         let stats = stats(&c);
-        crate::files::write(
-            out.join("stats.json"),
-            serde_json::to_string_pretty(&stats)?,
-        )?;
+        uncertainty_set::write(out, &c.extreme, &c.normal, &env, &stats)?;
         let mut metrics = json!({
             "robot": robot.name,
             "envs": self.p.envs,
@@ -258,14 +248,6 @@ pub fn apply_perturbation(env: &mut EnvConfig, model: &EnvConfig) {
     env.commands.malicious = model.commands.malicious;
     env.commands.malicious_hz = model.commands.malicious_hz;
     env.commands.malicious_after_progress = model.commands.malicious_after_progress;
-}
-
-/// Loads an `uncertainty_set` output: the perturbation model and the extreme states.
-pub fn load(dir: &std::path::Path) -> Result<(EnvConfig, StateTable)> {
-    let p = dir.join("perturbation.toml");
-    let model = EnvConfig::load(&p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
-    let states = start_states::load(&dir.join("states.safetensors"), "extreme")?;
-    Ok((model, states))
 }
 
 struct Collected {
