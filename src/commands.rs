@@ -74,6 +74,7 @@ impl Workspace {
             &config::LoadOptions {
                 root: &self.root,
                 sets,
+                registry: &crate::stages::registry(),
             },
         )
         .map_err(ConfigError)?;
@@ -564,15 +565,15 @@ pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> R
 }
 
 pub fn kinds(json: bool) -> Result<i32> {
-    let reg = crate::pipeline::stage::registry();
+    let reg = crate::stages::registry();
     if json {
         let v: Vec<_> = reg
-            .iter()
+            .kinds()
             .map(|k| json!({"kind": k.name(), "version": k.version(), "summary": k.summary()}))
             .collect();
         print_json(&v)?;
     } else {
-        for k in reg {
+        for k in reg.kinds() {
             println!("{:<16} v{}  {}", k.name(), k.version(), k.summary());
         }
     }

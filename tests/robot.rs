@@ -289,11 +289,11 @@ fn bad_urdf_joints_are_refused_naming_file_and_joint() {
 fn a_robot_reusing_another_urdf_hashes_that_urdf_too() {
     // robots/h1_lower uses ../h1/h1.urdf: a robot input's key must cover that file, which
     // lies outside the robot's own directory; h1's URDF is already inside robots/h1.
-    let companions = hwcpipe::pipeline::config::robot_companions(&root().join("robots/h1_lower"));
+    let companions = hwcpipe::robot::spec::urdf_companions(&root().join("robots/h1_lower"));
     let names: Vec<String> = companions
         .iter()
         .filter_map(|c| c.file_name().map(|s| s.to_string_lossy().into_owned()))
         .collect();
     assert_eq!(names, ["h1.urdf"]);
-    assert!(hwcpipe::pipeline::config::robot_companions(&root().join("robots/h1")).is_empty());
+    assert!(hwcpipe::robot::spec::urdf_companions(&root().join("robots/h1")).is_empty());
 }

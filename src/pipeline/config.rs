@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use super::stage::{InputDecl, InputKind, Params, Stage, find_kind, registry};
+use super::stage::{InputDecl, InputKind, Params, Registry, Stage};
 use crate::core::diag::{Diagnostic, Diagnostics, Origin, Sources};
 use crate::core::value::{Node, SVal, Seg, parse_document, path_string};
 
@@ -107,6 +107,8 @@ struct PipelineHeader {
 pub struct LoadOptions<'a> {
     pub root: &'a Path,
     pub sets: &'a [String],
+    /// The stage kinds the pipeline may use.
+    pub registry: &'a Registry,
 }
 
 pub fn load(file: &Path, opts: &LoadOptions<'_>) -> Result<Pipeline, Diagnostics> {
@@ -116,7 +118,7 @@ pub fn load(file: &Path, opts: &LoadOptions<'_>) -> Result<Pipeline, Diagnostics
     for (i, set) in opts.sets.iter().enumerate() {
         doc.merge(parse_set(set, i, &mut sources)?);
     }
-    build(doc, file, opts.root, sources)
+    build(doc, file, opts.root, sources, opts.registry)
 }
 
 fn absolute(p: &Path) -> PathBuf {
@@ -217,7 +219,13 @@ fn parse_set(set: &str, index: usize, sources: &mut Sources) -> Result<SVal, Dia
     })
 }
 
-fn build(doc: SVal, file: PathBuf, root: &Path, sources: Sources) -> Result<Pipeline, Diagnostics> {
+fn build(
+    doc: SVal,
+    file: PathBuf,
+    root: &Path,
+    sources: Sources,
+    registry: &Registry,
+) -> Result<Pipeline, Diagnostics> {
     let mut errors = Vec::new();
     let table = doc.as_table().cloned().unwrap_or_default();
     for (key, entry) in &table {
@@ -264,7 +272,7 @@ fn build(doc: SVal, file: PathBuf, root: &Path, sources: Sources) -> Result<Pipe
             )),
             Some(st) => {
                 for (id, e) in st {
-                    match build_stage(id, e, root, &sources) {
+                    match build_stage(id, e, root, &sources, registry) {
                         Ok(def) => {
                             stages.insert(id.clone(), def);
                         }
@@ -333,6 +341,7 @@ fn build_stage(
     entry: &crate::core::value::Entry,
     root: &Path,
     sources: &Sources,
+    registry: &Registry,
 ) -> Result<StageDef, Vec<Diagnostic>> {
     let key = format!("stages.{}", path_string(&[Seg::Key(id.into())]));
     if !valid_id(id) {
@@ -351,13 +360,7 @@ fn build_stage(
             format!("expected a table, found {}", entry.value.type_name()),
         )]);
     };
-    let known = || {
-        registry()
-            .iter()
-            .map(|k| k.name())
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
+    let known = || registry.names().join(", ");
     let kind_entry = table.get("kind").ok_or_else(|| {
         vec![
             Diagnostic::at(sources, &entry.key_origin, &key, "missing key `kind`")
@@ -372,7 +375,7 @@ fn build_stage(
             format!("expected a string, found {}", kind_entry.value.type_name()),
         )]
     })?;
-    let kind = find_kind(kind_name).ok_or_else(|| {
+    let kind = registry.find(kind_name).ok_or_else(|| {
         vec![Diagnostic::at(
             sources,
             &kind_entry.value.origin,
@@ -500,10 +503,9 @@ fn resolve_input(
                 format!("{what} not found: {}", display_path(root, &path)),
             ));
         }
-        let companions = if decl.kind == InputKind::Robot {
-            robot_companions(&path)
-        } else {
-            Vec::new()
+        let companions = match decl.kind {
+            InputKind::Named(named) => (named.companions)(&path),
+            InputKind::Path => Vec::new(),
         };
         InputSource::Project {
             display: display_path(root, &path),
@@ -527,40 +529,10 @@ fn resolve_input(
 fn named_path(root: &Path, spec: &str, kind: InputKind) -> (PathBuf, &'static str) {
     let is_name = !spec.contains('/') && !spec.contains('.') && !spec.is_empty();
     match kind {
-        InputKind::Robot if is_name => (root.join("robots").join(spec), "robot"),
-        InputKind::Terrain if is_name => (
-            root.join("terrains").join(format!("{spec}.toml")),
-            "terrain",
-        ),
-        InputKind::MotionSet if is_name => (
-            root.join("motions").join(format!("{spec}.toml")),
-            "motion set",
+        InputKind::Named(n) if is_name => (
+            root.join(n.folder).join(format!("{spec}{}", n.suffix)),
+            n.what,
         ),
         _ => (root.join(spec), "file"),
-    }
-}
-
-/// The URDF a robot directory's robot.toml names, when it lies outside that directory
-/// (e.g. `h1_lower` reusing `../h1/h1.urdf`): editing it must invalidate the robot too.
-pub fn robot_companions(robot: &Path) -> Vec<PathBuf> {
-    let (dir, toml_path) = if robot.is_dir() {
-        (robot.to_path_buf(), robot.join("robot.toml"))
-    } else {
-        (
-            robot.parent().unwrap_or(Path::new(".")).to_path_buf(),
-            robot.to_path_buf(),
-        )
-    };
-    let urdf = std::fs::read_to_string(&toml_path)
-        .ok()
-        .and_then(|t| t.parse::<toml::Table>().ok())
-        .and_then(|t| t.get("robot")?.get("urdf")?.as_str().map(|u| dir.join(u)));
-    match urdf {
-        Some(u)
-            if u.exists() && !(robot.is_dir() && canonical(&u).starts_with(canonical(&dir))) =>
-        {
-            vec![u]
-        }
-        _ => Vec::new(),
     }
 }

@@ -14,16 +14,26 @@ use crate::core::diag::{Diagnostic, Sources};
 use crate::core::value::{SVal, Seg};
 
 /// How the engine resolves an input's plain (non-`@`) value.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug)]
 pub enum InputKind {
     /// A file or directory relative to the workspace root.
     Path,
-    /// A robot name (`robots/<name>/`, the whole directory) or a path.
-    Robot,
-    /// A terrain name (`terrains/<name>.toml`) or a path.
-    Terrain,
-    /// A motion-set name (`motions/<name>.toml`) or a path.
-    MotionSet,
+    /// A name resolved in a conventional folder (declared by the stage kinds, e.g. a robot
+    /// name as `robots/<name>/`), or a path.
+    Named(&'static NamedInput),
+}
+
+/// A kind of project input that may be given by name.
+#[derive(Debug)]
+pub struct NamedInput {
+    /// What it is, for messages ("robot").
+    pub what: &'static str,
+    /// `<folder>/<name><suffix>` under the workspace root.
+    pub folder: &'static str,
+    pub suffix: &'static str,
+    /// Files outside the resolved path whose content counts too (a robot's URDF kept
+    /// elsewhere): editing them must invalidate the stage.
+    pub companions: fn(&Path) -> Vec<PathBuf>,
 }
 
 /// One input a stage reads: `@stage`, `@stage/path` or a project path.
@@ -195,20 +205,20 @@ impl StageCtx<'_> {
     }
 }
 
-/// Every stage kind this build knows.
-pub fn registry() -> Vec<Box<dyn StageKind>> {
-    vec![
-        Box::new(crate::stages::command::CommandKind),
-        Box::new(crate::stages::fetch_motions::FetchMotionsKind),
-        Box::new(crate::stages::retarget::RetargetKind),
-        Box::new(crate::stages::train_policy::TrainPolicyKind),
-        Box::new(crate::stages::train_selector::TrainSelectorKind),
-        Box::new(crate::stages::uncertainty_set::UncertaintySetKind),
-        Box::new(crate::stages::report::ReportKind),
-        Box::new(crate::stages::evaluate::EvaluateKind),
-    ]
-}
+/// The stage kinds a build knows (`stages::registry` makes it): the engine is handed one
+/// and knows no kind by itself.
+pub struct Registry(pub Vec<Box<dyn StageKind>>);
 
-pub fn find_kind(name: &str) -> Option<Box<dyn StageKind>> {
-    registry().into_iter().find(|k| k.name() == name)
+impl Registry {
+    pub fn find(&self, name: &str) -> Option<&dyn StageKind> {
+        self.0.iter().find(|k| k.name() == name).map(|k| k.as_ref())
+    }
+
+    pub fn kinds(&self) -> impl Iterator<Item = &dyn StageKind> {
+        self.0.iter().map(|k| k.as_ref())
+    }
+
+    pub fn names(&self) -> Vec<&'static str> {
+        self.0.iter().map(|k| k.name()).collect()
+    }
 }

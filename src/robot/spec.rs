@@ -699,3 +699,29 @@ fn build(
         }),
     })
 }
+
+/// The URDF a robot directory's robot.toml names, when it lies outside that directory
+/// (e.g. `h1_lower` reusing `../h1/h1.urdf`): editing it must invalidate the robot too.
+pub fn urdf_companions(robot: &Path) -> Vec<PathBuf> {
+    let canonical = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    let (dir, toml_path) = if robot.is_dir() {
+        (robot.to_path_buf(), robot.join("robot.toml"))
+    } else {
+        (
+            robot.parent().unwrap_or(Path::new(".")).to_path_buf(),
+            robot.to_path_buf(),
+        )
+    };
+    let urdf = std::fs::read_to_string(&toml_path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .and_then(|t| t.get("robot")?.get("urdf")?.as_str().map(|u| dir.join(u)));
+    match urdf {
+        Some(u)
+            if u.exists() && !(robot.is_dir() && canonical(&u).starts_with(canonical(&dir))) =>
+        {
+            vec![u]
+        }
+        _ => Vec::new(),
+    }
+}

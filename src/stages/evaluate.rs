@@ -181,7 +181,7 @@ impl EvaluateStage {
 
 impl Stage for EvaluateStage {
     fn inputs(&self) -> Vec<InputDecl> {
-        let mut v = vec![InputDecl::param("robot", &self.p.robot, InputKind::Robot)];
+        let mut v = vec![InputDecl::param("robot", &self.p.robot, super::ROBOT)];
         for (i, t) in self.terrain_names().iter().enumerate() {
             let key = if i < self.p.terrains.len() {
                 vec![Seg::Key("terrains".into()), Seg::Index(i)]
@@ -192,7 +192,7 @@ impl Stage for EvaluateStage {
                 name: format!("terrain_{t}"),
                 spec: t.clone(),
                 key,
-                kind: InputKind::Terrain,
+                kind: super::TERRAIN,
             });
         }
         for (label, spec) in &self.p.controllers {

@@ -19,7 +19,7 @@ use crate::motion::fetch::{CMU_BASE_URL, MIRROR_ENV, Source, fetch_verified, sha
 use crate::motion::manifest::{self, asf_path};
 use crate::motion::skeleton::{Skeleton, mean_root_speed};
 use crate::motion::{amc, asf};
-use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
+use crate::pipeline::stage::{InputDecl, Params, Stage, StageCtx, StageKind};
 
 pub struct FetchMotionsKind;
 
@@ -115,7 +115,7 @@ impl Stage for FetchMotions {
         vec![InputDecl::param(
             "manifest",
             &self.manifest,
-            InputKind::MotionSet,
+            super::MOTION_SET,
         )]
     }
 

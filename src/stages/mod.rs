@@ -10,6 +10,52 @@ pub mod train_policy;
 pub mod train_selector;
 pub mod uncertainty_set;
 
+use std::path::{Path, PathBuf};
+
+use crate::pipeline::stage::{InputKind, NamedInput, Registry};
+
+/// Every stage kind this build knows; adding a kind is its file and one line here.
+pub fn registry() -> Registry {
+    Registry(vec![
+        Box::new(command::CommandKind),
+        Box::new(fetch_motions::FetchMotionsKind),
+        Box::new(retarget::RetargetKind),
+        Box::new(train_policy::TrainPolicyKind),
+        Box::new(train_selector::TrainSelectorKind),
+        Box::new(uncertainty_set::UncertaintySetKind),
+        Box::new(report::ReportKind),
+        Box::new(evaluate::EvaluateKind),
+    ])
+}
+
+fn no_companions(_: &Path) -> Vec<PathBuf> {
+    Vec::new()
+}
+
+/// A robot: `robots/<name>/` (the whole directory, and its URDF when kept elsewhere).
+pub const ROBOT: InputKind = InputKind::Named(&NamedInput {
+    what: "robot",
+    folder: "robots",
+    suffix: "",
+    companions: crate::robot::spec::urdf_companions,
+});
+
+/// A terrain: `terrains/<name>.toml`.
+pub const TERRAIN: InputKind = InputKind::Named(&NamedInput {
+    what: "terrain",
+    folder: "terrains",
+    suffix: ".toml",
+    companions: no_companions,
+});
+
+/// A motion set: `motions/<name>.toml`.
+pub const MOTION_SET: InputKind = InputKind::Named(&NamedInput {
+    what: "motion set",
+    folder: "motions",
+    suffix: ".toml",
+    companions: no_companions,
+});
+
 /// The `robot` and `terrain` inputs of a simulating stage, the terrain built from the
 /// stage's seed.
 pub fn robot_and_terrain(

@@ -107,7 +107,7 @@ struct ClipJson {
 impl Stage for RetargetStage {
     fn inputs(&self) -> Vec<InputDecl> {
         vec![
-            InputDecl::param("robot", &self.robot, InputKind::Robot),
+            InputDecl::param("robot", &self.robot, super::ROBOT),
             InputDecl::param("motions", &self.motions, InputKind::Path),
         ]
     }

@@ -256,8 +256,8 @@ impl StageKind for TrainPolicyKind {
 impl Stage for TrainPolicyStage {
     fn inputs(&self) -> Vec<InputDecl> {
         let mut v = vec![
-            InputDecl::param("robot", &self.robot, InputKind::Robot),
-            InputDecl::param("terrain", &self.terrain, InputKind::Terrain),
+            InputDecl::param("robot", &self.robot, super::ROBOT),
+            InputDecl::param("terrain", &self.terrain, super::TERRAIN),
         ];
         for (name, spec) in [("expert", &self.expert), ("uncertainty", &self.uncertainty)] {
             if let Some(s) = spec {

@@ -117,8 +117,8 @@ impl StageKind for TrainSelectorKind {
 impl Stage for TrainSelectorStage {
     fn inputs(&self) -> Vec<InputDecl> {
         vec![
-            InputDecl::param("robot", &self.p.robot, InputKind::Robot),
-            InputDecl::param("terrain", &self.p.terrain, InputKind::Terrain),
+            InputDecl::param("robot", &self.p.robot, super::ROBOT),
+            InputDecl::param("terrain", &self.p.terrain, super::TERRAIN),
             InputDecl::param("goal_tracking", &self.p.goal_tracking, InputKind::Path),
             InputDecl::param("recovery", &self.p.recovery, InputKind::Path),
         ]

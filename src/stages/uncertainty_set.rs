@@ -158,8 +158,8 @@ impl StageKind for UncertaintySetKind {
 impl Stage for UncertaintySetStage {
     fn inputs(&self) -> Vec<InputDecl> {
         vec![
-            InputDecl::param("robot", &self.p.robot, InputKind::Robot),
-            InputDecl::param("terrain", &self.p.terrain, InputKind::Terrain),
+            InputDecl::param("robot", &self.p.robot, super::ROBOT),
+            InputDecl::param("terrain", &self.p.terrain, super::TERRAIN),
             InputDecl::param("policy", &self.p.policy, InputKind::Path),
         ]
     }
