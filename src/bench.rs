@@ -17,7 +17,7 @@ pub fn engine_cached(stages: usize, repeat: usize, json_out: bool) -> Result<i32
     let root = dir.path();
     std::fs::create_dir_all(root.join("pipelines"))?;
     std::fs::create_dir_all(root.join("data"))?;
-    crate::files::write(root.join("data/input.txt"), "bench input\n")?;
+    crate::core::files::write(root.join("data/input.txt"), "bench input\n")?;
     let mut toml = String::from("[pipeline]\nname = \"bench\"\nseed = 1\n");
     for i in 0..stages {
         let layer = i / 5;
@@ -35,7 +35,7 @@ pub fn engine_cached(stages: usize, repeat: usize, json_out: bool) -> Result<i32
         }
     }
     let pipeline = root.join("pipelines/bench.toml");
-    crate::files::write(&pipeline, toml)?;
+    crate::core::files::write(&pipeline, toml)?;
     let exe = std::env::current_exe()?;
     let run_once = || -> Result<f64> {
         let t = Instant::now();

@@ -10,7 +10,6 @@ pub mod commands;
 pub mod core;
 pub mod env;
 pub mod eval;
-pub mod files;
 pub mod learn;
 pub mod motion;
 pub mod numerics;

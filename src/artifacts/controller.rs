@@ -42,7 +42,7 @@ pub fn write(
         options: vec!["goal_tracking".into(), "recovery".into()],
         robot: robot.into(),
     };
-    crate::files::write(
+    crate::core::files::write(
         out.join("controller.json"),
         serde_json::to_string_pretty(&info)?,
     )

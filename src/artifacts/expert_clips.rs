@@ -40,7 +40,7 @@ pub fn write(
             "duration_s": r.dof_pos.len() as f64 / r.rate_hz, "source_frames": c.source_frames,
         })).collect::<Vec<_>>(),
     });
-    crate::files::write(
+    crate::core::files::write(
         out.join("clips.json"),
         serde_json::to_string_pretty(&listing)?,
     )
@@ -120,7 +120,7 @@ fn write_tensors(out: &Path, clips: &[ClipSource<'_>], results: &[RobotClip]) ->
         std::collections::HashMap::from([("format".to_string(), "hwcpipe-clips/1".to_string())]);
     let bytes = safetensors::tensor::serialize(views, Some(meta))
         .map_err(|e| anyhow!("safetensors: {e}"))?;
-    crate::files::write(out.join("clips.safetensors"), bytes)?;
+    crate::core::files::write(out.join("clips.safetensors"), bytes)?;
     Ok(())
 }
 

@@ -37,7 +37,7 @@ pub fn write(
     if let Some(d) = discriminator {
         d.save(&out.join("discriminator"), false)?;
     }
-    crate::files::write(
+    crate::core::files::write(
         out.join("env.toml"),
         toml::to_string(env).context("env.toml")?,
     )?;

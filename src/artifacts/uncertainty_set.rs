@@ -20,11 +20,11 @@ pub fn write(
         &out.join("states.safetensors"),
         &[("extreme", extreme), ("normal", normal)],
     )?;
-    crate::files::write(
+    crate::core::files::write(
         out.join("perturbation.toml"),
         toml::to_string(perturbation).context("perturbation.toml")?,
     )?;
-    crate::files::write(out.join("stats.json"), serde_json::to_string_pretty(stats)?)
+    crate::core::files::write(out.join("stats.json"), serde_json::to_string_pretty(stats)?)
 }
 
 /// The perturbation model and the extreme states.

@@ -1,7 +1,8 @@
 //! The bottom layer, used by every other and using none: located-TOML loading and its
-//! diagnostics, seed derivation, cancellation.
+//! diagnostics, seed derivation, cancellation, file writes that name their path.
 
 pub mod cancel;
 pub mod diag;
+pub mod files;
 pub mod seed;
 pub mod value;

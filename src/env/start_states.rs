@@ -131,7 +131,7 @@ pub fn save(path: &Path, tables: &[(&str, &StateTable)]) -> Result<()> {
     )]);
     let out = safetensors::tensor::serialize(views, Some(meta))
         .map_err(|e| anyhow!("safetensors: {e}"))?;
-    crate::files::write(path, out)
+    crate::core::files::write(path, out)
 }
 
 /// Reads one table back.

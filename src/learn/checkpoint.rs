@@ -173,7 +173,7 @@ fn save_inner(ppo: &Ppo, dir: &Path, optimizer: bool) -> Result<()> {
         rng_word_pos: ppo.rng.get_word_pos(),
         estimator_targets: ppo.estimator_targets.clone(),
     };
-    crate::files::write(
+    crate::core::files::write(
         dir.join("state.json"),
         serde_json::to_string_pretty(&state)?,
     )?;

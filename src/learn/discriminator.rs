@@ -162,7 +162,7 @@ impl Discriminator {
                 .save(&opt)
                 .map_err(|e| anyhow::anyhow!("cannot write {}: {e:?}", opt.display()))?;
             let replay: Vec<u8> = self.replay.iter().flat_map(|v| v.to_le_bytes()).collect();
-            crate::files::write(dir.join("replay.f32"), replay)?;
+            crate::core::files::write(dir.join("replay.f32"), replay)?;
         }
         let state = DiscriminatorState {
             format: 1,
@@ -173,7 +173,7 @@ impl Discriminator {
             rng_stream: self.rng.get_stream(),
             rng_word_pos: self.rng.get_word_pos(),
         };
-        crate::files::write(
+        crate::core::files::write(
             dir.join("state.json"),
             serde_json::to_string_pretty(&state)?,
         )?;

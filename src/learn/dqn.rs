@@ -135,7 +135,7 @@ impl Dqn {
             "format": 1, "config": self.cfg, "obs_dim": self.obs_dim,
             "updates": self.updates, "epsilon": self.epsilon,
         });
-        crate::files::write(
+        crate::core::files::write(
             dir.join("state.json"),
             serde_json::to_string_pretty(&state)?,
         )?;
@@ -211,7 +211,7 @@ impl Dqn {
             "rng_stream": self.rng.get_stream(),
             "rng_word_pos": self.rng.get_word_pos(),
         });
-        crate::files::write(dir.join("training.json"), serde_json::to_string(&state)?)?;
+        crate::core::files::write(dir.join("training.json"), serde_json::to_string(&state)?)?;
         Ok(())
     }
 

@@ -409,5 +409,5 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
             version: 17,
         }],
     };
-    crate::files::write(path, model.encode_to_vec())
+    crate::core::files::write(path, model.encode_to_vec())
 }

@@ -75,7 +75,7 @@ pub fn fetch_verified(
     if let Some(parent) = dest.parent() {
         std::fs::create_dir_all(parent)?;
     }
-    crate::files::write(dest, &bytes)?;
+    crate::core::files::write(dest, &bytes)?;
     Ok(())
 }
 

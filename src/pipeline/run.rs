@@ -346,7 +346,7 @@ fn execute(
     std::fs::create_dir_all(&work)?;
     let tmp = store.new_tmp_dir(&keyed.key)?;
     let log_path = store.log_path(&def.id, &keyed.key);
-    crate::files::write(
+    crate::core::files::write(
         &log_path,
         format!(
             "# hwcpipe stage {} (kind {}, key {}){}\n",

@@ -336,11 +336,11 @@ impl Stage for EvaluateStage {
                 m["selector_alpha"] = serde_json::json!(a);
             }
         }
-        crate::files::write(
+        crate::core::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;
-        crate::files::write(out.join("tables.md"), tables::markdown(&cells))?;
+        crate::core::files::write(out.join("tables.md"), tables::markdown(&cells))?;
         tables::write_csv(&out.join("tables.csv"), &cells)?;
         Ok(())
     }

@@ -203,7 +203,7 @@ impl Stage for FetchMotions {
         let summary = json!({
             "name": set.name, "frame_rate_hz": set.frame_rate_hz, "clips": clips,
         });
-        crate::files::write(
+        crate::core::files::write(
             ctx.out_dir.join("motions.json"),
             serde_json::to_string_pretty(&summary)?,
         )?;
@@ -215,7 +215,7 @@ impl Stage for FetchMotions {
             metrics[format!("{label}_clips")] = json!(n);
             metrics[format!("{label}_duration_s")] = json!(s);
         }
-        crate::files::write(
+        crate::core::files::write(
             ctx.out_dir.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;

@@ -91,9 +91,9 @@ impl Stage for ReportStage {
         }
         let built = report::build(&self.p.title, &sources)?;
         let out = &ctx.out_dir;
-        crate::files::write(out.join("report.html"), &built.html)?;
-        crate::files::write(out.join("summary.md"), &built.markdown)?;
-        crate::files::write(
+        crate::core::files::write(out.join("report.html"), &built.html)?;
+        crate::core::files::write(out.join("summary.md"), &built.markdown)?;
+        crate::core::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&json!({
                 "plots": built.plots,

@@ -188,7 +188,7 @@ impl Stage for RetargetStage {
         if self.record > 0 {
             record_preview(&ctx.out_dir.join("preview.mcap"), &robot, &clips, &results)?;
         }
-        crate::files::write(
+        crate::core::files::write(
             ctx.out_dir.join("metrics.json"),
             serde_json::to_string_pretty(&metrics(&clips, &results))?,
         )?;

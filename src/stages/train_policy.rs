@@ -374,7 +374,7 @@ impl Stage for TrainPolicyStage {
             &trained.curves,
         )?;
         let metrics = metrics(self, &robot.name, &shared, &trained);
-        crate::files::write(
+        crate::core::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;

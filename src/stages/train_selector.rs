@@ -197,7 +197,7 @@ impl Stage for TrainSelectorStage {
         let mean = |f: &dyn Fn(&SelectorRow) -> f64| {
             tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64
         };
-        crate::files::write(
+        crate::core::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&json!({
                 "steps": self.p.steps, "envs": self.p.envs, "alpha": self.p.alpha,

@@ -208,7 +208,7 @@ impl Stage for UncertaintySetStage {
                 metrics[format!("{set}.{}.std", col.name)] = json!(s.std);
             }
         }
-        crate::files::write(
+        crate::core::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&metrics)?,
         )?;

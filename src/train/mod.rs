@@ -141,7 +141,7 @@ fn save_checkpoint(
         if let Some(d) = disc {
             d.save(&tmp.join("discriminator"), true)?;
         }
-        crate::files::write(tmp.join("trainer.json"), serde_json::to_string(state)?)?;
+        crate::core::files::write(tmp.join("trainer.json"), serde_json::to_string(state)?)?;
         Ok(())
     })
 }

@@ -146,7 +146,10 @@ pub fn train_selector(
                         step: t,
                         rows: rows.clone(),
                     };
-                    crate::files::write(tmp.join("selector.json"), serde_json::to_string(&c)?)?;
+                    crate::core::files::write(
+                        tmp.join("selector.json"),
+                        serde_json::to_string(&c)?,
+                    )?;
                     Ok(())
                 })?;
             }
