@@ -30,6 +30,9 @@ pub struct StageDef {
     pub id: String,
     pub kind: String,
     pub version: u32,
+    /// The stage's own `seed`, when written (a matrix's seed axis); otherwise the seed
+    /// is derived from the pipeline seed and the stage id.
+    pub seed: Option<u64>,
     /// Explicit `needs`, with where each was written.
     pub needs: Vec<Dep>,
     /// The stage table without `kind`, `needs` and the kind's key-exempt parameters:
@@ -226,6 +229,8 @@ fn build(
     sources: Sources,
     registry: &Registry,
 ) -> Result<Pipeline, Diagnostics> {
+    let mut doc = doc;
+    super::expand::expand(&mut doc, &sources).map_err(Diagnostics)?;
     let mut errors = Vec::new();
     let table = doc.as_table().cloned().unwrap_or_default();
     for (key, entry) in &table {
@@ -234,7 +239,7 @@ fn build(
                 &sources,
                 &entry.key_origin,
                 key,
-                "unknown key (a pipeline has [pipeline] and [stages.<id>] tables)",
+                "unknown key (a pipeline has [pipeline], [vars], [defaults.<kind>] and [stages.<id>] tables)",
             ));
         }
     }
@@ -420,10 +425,24 @@ fn build_stage(
         }
     }
 
+    let mut seed = None;
+    if let Some(n) = table.get("seed") {
+        match &n.value.node {
+            Node::Leaf(toml::Value::Integer(i)) if *i >= 0 => seed = Some(*i as u64),
+            _ => errors.push(Diagnostic::at(
+                sources,
+                &n.value.origin,
+                &format!("{key}.seed"),
+                "expected a non-negative integer: the stage's own seed",
+            )),
+        }
+    }
+
     let mut rest = entry.value.clone();
     if let Some(t) = rest.as_table_mut() {
         t.remove("kind");
         t.remove("needs");
+        t.remove("seed");
     }
     let params = Params {
         value: &rest,
@@ -458,6 +477,7 @@ fn build_stage(
         id: id.to_string(),
         kind: kind.name().to_string(),
         version: kind.version(),
+        seed,
         needs,
         params: keyed,
         inputs,

@@ -1,6 +1,7 @@
 //! The pipeline engine: config -> DAG -> keys -> scheduler -> store and lock files.
 
 pub mod config;
+pub mod expand;
 pub mod graph;
 pub mod hash;
 pub mod lock;

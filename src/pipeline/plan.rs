@@ -107,7 +107,9 @@ impl<'a> Planner<'a> {
                 ups.insert(dep, J::String(e.output.clone()));
             }
         }
-        let seed = derive_seed(self.pipeline.seed, &def.id);
+        let seed = def
+            .seed
+            .unwrap_or_else(|| derive_seed(self.pipeline.seed, &def.id));
         let manifest = json!({
             "kind": def.kind,
             "version": def.version,

@@ -1,0 +1,339 @@
+//! Pipelines that compose: `[vars]`, `[defaults.<kind>]` and per-stage `matrix`, expanded
+//! into plain stages before any stage kind sees its parameters.
+//!
+//! - `[vars]`: named values. `"${name}"` as a whole string is replaced by the value itself
+//!   (any type, tables included); inside a longer string by its text. `${name.key}` reaches
+//!   into a table value.
+//! - `[defaults.<kind>]`: a table merged under every stage of that kind (the stage wins),
+//!   so shared blocks (a PPO configuration, a discriminator) are written once.
+//! - `matrix = { robot = ["h1", "g1"], seed = [1, 2, 3] }` in a stage: one stage per
+//!   combination (DVC's `matrix`), named `<id>_<value>_<value>` in the order the keys are
+//!   written; matrix values are variables inside that stage. A table value names itself
+//!   with its `name` key. A `[stages.<expanded id>]` table (from `--set`, say) is merged
+//!   over that one instance.
+//!
+//! Substituted values keep the origin of the `${...}` that asked for them, so an error in
+//! an expanded stage points at the template line.
+
+use std::collections::BTreeMap;
+
+use crate::core::diag::{Diagnostic, Origin, Sources};
+use crate::core::value::{Entry, Node, SVal};
+
+/// Expands the document's stages in place and removes `vars` and `defaults`.
+pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> {
+    let mut errors = Vec::new();
+    let Some(table) = doc.as_table_mut() else {
+        return Ok(());
+    };
+    let vars = take_table(table, "vars", sources, &mut errors);
+    let defaults = take_table(table, "defaults", sources, &mut errors);
+    let Some(stages_entry) = table.get_mut("stages") else {
+        return finish(errors);
+    };
+    let Some(stages) = stages_entry.value.as_table_mut() else {
+        return finish(errors);
+    };
+    let templates = std::mem::take(stages);
+    let mut out: BTreeMap<String, Entry> = BTreeMap::new();
+    let mut overrides: BTreeMap<String, Entry> = BTreeMap::new();
+    for (id, entry) in templates {
+        let matrix = entry
+            .value
+            .as_table()
+            .and_then(|t| t.get("matrix"))
+            .cloned();
+        let instances = match matrix {
+            None => vec![(id.clone(), BTreeMap::new())],
+            Some(m) => match combinations(&id, &m, sources) {
+                Ok(v) => v,
+                Err(mut e) => {
+                    errors.append(&mut e);
+                    continue;
+                }
+            },
+        };
+        // A table for a name a matrix makes: an override of that instance, applied below.
+        let is_partial = entry
+            .value
+            .as_table()
+            .is_some_and(|t| !t.contains_key("kind"));
+        if instances.len() == 1 && is_partial && instances[0].1.is_empty() {
+            overrides.insert(id, entry);
+            continue;
+        }
+        for (inst_id, values) in instances {
+            let mut e = entry.clone();
+            if let Some(t) = e.value.as_table_mut() {
+                t.remove("matrix");
+            }
+            let mut scope = vars.clone();
+            scope.extend(values);
+            if let Err(d) = substitute(&mut e.value, &scope, sources) {
+                errors.push(d);
+                continue;
+            }
+            if out.contains_key(&inst_id) {
+                errors.push(Diagnostic::at(
+                    sources,
+                    &entry.key_origin,
+                    &format!("stages.{id}"),
+                    format!("the matrix makes stage `{inst_id}`, which another stage is named"),
+                ));
+                continue;
+            }
+            out.insert(inst_id, e);
+        }
+    }
+    for (id, o) in overrides {
+        match out.get_mut(&id) {
+            Some(e) => e.value.merge(o.value),
+            // Not an instance: left for the loader, which reports the missing `kind`.
+            None => {
+                out.insert(id, o);
+            }
+        }
+    }
+    // Defaults go under each stage of their kind: the stage's own keys win.
+    for e in out.values_mut() {
+        let kind = e
+            .value
+            .get("kind")
+            .and_then(|k| k.value.as_str())
+            .map(str::to_string);
+        if let Some(d) = kind.and_then(|k| defaults.get(&k)) {
+            let mut merged = d.clone();
+            merged.merge(e.value.clone());
+            e.value = merged;
+        }
+    }
+    *stages = out;
+    finish(errors)
+}
+
+fn finish(errors: Vec<Diagnostic>) -> Result<(), Vec<Diagnostic>> {
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(errors)
+    }
+}
+
+/// Removes the top-level table `key` and returns its entries' values.
+fn take_table(
+    table: &mut BTreeMap<String, Entry>,
+    key: &str,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> BTreeMap<String, SVal> {
+    let Some(e) = table.remove(key) else {
+        return BTreeMap::new();
+    };
+    match e.value.node {
+        Node::Table(t) => t.into_iter().map(|(k, v)| (k, v.value)).collect(),
+        _ => {
+            errors.push(Diagnostic::at(
+                sources,
+                &e.value.origin,
+                key,
+                format!("expected a table, found {}", e.value.type_name()),
+            ));
+            BTreeMap::new()
+        }
+    }
+}
+
+/// Every combination of a stage's matrix, in the order its keys were written, with its
+/// expanded id.
+fn combinations(
+    id: &str,
+    matrix: &Entry,
+    sources: &Sources,
+) -> Result<Vec<(String, BTreeMap<String, SVal>)>, Vec<Diagnostic>> {
+    let key = format!("stages.{id}.matrix");
+    let Some(t) = matrix.value.as_table() else {
+        return Err(vec![Diagnostic::at(
+            sources,
+            &matrix.value.origin,
+            &key,
+            "expected a table of arrays, e.g. matrix = { robot = [\"h1\", \"g1\"] }",
+        )]);
+    };
+    // Written order, so ids read as the author laid the matrix out.
+    let mut axes: Vec<(&String, &Entry)> = t.iter().collect();
+    axes.sort_by_key(|(_, e)| e.key_origin.span.start);
+    let mut out = vec![(id.to_string(), BTreeMap::new())];
+    for (name, e) in axes {
+        let Node::Array(items) = &e.value.node else {
+            return Err(vec![Diagnostic::at(
+                sources,
+                &e.value.origin,
+                &format!("{key}.{name}"),
+                format!("expected an array, found {}", e.value.type_name()),
+            )]);
+        };
+        if items.is_empty() {
+            return Err(vec![Diagnostic::at(
+                sources,
+                &e.value.origin,
+                &format!("{key}.{name}"),
+                "an empty matrix axis makes no stages",
+            )]);
+        }
+        let mut next = Vec::new();
+        for (stem, values) in &out {
+            for (i, item) in items.iter().enumerate() {
+                let label = id_label(item).ok_or_else(|| {
+                    vec![Diagnostic::at(
+                        sources,
+                        &item.origin,
+                        &format!("{key}.{name}[{i}]"),
+                        "a table in a matrix needs a `name` (a string) for the stage ids",
+                    )]
+                })?;
+                let mut v = values.clone();
+                v.insert(name.clone(), item.clone());
+                next.push((format!("{stem}_{label}"), v));
+            }
+        }
+        out = next;
+    }
+    Ok(out)
+}
+
+/// The text a matrix value contributes to a stage id.
+fn id_label(v: &SVal) -> Option<String> {
+    let text = match &v.node {
+        Node::Leaf(toml::Value::String(s)) => s.clone(),
+        Node::Leaf(toml::Value::Integer(i)) => i.to_string(),
+        Node::Leaf(toml::Value::Boolean(b)) => b.to_string(),
+        Node::Leaf(toml::Value::Float(f)) => f.to_string(),
+        Node::Table(t) => t.get("name")?.value.as_str()?.to_string(),
+        _ => return None,
+    };
+    Some(
+        text.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect(),
+    )
+}
+
+/// Replaces every `${...}` in the strings under `v`.
+fn substitute(
+    v: &mut SVal,
+    scope: &BTreeMap<String, SVal>,
+    sources: &Sources,
+) -> Result<(), Diagnostic> {
+    match &mut v.node {
+        Node::Table(t) => {
+            for e in t.values_mut() {
+                substitute(&mut e.value, scope, sources)?;
+            }
+        }
+        Node::Array(items) => {
+            for item in items {
+                substitute(item, scope, sources)?;
+            }
+        }
+        Node::Leaf(toml::Value::String(s)) if s.contains("${") => {
+            let s = s.clone();
+            let origin = v.origin.clone();
+            // The whole string one reference: the value itself, whatever its type.
+            if let Some(name) = s.strip_prefix("${").and_then(|r| r.strip_suffix('}'))
+                && !name.contains('}')
+            {
+                let mut value = lookup(name, scope, sources, &origin)?;
+                relocate(&mut value, &origin);
+                *v = value;
+                return Ok(());
+            }
+            let mut text = String::new();
+            let mut rest = s.as_str();
+            while let Some(i) = rest.find("${") {
+                text.push_str(&rest[..i]);
+                let after = &rest[i + 2..];
+                let Some(end) = after.find('}') else {
+                    return Err(Diagnostic::at(sources, &origin, "", "unclosed `${`"));
+                };
+                let value = lookup(&after[..end], scope, sources, &origin)?;
+                match &value.node {
+                    Node::Leaf(toml::Value::String(x)) => text.push_str(x),
+                    Node::Leaf(toml::Value::Integer(x)) => text.push_str(&x.to_string()),
+                    Node::Leaf(toml::Value::Float(x)) => text.push_str(&x.to_string()),
+                    Node::Leaf(toml::Value::Boolean(x)) => text.push_str(&x.to_string()),
+                    _ => {
+                        return Err(Diagnostic::at(
+                            sources,
+                            &origin,
+                            "",
+                            format!(
+                                "`${{{}}}` is a {}; only a whole-string reference can insert one",
+                                &after[..end],
+                                value.type_name()
+                            ),
+                        ));
+                    }
+                }
+                rest = &after[end + 1..];
+            }
+            text.push_str(rest);
+            v.node = Node::Leaf(toml::Value::String(text));
+        }
+        Node::Leaf(_) => {}
+    }
+    Ok(())
+}
+
+fn lookup(
+    name: &str,
+    scope: &BTreeMap<String, SVal>,
+    sources: &Sources,
+    origin: &Origin,
+) -> Result<SVal, Diagnostic> {
+    let mut parts = name.split('.');
+    let head = parts.next().unwrap_or("");
+    let unknown = || {
+        let known: Vec<&str> = scope.keys().map(String::as_str).collect();
+        Diagnostic::at(
+            sources,
+            origin,
+            "",
+            format!("unknown variable `${{{name}}}`"),
+        )
+        .note(if known.is_empty() {
+            "no [vars] or matrix values are defined here".to_string()
+        } else {
+            format!("defined here: {}", known.join(", "))
+        })
+    };
+    let mut v = scope.get(head).ok_or_else(unknown)?;
+    for p in parts {
+        v = &v.get(p).ok_or_else(unknown)?.value;
+    }
+    Ok(v.clone())
+}
+
+/// Points every node of a substituted value at the reference that asked for it.
+fn relocate(v: &mut SVal, origin: &Origin) {
+    v.origin = origin.clone();
+    match &mut v.node {
+        Node::Table(t) => {
+            for e in t.values_mut() {
+                e.key_origin = origin.clone();
+                relocate(&mut e.value, origin);
+            }
+        }
+        Node::Array(items) => {
+            for item in items {
+                relocate(item, origin);
+            }
+        }
+        Node::Leaf(_) => {}
+    }
+}
