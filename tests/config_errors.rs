@@ -243,3 +243,28 @@ fn bad_flag_values_are_refused_with_the_flag_named() {
         assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
     }
 }
+
+#[test]
+fn stage_settings_are_checked_when_the_pipeline_loads() {
+    // A misspelled reward term and out-of-range learner settings fail `--dry-run` with
+    // their lines, before any stage runs.
+    let ws = Ws::new();
+    ws.copy_from_repo(&["robots", "terrains"]);
+    ws.write(
+        "pipelines/p.toml",
+        "[stages.t]\nkind = \"train_policy\"\nrole = \"goal_tracking\"\nrobot = \"h1\"\n\
+         terrain = \"flat\"\nenvs = 4\niterations = 2\nenv.rewards.weights.alvie = 1.0\ndiscriminator.reward_scale = -1.0\n\
+         \n[stages.s]\nkind = \"train_selector\"\nrobot = \"h1\"\ngoal_tracking = \"@t\"\n\
+         recovery = \"@t\"\nenvs = 4\nsteps = 10\ndqn.gamma = 1.5\n",
+    );
+    let r = ws.hw(&["run", "pipelines/p.toml", "--dry-run"]);
+    assert_eq!(r.code, 2, "{}\n{}", r.stdout, r.stderr);
+    for (loc, msg) in [
+        ("pipelines/p.toml:8:", "unknown reward term"),
+        ("pipelines/p.toml:9:", "reward_scale: must be a number >= 0"),
+        ("pipelines/p.toml:18:", "gamma: a discount lies in [0, 1]"),
+    ] {
+        assert!(r.stderr.contains(loc), "expected {loc} in {}", r.stderr);
+        assert!(r.stderr.contains(msg), "expected {msg:?} in {}", r.stderr);
+    }
+}

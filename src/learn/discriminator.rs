@@ -50,6 +50,38 @@ impl Default for DiscriminatorConfig {
     }
 }
 
+impl DiscriminatorConfig {
+    /// Settings out of range, as (key, message); the stage locates them in the file.
+    pub fn problems(&self) -> Vec<(&'static str, String)> {
+        let mut out = Vec::new();
+        for (key, v) in [
+            ("replay_size", self.replay_size),
+            ("expert_buffer", self.expert_buffer),
+            ("expert_fetch", self.expert_fetch),
+            ("batch_size", self.batch_size),
+        ] {
+            if v == 0 {
+                out.push((key, "must be at least 1".to_string()));
+            }
+        }
+        if self.hidden.contains(&0) {
+            out.push(("hidden", "every layer needs at least one unit".to_string()));
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            out.push(("learning_rate", "must be a positive number".to_string()));
+        }
+        for (key, v) in [
+            ("gradient_penalty", self.gradient_penalty),
+            ("reward_scale", self.reward_scale),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                out.push((key, "must be a number >= 0".to_string()));
+            }
+        }
+        out
+    }
+}
+
 /// f_d(x) ([N]) and its gradient with respect to x ([N, in]), both differentiable.
 pub fn forward_with_input_grad(net: &Mlp, x: Tensor<2>) -> (Tensor<1>, Tensor<2>) {
     let n = net.layers.len();

@@ -34,6 +34,67 @@ pub struct DqnConfig {
     pub actions: usize,
 }
 
+impl DqnConfig {
+    /// Settings out of range, as (key, message); the stage locates them in the file.
+    pub fn problems(&self) -> Vec<(&'static str, String)> {
+        let mut out = Vec::new();
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let unit = |v: f64| (0.0..=1.0).contains(&v);
+        if self.batch_size == 0 || self.replay_capacity == 0 || self.target_update == 0 {
+            for (key, zero) in [
+                ("batch_size", self.batch_size == 0),
+                ("replay_capacity", self.replay_capacity == 0),
+                ("target_update", self.target_update == 0),
+            ] {
+                if zero {
+                    out.push((key, "must be at least 1".to_string()));
+                }
+            }
+        }
+        if self.actions < 2 {
+            out.push(("actions", "a selector chooses among at least 2".to_string()));
+        }
+        for (key, ok, msg) in [
+            (
+                "learning_rate",
+                positive(self.learning_rate),
+                "must be a positive number",
+            ),
+            (
+                "max_grad_norm",
+                positive(self.max_grad_norm),
+                "must be a positive number",
+            ),
+            ("gamma", unit(self.gamma), "a discount lies in [0, 1]"),
+            (
+                "epsilon",
+                unit(self.epsilon),
+                "a probability lies in [0, 1]",
+            ),
+            (
+                "epsilon_min",
+                unit(self.epsilon_min),
+                "a probability lies in [0, 1]",
+            ),
+            (
+                "epsilon_decay",
+                unit(self.epsilon_decay),
+                "a decay factor lies in [0, 1]",
+            ),
+            (
+                "switch_penalty",
+                self.switch_penalty.is_finite() && self.switch_penalty >= 0.0,
+                "must be a number >= 0",
+            ),
+        ] {
+            if !ok {
+                out.push((key, msg.to_string()));
+            }
+        }
+        out
+    }
+}
+
 impl Default for DqnConfig {
     /// HWC-LoCo Table 4.
     fn default() -> Self {

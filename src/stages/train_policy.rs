@@ -223,6 +223,10 @@ impl StageKind for TrainPolicyKind {
         for (key, msg) in ppo.iter().flat_map(|p| p.problems()) {
             errors.push(params.error(&["ppo", key].map(|s| Seg::Key(s.into())), &msg));
         }
+        for (key, msg) in disc.iter().flat_map(|d| d.problems()) {
+            let k = ["discriminator", key].map(|s| Seg::Key(s.into()));
+            errors.push(params.error(&k, &msg));
+        }
         if let Some(est) = ppo.as_ref().and_then(|p| p.estimator.as_ref()) {
             for (key, msg) in est.problems() {
                 let k = ["ppo", "estimator", key].map(|s| Seg::Key(s.into()));

@@ -97,6 +97,7 @@ impl StageKind for TrainSelectorKind {
         };
         need(p.envs >= 1, "envs", "need at least one env");
         need(p.steps >= 1, "steps", "need at least one step");
+
         need(
             p.alpha.is_finite() && p.alpha >= 0.0,
             "alpha",
@@ -107,6 +108,9 @@ impl StageKind for TrainSelectorKind {
             "goal_tracking",
             "goal_tracking and recovery are `@stage` references to train_policy outputs",
         );
+        for (key, msg) in dqn.problems() {
+            errors.push(params.error(&["dqn", key].map(|s| Seg::Key(s.into())), &msg));
+        }
         if !errors.is_empty() {
             return Err(errors);
         }
