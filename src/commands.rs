@@ -404,13 +404,17 @@ pub fn show(
     let dir = store.object_dir(&entry.output);
     if json {
         print_json(&json!({
-            "stage": id, "kind": p.stages[id].kind, "key": key, "output": entry.output,
-            "path": dir, "files": entry.files, "metrics": entry.metrics,
+            "stage": id, "kind": p.stages[id].kind, "key": key, "code": p.stages[id].code,
+            "output": entry.output, "path": dir, "files": entry.files, "metrics": entry.metrics,
             "log": store.log_path(id, &key),
         }))?;
         return Ok(0);
     }
     println!("stage    {id} ({})", p.stages[id].kind);
+    println!(
+        "code     {} (the kind's sources; `hwcpipe kinds --json` lists them)",
+        short(&p.stages[id].code)
+    );
     println!("key      {key}");
     println!("output   {}", entry.output);
     println!("path     {}", dir.display());
@@ -569,12 +573,20 @@ pub fn kinds(json: bool) -> Result<i32> {
     if json {
         let v: Vec<_> = reg
             .kinds()
-            .map(|k| json!({"kind": k.name(), "version": k.version(), "summary": k.summary()}))
+            .map(|k| {
+                json!({"kind": k.kind.name(), "code": k.code, "files": k.files,
+                       "summary": k.kind.summary()})
+            })
             .collect();
         print_json(&v)?;
     } else {
         for k in reg.kinds() {
-            println!("{:<16} v{}  {}", k.name(), k.version(), k.summary());
+            println!(
+                "{:<16} {}  {}",
+                k.kind.name(),
+                short(k.code),
+                k.kind.summary()
+            );
         }
     }
     Ok(0)

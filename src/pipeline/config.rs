@@ -29,7 +29,8 @@ pub struct Pipeline {
 pub struct StageDef {
     pub id: String,
     pub kind: String,
-    pub version: u32,
+    /// Fingerprint of the code the kind runs (see build.rs).
+    pub code: String,
     /// The stage's own `seed`, when written (a matrix's seed axis); otherwise the seed
     /// is derived from the pipeline seed and the stage id.
     pub seed: Option<u64>,
@@ -380,7 +381,7 @@ fn build_stage(
             format!("expected a string, found {}", kind_entry.value.type_name()),
         )]
     })?;
-    let kind = registry.find(kind_name).ok_or_else(|| {
+    let registered = registry.find(kind_name).ok_or_else(|| {
         vec![Diagnostic::at(
             sources,
             &kind_entry.value.origin,
@@ -391,6 +392,7 @@ fn build_stage(
             ),
         )]
     })?;
+    let kind = registered.kind.as_ref();
 
     let mut errors = Vec::new();
     let mut needs = Vec::new();
@@ -476,7 +478,7 @@ fn build_stage(
     Ok(StageDef {
         id: id.to_string(),
         kind: kind.name().to_string(),
-        version: kind.version(),
+        code: registered.code.to_string(),
         seed,
         needs,
         params: keyed,

@@ -112,7 +112,7 @@ impl<'a> Planner<'a> {
             .unwrap_or_else(|| derive_seed(self.pipeline.seed, &def.id));
         let manifest = json!({
             "kind": def.kind,
-            "version": def.version,
+            "code": def.code,
             "seed": seed,
             "params": toml_to_json(&def.params),
             "inputs": inputs,
@@ -233,13 +233,23 @@ pub fn statuses(
 /// Human-readable differences between two manifests (old -> new).
 pub fn explain(old: &J, new: &J) -> Vec<String> {
     let mut r = Vec::new();
-    for field in ["kind", "version"] {
-        if old[field] != new[field] {
-            r.push(format!(
-                "stage {field} changed: {} -> {}",
-                old[field], new[field]
-            ));
-        }
+    if old["kind"] != new["kind"] {
+        r.push(format!(
+            "stage kind changed: {} -> {}",
+            old["kind"], new["kind"]
+        ));
+    }
+    if old["code"] != new["code"] {
+        let short = |v: &J| {
+            v.as_str()
+                .map_or("none".to_string(), |s| super::hash::short(s).to_string())
+        };
+        r.push(format!(
+            "the code of kind {} changed: {} -> {} (hwcpipe kinds lists the files it covers)",
+            new["kind"].as_str().unwrap_or("?"),
+            short(&old["code"]),
+            short(&new["code"])
+        ));
     }
     if old["seed"] != new["seed"] {
         r.push(format!("seed changed: {} -> {}", old["seed"], new["seed"]));

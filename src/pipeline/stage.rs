@@ -120,8 +120,6 @@ impl Params<'_> {
 
 pub trait StageKind: Send + Sync {
     fn name(&self) -> &'static str;
-    /// Bump when the kind's outputs change for the same inputs: it invalidates the cache.
-    fn version(&self) -> u32;
     fn summary(&self) -> &'static str;
     /// Parameters that say where or how, not what (a mirror location, a retry count):
     /// left out of the cache key, since the outputs do not depend on them.
@@ -205,20 +203,30 @@ impl StageCtx<'_> {
     }
 }
 
+/// A stage kind and the fingerprint of the code it runs (part of every key of the kind).
+pub struct Registered {
+    pub kind: Box<dyn StageKind>,
+    /// blake3 of the source files the kind reaches (and, for science, what they are
+    /// built from); made at build time.
+    pub code: &'static str,
+    /// Those files, relative to `src/`.
+    pub files: &'static [&'static str],
+}
+
 /// The stage kinds a build knows (`stages::registry` makes it): the engine is handed one
 /// and knows no kind by itself.
-pub struct Registry(pub Vec<Box<dyn StageKind>>);
+pub struct Registry(pub Vec<Registered>);
 
 impl Registry {
-    pub fn find(&self, name: &str) -> Option<&dyn StageKind> {
-        self.0.iter().find(|k| k.name() == name).map(|k| k.as_ref())
+    pub fn find(&self, name: &str) -> Option<&Registered> {
+        self.0.iter().find(|k| k.kind.name() == name)
     }
 
-    pub fn kinds(&self) -> impl Iterator<Item = &dyn StageKind> {
-        self.0.iter().map(|k| k.as_ref())
+    pub fn kinds(&self) -> impl Iterator<Item = &Registered> {
+        self.0.iter()
     }
 
     pub fn names(&self) -> Vec<&'static str> {
-        self.0.iter().map(|k| k.name()).collect()
+        self.0.iter().map(|k| k.kind.name()).collect()
     }
 }

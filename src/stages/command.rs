@@ -64,10 +64,6 @@ impl StageKind for CommandKind {
         "command"
     }
 
-    fn version(&self) -> u32 {
-        1
-    }
-
     fn summary(&self) -> &'static str {
         "runs a shell command (bash -c) in the output directory"
     }

@@ -95,15 +95,6 @@ impl StageKind for EvaluateKind {
         "evaluate"
     }
 
-    fn version(&self) -> u32 {
-        // 8: gemm in fixed summation order, reductions at AVX2 width (src/numerics.rs);
-        // 7: ELU by our expm1, tanh fused (src/learn/activation.rs);
-        // 6: ELU as one fused op with its own exp;
-        // 5: AVX-512 matrix kernels (burn-flex x86-v4);
-        // 4: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        8
-    }
-
     fn summary(&self) -> &'static str {
         "evaluates controllers on terrains x speeds and under pushes: success, tracking, human-likeness"
     }

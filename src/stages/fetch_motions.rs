@@ -55,10 +55,6 @@ impl StageKind for FetchMotionsKind {
         "fetch_motions"
     }
 
-    fn version(&self) -> u32 {
-        1
-    }
-
     fn summary(&self) -> &'static str {
         "downloads (or copies from a mirror) the CMU mocap files of a motion set, checksum-verified"
     }

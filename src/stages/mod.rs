@@ -12,11 +12,15 @@ pub mod uncertainty_set;
 
 use std::path::{Path, PathBuf};
 
-use crate::pipeline::stage::{InputKind, NamedInput, Registry};
+use crate::pipeline::stage::{InputKind, NamedInput, Registered, Registry, StageKind};
 
-/// Every stage kind this build knows; adding a kind is its file and one line here.
+// STAGE_CODE: per kind file, the fingerprint of the code it reaches (build.rs).
+include!(concat!(env!("OUT_DIR"), "/stage_code.rs"));
+
+/// Every stage kind this build knows; adding a kind is its file (`<kind>.rs`, named as the
+/// kind) and one line here.
 pub fn registry() -> Registry {
-    Registry(vec![
+    let kinds: Vec<Box<dyn StageKind>> = vec![
         Box::new(command::CommandKind),
         Box::new(fetch_motions::FetchMotionsKind),
         Box::new(retarget::RetargetKind),
@@ -25,7 +29,19 @@ pub fn registry() -> Registry {
         Box::new(uncertainty_set::UncertaintySetKind),
         Box::new(report::ReportKind),
         Box::new(evaluate::EvaluateKind),
-    ])
+    ];
+    Registry(
+        kinds
+            .into_iter()
+            .map(|kind| {
+                let (code, files) = STAGE_CODE
+                    .iter()
+                    .find(|(name, _, _)| *name == kind.name())
+                    .map_or(("", &[][..]), |(_, code, files)| (*code, *files));
+                Registered { kind, code, files }
+            })
+            .collect(),
+    )
 }
 
 fn no_companions(_: &Path) -> Vec<PathBuf> {

@@ -40,10 +40,6 @@ impl StageKind for ReportKind {
         "report"
     }
 
-    fn version(&self) -> u32 {
-        2
-    }
-
     fn summary(&self) -> &'static str {
         "an HTML report (SVG plots, tables) and a Markdown summary of the named stages' outputs"
     }

@@ -53,10 +53,6 @@ impl StageKind for RetargetKind {
         "retarget"
     }
 
-    fn version(&self) -> u32 {
-        2
-    }
-
     fn summary(&self) -> &'static str {
         "retargets a fetched motion set to a robot: joint trajectories, keypoints, quality metrics"
     }

@@ -136,15 +136,6 @@ impl StageKind for TrainPolicyKind {
         "train_policy"
     }
 
-    fn version(&self) -> u32 {
-        // 9: gemm in fixed summation order, reductions at AVX2 width (src/numerics.rs);
-        // 8: ELU by our expm1, tanh fused (src/learn/activation.rs);
-        // 7: ELU as one fused op with its own exp;
-        // 6: PPO's minibatch gradient summed over parallel slices, AVX-512 matrix kernels (burn-flex x86-v4);
-        // 5: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        9
-    }
-
     fn summary(&self) -> &'static str {
         "trains a locomotion policy with PPO (goal tracking with the motion prior, or recovery under the ZMP constraint)"
     }

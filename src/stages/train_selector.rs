@@ -72,16 +72,6 @@ impl StageKind for TrainSelectorKind {
         "train_selector"
     }
 
-    /// 4: a timeout transition bootstraps through its own state, not the reset one.
-    fn version(&self) -> u32 {
-        // 9: gemm in fixed summation order, reductions at AVX2 width (src/numerics.rs);
-        // 8: ELU by our expm1, tanh fused (src/learn/activation.rs);
-        // 7: ELU as one fused op with its own exp;
-        // 6: AVX-512 matrix kernels (burn-flex x86-v4);
-        // 5: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        9
-    }
-
     fn summary(&self) -> &'static str {
         "trains the Double-DQN selector between a goal-tracking and a recovery policy; outputs the controller"
     }

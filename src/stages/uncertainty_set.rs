@@ -95,15 +95,6 @@ impl StageKind for UncertaintySetKind {
         "uncertainty_set"
     }
 
-    fn version(&self) -> u32 {
-        // 7: gemm in fixed summation order, reductions at AVX2 width (src/numerics.rs);
-        // 6: ELU by our expm1, tanh fused (src/learn/activation.rs);
-        // 5: ELU as one fused op with its own exp;
-        // 4: AVX-512 matrix kernels (burn-flex x86-v4);
-        // 3: rapier3d's patched multibody dynamics (vendor/rapier3d/PATCHES.md).
-        7
-    }
-
     fn summary(&self) -> &'static str {
         "collects the extreme-case uncertainty set: states before falls and near-falls of a policy under the perturbation model"
     }
