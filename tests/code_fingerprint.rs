@@ -68,9 +68,19 @@ fn every_kind_covers_its_own_file_and_only_the_science_it_imports() {
 }
 
 /// Copies every file of `from` into `to`; with `link`, as hard links (a build directory's
-/// copy that shares the compiled dependencies and costs no disk).
+/// copy that shares the compiled dependencies and costs no disk), leaving out this
+/// package's own outputs and incremental state, which the copy builds anew.
 fn copy_tree(from: &Path, to: &Path, link: bool) {
-    for entry in walkdir::WalkDir::new(from) {
+    let ours = |e: &walkdir::DirEntry| {
+        let name = e.file_name().to_string_lossy();
+        link && (name.starts_with("hwcpipe")
+            || name.starts_with("libhwcpipe")
+            || name == "incremental")
+    };
+    for entry in walkdir::WalkDir::new(from)
+        .into_iter()
+        .filter_entry(|e| !ours(e))
+    {
         let entry = entry.expect("walk");
         let rel = entry.path().strip_prefix(from).expect("inside");
         let dest = to.join(rel);

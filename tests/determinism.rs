@@ -1,6 +1,7 @@
 //! The bits do not depend on the CPU: `pipelines/determinism.toml` (short training runs of
 //! the Gaussian with estimator and motion prior, and of NFPO's flow) must reproduce the
-//! committed `pipelines/determinism.lock` byte for byte
+//! committed `pipelines/determinism.lock` byte for byte, stage keys aside (they hash the
+//! code too, so any source edit changes them)
 //! - natively, on whatever CPU runs the tests (CI's may differ from the one that wrote it);
 //! - with the CPU's caches reported as another model's (gemm derived its depth blocking,
 //!   and so its summation order, from them), where a mount namespace can be made;
@@ -85,7 +86,15 @@ fn assert_same_lock(how: &str, run: &Run, lock: &str, committed: &str) {
         "{how}: hwcpipe run failed\n{}\n{}",
         run.stdout, run.stderr
     );
-    if lock != committed {
+    // Keys hash the code as well (build.rs): any source edit changes them. The outputs,
+    // their files and the metrics are what a CPU must not change.
+    let without_keys = |l: &str| -> String {
+        l.lines()
+            .filter(|l| !l.starts_with("key = "))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    if without_keys(lock) != without_keys(committed) {
         let outputs = |l: &str| -> Vec<String> {
             l.lines()
                 .filter(|l| {
@@ -103,7 +112,10 @@ fn assert_same_lock(how: &str, run: &Run, lock: &str, committed: &str) {
             outputs(committed).join("\n")
         );
     }
-    eprintln!("{how} on {}: lock identical to {LOCK}", cpu_summary());
+    eprintln!(
+        "{how} on {}: outputs and metrics identical to {LOCK}",
+        cpu_summary()
+    );
 }
 
 /// Another CPU model's caches, as Linux lists them under /sys/devices/system/cpu.

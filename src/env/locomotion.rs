@@ -522,9 +522,7 @@ impl LocoEnv {
     /// One control step with `action` (one value per dof). Writes nothing; call
     /// `observe` for the next observation.
     pub fn step(&mut self, shared: &EnvShared, action: &[f32]) -> Result<StepInfo> {
-        let cfg = &shared.cfg;
         let n = shared.dofs();
-        let clip = cfg.action_clip;
         if action.len() != n || action.iter().any(|a| !a.is_finite()) {
             // A policy's NaN must not reach the motors or the next observation.
             tracing::warn!(
@@ -534,6 +532,47 @@ impl LocoEnv {
             );
             return self.nan_reset(shared);
         }
+        let motors = self.drive_motors(shared, action);
+        self.apply_disturbances(shared);
+        self.world.step();
+        self.step_in_episode += 1;
+        self.phase_t += shared.control_dt;
+        if self.world.has_diverged() {
+            // Caught, reported and reset: a NaN (or a blow-up on its way to one) never
+            // reaches an observation, a reward or a collected state.
+            tracing::warn!(
+                "env {}: non-finite or diverged state at step {} of the episode; resetting the env",
+                self.index,
+                self.step_in_episode
+            );
+            return self.nan_reset(shared);
+        }
+        let info = self.sense_and_reward(shared, &motors);
+        if info.done {
+            self.finish_episode(shared, false)?;
+            return Ok(info);
+        }
+        // Commands: periodic resampling, or malicious at 5 Hz.
+        let every = |s: f64| ((s / shared.control_dt).round().max(1.0)) as u64;
+        let c = &shared.cfg.commands;
+        if (self.malicious
+            && c.malicious
+            && self
+                .step_in_episode
+                .is_multiple_of(every(1.0 / c.malicious_hz)))
+            || self.step_in_episode.is_multiple_of(every(c.resample_s))
+        {
+            self.resample_command(shared);
+        }
+        Ok(info)
+    }
+
+    /// Clips the action, delays it, and sets the PD targets, (noisy) gains and torque
+    /// limits for this control step.
+    fn drive_motors(&mut self, shared: &EnvShared, action: &[f32]) -> Motors {
+        let cfg = &shared.cfg;
+        let n = shared.dofs();
+        let clip = cfg.action_clip;
         std::mem::swap(&mut self.action_prev, &mut self.action);
         for (a, v) in self.action.iter_mut().zip(action) {
             *a = (*v as f64).clamp(-clip, clip);
@@ -548,29 +587,36 @@ impl LocoEnv {
             .front()
             .cloned()
             .unwrap_or_else(|| vec![0.0; n]);
-        let mut targets = vec![0.0; n];
-        let (mut kp, mut kd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let mut m = Motors {
+            targets: vec![0.0; n],
+            kp: vec![0.0; n],
+            kd: vec![0.0; n],
+            tau: vec![0.0; n],
+        };
         let gain_noise = if cfg.noise.enabled {
             cfg.noise.pd_gains * cfg.noise.scale
         } else {
             0.0
         };
         for d in 0..n {
-            targets[d] = shared.q_default[d] + shared.action_scale * applied[d];
+            m.targets[d] = shared.q_default[d] + shared.action_scale * applied[d];
             let g = if gain_noise > 0.0 {
                 1.0 + sym(&mut self.rng, gain_noise)
             } else {
                 1.0
             };
             let s = self.motor_strength[d];
-            kp[d] = shared.kp[d] * s * g;
-            kd[d] = shared.kd[d] * s * g;
-            tau[d] = shared.tau_max[d] * s;
+            m.kp[d] = shared.kp[d] * s * g;
+            m.kd[d] = shared.kd[d] * s * g;
+            m.tau[d] = shared.tau_max[d] * s;
         }
-        self.world.set_pd(&targets, &kp, &kd, &tau);
+        self.world.set_pd(&m.targets, &m.kp, &m.kd, &m.tau);
+        m
+    }
 
-        // Disturbances (A.4) and pushes.
-        let dist = &cfg.disturbances;
+    /// The A.4 disturbances (redrawn at their rate) and any impulse push, as wrenches.
+    fn apply_disturbances(&mut self, shared: &EnvShared) {
+        let dist = &shared.cfg.disturbances;
         let per = if dist.hz > 0.0 {
             ((1.0 / dist.hz) / shared.control_dt).round().max(1.0) as u64
         } else {
@@ -615,21 +661,19 @@ impl LocoEnv {
             }
         }
         self.world.set_wrenches(&wrenches);
+    }
 
-        self.world.step();
-        self.step_in_episode += 1;
-        self.phase_t += shared.control_dt;
-        if self.world.has_diverged() {
-            // Caught, reported and reset: a NaN (or a blow-up on its way to one) never
-            // reaches an observation, a reward or a collected state.
-            tracing::warn!(
-                "env {}: non-finite or diverged state at step {} of the episode; resetting the env",
-                self.index,
-                self.step_in_episode
-            );
-            return self.nan_reset(shared);
-        }
-
+    /// After the physics step: sensors, contacts, ZMP, terminations and the reward, and
+    /// the episode's running statistics.
+    fn sense_and_reward(&mut self, shared: &EnvShared, motors: &Motors) -> StepInfo {
+        let cfg = &shared.cfg;
+        let n = shared.dofs();
+        let Motors {
+            targets,
+            kp,
+            kd,
+            tau,
+        } = motors;
         // Sensors.
         let BaseState {
             pose: base,
@@ -770,23 +814,7 @@ impl LocoEnv {
             foot_force_over_weight: foot_forces.iter().map(|f| f.z).sum::<f64>()
                 / (shared.robot.model.total_mass() * crate::sim::zmp::GRAVITY),
         };
-        if info.done {
-            self.finish_episode(shared, false)?;
-            return Ok(info);
-        }
-        // Commands: periodic resampling, or malicious at 5 Hz.
-        let every = |s: f64| ((s / shared.control_dt).round().max(1.0)) as u64;
-        let c = &cfg.commands;
-        if (self.malicious
-            && c.malicious
-            && self
-                .step_in_episode
-                .is_multiple_of(every(1.0 / c.malicious_hz)))
-            || self.step_in_episode.is_multiple_of(every(c.resample_s))
-        {
-            self.resample_command(shared);
-        }
-        Ok(info)
+        info
     }
 
     fn nan_reset(&mut self, shared: &EnvShared) -> Result<StepInfo> {
@@ -995,6 +1023,14 @@ impl LocoEnv {
             zmp_offset: self.last_zmp.1,
         }
     }
+}
+
+/// What the motors were told for one control step, per dof.
+struct Motors {
+    targets: Vec<f64>,
+    kp: Vec<f64>,
+    kd: Vec<f64>,
+    tau: Vec<f64>,
 }
 
 struct BaseState {

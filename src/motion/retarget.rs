@@ -8,7 +8,7 @@
 //! their axis. Angles stay inside the joint limits. Then the feet are put on the ground,
 //! the motion is resampled to the control rate and velocities are smoothed.
 
-use nalgebra::{DMatrix, DVector, Isometry3, Point3, Translation3, Vector3};
+use nalgebra::{DMatrix, DVector, Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use super::amc::Amc;
 use super::asf::Asf;
@@ -221,26 +221,37 @@ impl<'a> Retargeter<'a> {
         let poses: Vec<HumanPose> = (first..end)
             .map(|f| skel.pose(&amc.root[f], &amc.values[f]))
             .collect();
-        let scale = self.robot_leg_m / hx.leg_length_m;
-        let m = &self.robot.model;
-        let n = m.dof_count();
-        let hip_centre = |pose: &HumanPose| -> Vector3<f64> {
-            hx.hips
-                .iter()
-                .map(|&h| point_of(pose, h).coords)
-                .sum::<Vector3<f64>>()
-                / hx.hips.len().max(1) as f64
+        let human = ScaledHuman {
+            scale: self.robot_leg_m / hx.leg_length_m,
+            origin_xy: hip_centre(&hx, &poses[0]).xy(),
+            hx: &hx,
+            poses: &poses,
         };
-        let origin_xy = hip_centre(&poses[0]).xy();
+        let mut frames = self.solve_frames(&human);
+        let fit = self.keypoint_fit(&human, &frames);
+        let placed = self.ground_and_lock_feet(&mut frames, &fit.lowest, rate_hz);
+        let motion = self.resample(&frames, rate_hz);
+        let velocities = Velocities::of(&motion, 1.0 / self.control.control_hz);
+        let mut out = self.clip(&motion, &velocities, &frames, &fit, human.scale);
+        if preview {
+            out.human_preview =
+                Some(human.preview(&placed, motion.count(), self.control.control_hz, rate_hz));
+        }
+        Ok(out)
+    }
 
-        // 1. Joint angles frame by frame, warm-started from the previous frame.
+    /// 1. Joint angles frame by frame, warm-started from the previous frame, with the
+    /// root aligned to the scaled human's hip centre.
+    fn solve_frames(&self, human: &ScaledHuman<'_>) -> Frames {
+        let (hx, poses, scale, origin_xy) = (human.hx, human.poses, human.scale, human.origin_xy);
+        let m = &self.robot.model;
         let mut q = self.control.default_q.clone();
         let mut qs = Vec::with_capacity(poses.len());
         let mut roots = Vec::with_capacity(poses.len());
         let mut at_limit = 0usize;
-        for pose in &poses {
+        for pose in poses {
             // Align the hip centres: the scaled human's and the robot's.
-            let hc = hip_centre(pose);
+            let hc = hip_centre(hx, pose);
             let hc = Vector3::new(
                 scale * (hc.x - origin_xy.x),
                 scale * (hc.y - origin_xy.y),
@@ -284,16 +295,27 @@ impl<'a> Retargeter<'a> {
             roots.push(root);
         }
 
-        // 2. Keypoint error against the scaled human (before grounding: it moves both).
+        Frames {
+            qs,
+            roots,
+            at_limit,
+        }
+    }
+
+    /// 2. Keypoint error against the scaled human (before grounding: it moves both), and
+    /// the lowest sole point of each frame for grounding (same FK, so taken here).
+    fn keypoint_fit(&self, human: &ScaledHuman<'_>, frames: &Frames) -> KeypointFit {
+        let (hx, poses, scale, origin_xy) = (human.hx, human.poses, human.scale, human.origin_xy);
+        let (qs, roots) = (&frames.qs, &frames.roots);
+        let m = &self.robot.model;
         let mut err_sum = 0.0;
         let mut err_max: f64 = 0.0;
         let mut err_n = 0usize;
         let mut fit_sum = 0.0;
         let keypoints = &self.control.keypoints;
         let mut per_kp = vec![0.0f64; keypoints.len()];
-        // The lowest sole point of each frame, for grounding below (same FK, so taken here).
         let mut lowest = Vec::with_capacity(poses.len());
-        for ((pose, qf), root) in poses.iter().zip(&qs).zip(&roots) {
+        for ((pose, qf), root) in poses.iter().zip(qs).zip(roots) {
             let lp = m.forward(qf, root);
             lowest.push(self.lowest_sole(&lp));
             let scaled = |h: Vector3<f64>| {
@@ -321,7 +343,7 @@ impl<'a> Retargeter<'a> {
             }
             // The shape-fitted human: robot segment lengths along the human's directions.
             let centre = (root * Point3::from(self.hip_center)).coords;
-            let h_centre = scaled(hip_centre(pose));
+            let h_centre = scaled(hip_centre(hx, pose));
             let mut fitted = vec![Vector3::zeros(); keypoints.len()];
             for &k in &self.kp_order {
                 let (rp, hp, fp) = match self.kp_parent[k] {
@@ -333,7 +355,22 @@ impl<'a> Retargeter<'a> {
             }
         }
 
-        // 3. Feet on the ground: follow the lowest sole point over a window longer than a
+        KeypointFit {
+            err_sum,
+            err_max,
+            err_n,
+            fit_sum,
+            per_kp,
+            lowest,
+        }
+    }
+
+    /// 3. Feet on the ground, then foot locking; returns per frame the floor taken off the
+    /// root height and the horizontal shift foot locking added (for the human preview).
+    fn ground_and_lock_feet(&self, frames: &mut Frames, lowest: &[f64], rate_hz: f64) -> Placement {
+        let m = &self.robot.model;
+        let (qs, roots) = (&frames.qs, &mut frames.roots);
+        // Follow the lowest sole point over a window longer than a
         // flight phase and shorter than a stride, so stance is grounded and flight kept.
         let half = (0.35 * rate_hz).round() as usize;
         let floor: Vec<f64> = (0..lowest.len())
@@ -382,17 +419,23 @@ impl<'a> Retargeter<'a> {
             shifts.push(shift);
         }
 
-        // 4. Resample to the control rate.
+        Placement { floor, shifts }
+    }
+
+    /// 4. Resample to the control rate.
+    fn resample(&self, frames: &Frames, rate_hz: f64) -> Resampled {
+        let (qs, roots) = (&frames.qs, &frames.roots);
+        let n = self.robot.model.dof_count();
         let out_rate = self.control.control_hz;
-        let duration = (poses.len() - 1) as f64 / rate_hz;
+        let duration = (qs.len() - 1) as f64 / rate_hz;
         let count = (duration * out_rate).floor() as usize + 1;
         let mut root_pos = Vec::with_capacity(count);
         let mut root_rot = Vec::with_capacity(count);
         let mut dof_pos = Vec::with_capacity(count);
         for k in 0..count {
             let x = k as f64 / out_rate * rate_hz;
-            let i = (x.floor() as usize).min(poses.len() - 1);
-            let j = (i + 1).min(poses.len() - 1);
+            let i = (x.floor() as usize).min(qs.len() - 1);
+            let j = (i + 1).min(qs.len() - 1);
             let a = x - i as f64;
             let (ri, rj) = (&roots[i], &roots[j]);
             root_pos.push(ri.translation.vector.lerp(&rj.translation.vector, a));
@@ -404,48 +447,35 @@ impl<'a> Retargeter<'a> {
             );
         }
 
-        // 5. Velocities by central differences, smoothed; base-frame quantities.
-        let dt = 1.0 / out_rate;
-        let diff = |i: usize| -> (usize, usize, f64) {
-            let (a, b) = (i.saturating_sub(1), (i + 1).min(count - 1));
-            (a, b, (b - a).max(1) as f64 * dt)
-        };
-        let mut dof_vel: Vec<Vec<f64>> = (0..count)
-            .map(|i| {
-                let (a, b, h) = diff(i);
-                (0..n)
-                    .map(|d| (dof_pos[b][d] - dof_pos[a][d]) / h)
-                    .collect()
-            })
-            .collect();
-        for d in 0..n {
-            let col: Vec<f64> = dof_vel.iter().map(|v| v[d]).collect();
-            for (v, s) in dof_vel.iter_mut().zip(smooth(&smooth(&col))) {
-                v[d] = s;
-            }
+        Resampled {
+            root_pos,
+            root_rot,
+            dof_pos,
         }
-        let world_lin: Vec<Vector3<f64>> = (0..count)
-            .map(|i| {
-                let (a, b, h) = diff(i);
-                (root_pos[b] - root_pos[a]) / h
-            })
-            .collect();
-        let world_ang: Vec<Vector3<f64>> = (0..count)
-            .map(|i| {
-                let (a, b, h) = diff(i);
-                (root_rot[b] * root_rot[a].inverse()).scaled_axis() / h
-            })
-            .collect();
-        let smooth3 = |v: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
-            let cols: Vec<Vec<f64>> = (0..3)
-                .map(|c| smooth(&smooth(&v.iter().map(|x| x[c]).collect::<Vec<_>>())))
-                .collect();
-            (0..v.len())
-                .map(|i| Vector3::new(cols[0][i], cols[1][i], cols[2][i]))
-                .collect()
-        };
-        let (world_lin, world_ang) = (smooth3(&world_lin), smooth3(&world_ang));
+    }
 
+    /// The clip at the control rate: base-frame keypoints and velocities, roll and pitch,
+    /// and the quality figures.
+    fn clip(
+        &self,
+        motion: &Resampled,
+        velocities: &Velocities,
+        frames: &Frames,
+        fit: &KeypointFit,
+        scale: f64,
+    ) -> RobotClip {
+        let m = &self.robot.model;
+        let keypoints = &self.control.keypoints;
+        let out_rate = self.control.control_hz;
+        let dt = 1.0 / out_rate;
+        let count = motion.count();
+        let (root_pos, root_rot, dof_pos) = (&motion.root_pos, &motion.root_rot, &motion.dof_pos);
+        let Velocities {
+            dof_vel,
+            world_lin,
+            world_ang,
+        } = velocities;
+        let frames_in = frames.qs.len();
         let mut out = RobotClip {
             rate_hz: out_rate,
             root_pos: Vec::with_capacity(count),
@@ -460,31 +490,6 @@ impl<'a> Retargeter<'a> {
             quality: Quality::default(),
             human_preview: None,
         };
-        if preview {
-            // The human as the robot was fitted to it: scaled, aligned, grounded and
-            // shifted with the foot-locking correction, beside the robot (+1 m in y).
-            out.human_preview = Some(
-                (0..count)
-                    .map(|k| {
-                        let i =
-                            ((k as f64 / out_rate * rate_hz).round() as usize).min(poses.len() - 1);
-                        let place = |p: &Point3<f64>| {
-                            [
-                                scale * (p.x - origin_xy.x) + shifts[i].x,
-                                scale * (p.y - origin_xy.y) + shifts[i].y + 1.0,
-                                scale * p.z - floor[i],
-                            ]
-                        };
-                        poses[i]
-                            .bone_start
-                            .iter()
-                            .zip(&poses[i].bone_end)
-                            .map(|(a, b)| (place(a), place(b)))
-                            .collect()
-                    })
-                    .collect(),
-            );
-        }
         let mut skate_sum = 0.0;
         let mut skate_n = 0usize;
         let mut penetration: f64 = 0.0;
@@ -546,15 +551,15 @@ impl<'a> Retargeter<'a> {
         }
         out.quality = Quality {
             scale,
-            mean_keypoint_error_m: err_sum / err_n.max(1) as f64,
-            max_keypoint_error_m: err_max,
-            mean_fitted_keypoint_error_m: fit_sum / err_n.max(1) as f64,
+            mean_keypoint_error_m: fit.err_sum / fit.err_n.max(1) as f64,
+            max_keypoint_error_m: fit.err_max,
+            mean_fitted_keypoint_error_m: fit.fit_sum / fit.err_n.max(1) as f64,
             keypoint_errors_m: keypoints
                 .iter()
-                .zip(&per_kp)
-                .map(|(kp, e)| (kp.name.clone(), e / poses.len().max(1) as f64))
+                .zip(&fit.per_kp)
+                .map(|(kp, e)| (kp.name.clone(), e / frames_in.max(1) as f64))
                 .collect(),
-            frames_at_joint_limit: at_limit as f64 / poses.len() as f64,
+            frames_at_joint_limit: frames.at_limit as f64 / frames_in as f64,
             stance_skating_mps: if skate_n > 0 {
                 skate_sum / skate_n as f64
             } else {
@@ -564,7 +569,7 @@ impl<'a> Retargeter<'a> {
             velocity_spike_frames: spikes as f64 / count as f64,
             frames: count,
         };
-        Ok(out)
+        out
     }
 
     /// Height of the lowest sole corner of any foot.
@@ -642,6 +647,153 @@ fn keypoint_chain(
 
 /// Height of a sole centre below which the foot counts as standing on the ground.
 const STANCE_HEIGHT: f64 = 0.025;
+
+/// The clip's human poses, scaled to the robot's leg length and placed at the origin.
+struct ScaledHuman<'a> {
+    hx: &'a HumanIndex,
+    poses: &'a [HumanPose],
+    scale: f64,
+    origin_xy: nalgebra::Vector2<f64>,
+}
+
+impl ScaledHuman<'_> {
+    /// The human as the robot was fitted to it: scaled, aligned, grounded and shifted with
+    /// the foot-locking correction, beside the robot (+1 m in y), at the output rate.
+    fn preview(
+        &self,
+        placed: &Placement,
+        count: usize,
+        out_rate: f64,
+        rate_hz: f64,
+    ) -> Vec<Vec<Segment>> {
+        let (poses, scale, origin_xy) = (self.poses, self.scale, self.origin_xy);
+        let (floor, shifts) = (&placed.floor, &placed.shifts);
+        (0..count)
+            .map(|k| {
+                let i = ((k as f64 / out_rate * rate_hz).round() as usize).min(poses.len() - 1);
+                let place = |p: &Point3<f64>| {
+                    [
+                        scale * (p.x - origin_xy.x) + shifts[i].x,
+                        scale * (p.y - origin_xy.y) + shifts[i].y + 1.0,
+                        scale * p.z - floor[i],
+                    ]
+                };
+                poses[i]
+                    .bone_start
+                    .iter()
+                    .zip(&poses[i].bone_end)
+                    .map(|(a, b)| (place(a), place(b)))
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+/// The centre of the human's hips in a pose.
+fn hip_centre(hx: &HumanIndex, pose: &HumanPose) -> Vector3<f64> {
+    hx.hips
+        .iter()
+        .map(|&h| point_of(pose, h).coords)
+        .sum::<Vector3<f64>>()
+        / hx.hips.len().max(1) as f64
+}
+
+/// Joint angles and root poses at the mocap rate.
+struct Frames {
+    qs: Vec<Vec<f64>>,
+    roots: Vec<Isometry3<f64>>,
+    /// Frames with a joint at its limit.
+    at_limit: usize,
+}
+
+/// Keypoint errors summed over the frames, and each frame's lowest sole point.
+struct KeypointFit {
+    err_sum: f64,
+    err_max: f64,
+    err_n: usize,
+    fit_sum: f64,
+    per_kp: Vec<f64>,
+    lowest: Vec<f64>,
+}
+
+/// Per mocap frame: the floor taken off the root height, and foot locking's shift.
+struct Placement {
+    floor: Vec<f64>,
+    shifts: Vec<Vector3<f64>>,
+}
+
+/// The motion at the control rate.
+struct Resampled {
+    root_pos: Vec<Vector3<f64>>,
+    root_rot: Vec<UnitQuaternion<f64>>,
+    dof_pos: Vec<Vec<f64>>,
+}
+
+impl Resampled {
+    fn count(&self) -> usize {
+        self.dof_pos.len()
+    }
+}
+
+/// 5. Velocities by central differences, smoothed (world frame for the base).
+struct Velocities {
+    dof_vel: Vec<Vec<f64>>,
+    world_lin: Vec<Vector3<f64>>,
+    world_ang: Vec<Vector3<f64>>,
+}
+
+impl Velocities {
+    fn of(motion: &Resampled, dt: f64) -> Velocities {
+        let (root_pos, root_rot, dof_pos) = (&motion.root_pos, &motion.root_rot, &motion.dof_pos);
+        let count = motion.count();
+        let n = dof_pos.first().map_or(0, Vec::len);
+        let diff = |i: usize| -> (usize, usize, f64) {
+            let (a, b) = (i.saturating_sub(1), (i + 1).min(count - 1));
+            (a, b, (b - a).max(1) as f64 * dt)
+        };
+        let mut dof_vel: Vec<Vec<f64>> = (0..count)
+            .map(|i| {
+                let (a, b, h) = diff(i);
+                (0..n)
+                    .map(|d| (dof_pos[b][d] - dof_pos[a][d]) / h)
+                    .collect()
+            })
+            .collect();
+        for d in 0..n {
+            let col: Vec<f64> = dof_vel.iter().map(|v| v[d]).collect();
+            for (v, s) in dof_vel.iter_mut().zip(smooth(&smooth(&col))) {
+                v[d] = s;
+            }
+        }
+        let world_lin: Vec<Vector3<f64>> = (0..count)
+            .map(|i| {
+                let (a, b, h) = diff(i);
+                (root_pos[b] - root_pos[a]) / h
+            })
+            .collect();
+        let world_ang: Vec<Vector3<f64>> = (0..count)
+            .map(|i| {
+                let (a, b, h) = diff(i);
+                (root_rot[b] * root_rot[a].inverse()).scaled_axis() / h
+            })
+            .collect();
+        let smooth3 = |v: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+            let cols: Vec<Vec<f64>> = (0..3)
+                .map(|c| smooth(&smooth(&v.iter().map(|x| x[c]).collect::<Vec<_>>())))
+                .collect();
+            (0..v.len())
+                .map(|i| Vector3::new(cols[0][i], cols[1][i], cols[2][i]))
+                .collect()
+        };
+        let (world_lin, world_ang) = (smooth3(&world_lin), smooth3(&world_ang));
+
+        Velocities {
+            dof_vel,
+            world_lin,
+            world_ang,
+        }
+    }
+}
 
 /// Three-tap [1/4, 1/2, 1/4] smoothing with clamped ends.
 fn smooth(v: &[f64]) -> Vec<f64> {

@@ -12,8 +12,8 @@ use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
 use super::terrain::Terrain;
-use crate::robot::model::{JointKind, Shape};
-use crate::robot::spec::Robot;
+use crate::robot::model::{JointKind, KinematicModel, Shape};
+use crate::robot::spec::{Control, Robot};
 
 /// Physics settings that are not the robot's.
 #[derive(Clone, Debug)]
@@ -165,129 +165,35 @@ impl RobotWorld {
         let ground_groups =
             InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And);
         let friction = dynamics.friction as f32;
-        let ground_body = bodies.insert(RigidBodyBuilder::fixed().build());
-        let ground_collider = match (&terrain.shape, &terrain.grid) {
-            (Some(shape), Some(grid)) => {
-                ColliderBuilder::new(shape.clone()).position(super::terrain::heightfield_pose(grid))
-            }
-            _ => ColliderBuilder::cuboid(500.0, 500.0, 1.0)
-                .position(Pose::from_translation(Vector::new(0.0, 0.0, -1.0))),
-        };
-        let ground = colliders.insert_with_parent(
-            ground_collider
-                .friction(friction)
-                .collision_groups(ground_groups)
-                .build(),
-            ground_body,
+        let ground = add_ground(
+            terrain,
+            friction,
+            ground_groups,
             &mut bodies,
+            &mut colliders,
         );
 
-        // Each link belongs to the body of its nearest ancestor across a movable joint.
-        let movable = |j: usize| m.joints[j].kind != JointKind::Fixed;
-        let mut owner = vec![usize::MAX; m.links.len()];
-        for &l in &m.order {
-            owner[l] = match m.links[l].parent_joint {
-                Some(j) if !movable(j) => owner[m.joints[j].parent],
-                _ => l,
-            };
-        }
+        let owner = body_owners(m);
         let zero = vec![0.0; m.dof_count()];
         let world = m.forward(&zero, base);
+        let layout = Layout {
+            m,
+            owner: &owner,
+            world: &world,
+        };
         let mut handles = vec![None; m.links.len()];
         for &l in &m.order {
             if owner[l] != l {
                 continue;
             }
-            // Mass of every link merged into this body, in this body's frame.
-            let mut mp = MassProperties::default();
-            for (k, link) in m.links.iter().enumerate() {
-                if owner[k] != l || link.mass <= 0.0 {
-                    continue;
-                }
-                let scale = dynamics.link_mass_scale.get(k).copied().unwrap_or(1.0);
-                let rel = to_pose(&(world[l].inverse() * world[k]));
-                let i = link.inertia;
-                let inertia = rapier3d::math::Matrix::from_cols_array(&[
-                    i[(0, 0)] as f32,
-                    i[(1, 0)] as f32,
-                    i[(2, 0)] as f32,
-                    i[(0, 1)] as f32,
-                    i[(1, 1)] as f32,
-                    i[(2, 1)] as f32,
-                    i[(0, 2)] as f32,
-                    i[(1, 2)] as f32,
-                    i[(2, 2)] as f32,
-                ]) * scale as f32;
-                let mut c = link.com;
-                if k == m.root {
-                    c += dynamics.base_com_offset;
-                }
-                let local = MassProperties::with_inertia_matrix(
-                    Vector::new(c.x as f32, c.y as f32, c.z as f32),
-                    (link.mass * scale) as f32,
-                    inertia,
-                );
-                mp += local.transform_by(&rel);
-                if k == m.root && dynamics.base_added_mass != 0.0 {
-                    // A point mass at the (shifted) root CoM; a negative one is clamped so
-                    // the root keeps a positive mass.
-                    let added = dynamics.base_added_mass.max(-0.9 * link.mass * scale);
-                    let point = MassProperties::new(
-                        Vector::new(c.x as f32, c.y as f32, c.z as f32),
-                        added as f32,
-                        Vector::ZERO,
-                    );
-                    mp += point.transform_by(&rel);
-                }
-            }
             let body = RigidBodyBuilder::dynamic()
                 .pose(to_pose(&world[l]))
-                .additional_mass_properties(mp)
+                .additional_mass_properties(merged_mass(m, &owner, l, &world, dynamics))
                 .can_sleep(false)
                 .build();
             let h = bodies.insert(body);
             handles[l] = Some(h);
-            for (k, link) in m.links.iter().enumerate() {
-                if owner[k] != l {
-                    continue;
-                }
-                let rel = world[l].inverse() * world[k];
-                for c in &link.collisions {
-                    let shape = match &c.shape {
-                        Shape::Box { size } => ColliderBuilder::cuboid(
-                            (size.x / 2.0) as f32,
-                            (size.y / 2.0) as f32,
-                            (size.z / 2.0) as f32,
-                        ),
-                        Shape::Capsule { radius, length } => {
-                            ColliderBuilder::capsule_z((length / 2.0) as f32, *radius as f32)
-                        }
-                        Shape::Cylinder { radius, length } => {
-                            // rapier's cylinder is along y; URDF's along z.
-                            ColliderBuilder::cylinder((length / 2.0) as f32, *radius as f32)
-                        }
-                        Shape::Sphere { radius } => ColliderBuilder::ball(*radius as f32),
-                        Shape::Mesh { .. } => continue,
-                    };
-                    let mut pose = rel * c.origin;
-                    if matches!(c.shape, Shape::Cylinder { .. }) {
-                        pose *= UnitQuaternion::from_axis_angle(
-                            &Vector3::x_axis(),
-                            std::f64::consts::FRAC_PI_2,
-                        );
-                    }
-                    colliders.insert_with_parent(
-                        shape
-                            .density(0.0)
-                            .position(to_pose(&pose))
-                            .friction(friction)
-                            .collision_groups(robot_groups)
-                            .build(),
-                        h,
-                        &mut bodies,
-                    );
-                }
-            }
+            layout.attach_colliders(l, h, (friction, robot_groups), &mut colliders, &mut bodies);
         }
         let root = handles[m.root].ok_or_else(|| anyhow!("the root link has no body"))?;
         // Body indices: the root first, then the other bodies in tree order.
@@ -311,52 +217,7 @@ impl RobotWorld {
             );
             feet.push((link_owner[f], world[owner[f]].inverse() * world[f] * sole));
         }
-
-        // One revolute multibody joint per movable URDF joint; its free axis (x) is
-        // turned onto the URDF axis on both sides.
-        let mut multibody_joints = MultibodyJointSet::new();
-        let mut dof_joints = Vec::with_capacity(m.dof_count());
-        for &j in &m.dofs {
-            let joint = &m.joints[j];
-            if joint.kind == JointKind::Prismatic {
-                bail!("joint {}: prismatic joints are not simulated", joint.name);
-            }
-            let parent_body = owner[joint.parent];
-            let (p, c) = (
-                handles[parent_body]
-                    .ok_or_else(|| anyhow!("no body for {}", m.links[parent_body].name))?,
-                handles[joint.child]
-                    .ok_or_else(|| anyhow!("no body for {}", m.links[joint.child].name))?,
-            );
-            let align = UnitQuaternion::rotation_between(&Vector3::x(), &joint.axis.into_inner())
-                .unwrap_or_else(|| {
-                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
-                });
-            let frame_in_parent = world[parent_body].inverse() * world[joint.parent] * joint.origin;
-            let f1 = frame_in_parent * Isometry3::from_parts(Translation3::identity(), align);
-            let f2 = Isometry3::from_parts(Translation3::identity(), align);
-            let d = joint
-                .dof
-                .ok_or_else(|| anyhow!("joint {} has no dof", joint.name))?;
-            let mut builder = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
-                .local_frame1(to_pose(&f1))
-                .local_frame2(to_pose(&f2))
-                .motor_model(JointAxis::AngX, MotorModel::ForceBased)
-                .motor_position(
-                    JointAxis::AngX,
-                    ctl.default_q[d] as f32,
-                    ctl.pd.stiffness[d] as f32,
-                    ctl.pd.damping[d] as f32,
-                )
-                .motor_max_force(JointAxis::AngX, ctl.pd.torque_limit[d] as f32);
-            if joint.lower.is_finite() && joint.upper.is_finite() {
-                builder = builder.limits(JointAxis::AngX, [joint.lower as f32, joint.upper as f32]);
-            }
-            let h = multibody_joints
-                .insert(p, c, builder.build(), true)
-                .ok_or_else(|| anyhow!("joint {} would close a kinematic loop", joint.name))?;
-            dof_joints.push(h);
-        }
+        let (multibody_joints, dof_joints) = add_joints(m, ctl, &owner, &handles, &world)?;
 
         let mut world_ = RobotWorld {
             bodies,
@@ -734,6 +595,217 @@ impl RobotWorld {
             !body_finite(b) || b.linvel().length() > 50.0 || b.angvel().length() > 300.0
         })
     }
+}
+
+/// The terrain as one fixed collider: its heightfield, or a large box under flat ground.
+fn add_ground(
+    terrain: &Terrain,
+    friction: f32,
+    groups: InteractionGroups,
+    bodies: &mut RigidBodySet,
+    colliders: &mut ColliderSet,
+) -> ColliderHandle {
+    let ground_body = bodies.insert(RigidBodyBuilder::fixed().build());
+    let ground_collider = match (&terrain.shape, &terrain.grid) {
+        (Some(shape), Some(grid)) => {
+            ColliderBuilder::new(shape.clone()).position(super::terrain::heightfield_pose(grid))
+        }
+        _ => ColliderBuilder::cuboid(500.0, 500.0, 1.0)
+            .position(Pose::from_translation(Vector::new(0.0, 0.0, -1.0))),
+    };
+    colliders.insert_with_parent(
+        ground_collider
+            .friction(friction)
+            .collision_groups(groups)
+            .build(),
+        ground_body,
+        bodies,
+    )
+}
+
+/// Per link, the link whose body it belongs to: the nearest ancestor across a movable
+/// joint (fixed joints merge links into one rigid body).
+fn body_owners(m: &KinematicModel) -> Vec<usize> {
+    let movable = |j: usize| m.joints[j].kind != JointKind::Fixed;
+    let mut owner = vec![usize::MAX; m.links.len()];
+    for &l in &m.order {
+        owner[l] = match m.links[l].parent_joint {
+            Some(j) if !movable(j) => owner[m.joints[j].parent],
+            _ => l,
+        };
+    }
+    owner
+}
+
+/// Mass of every link merged into body `l`, in that body's frame, with the randomized
+/// link-mass scales, base CoM offset and added base mass of `dynamics`.
+fn merged_mass(
+    m: &KinematicModel,
+    owner: &[usize],
+    l: usize,
+    world: &[Isometry3<f64>],
+    dynamics: &Dynamics,
+) -> MassProperties {
+    let mut mp = MassProperties::default();
+    for (k, link) in m.links.iter().enumerate() {
+        if owner[k] != l || link.mass <= 0.0 {
+            continue;
+        }
+        let scale = dynamics.link_mass_scale.get(k).copied().unwrap_or(1.0);
+        let rel = to_pose(&(world[l].inverse() * world[k]));
+        let i = link.inertia;
+        let inertia = rapier3d::math::Matrix::from_cols_array(&[
+            i[(0, 0)] as f32,
+            i[(1, 0)] as f32,
+            i[(2, 0)] as f32,
+            i[(0, 1)] as f32,
+            i[(1, 1)] as f32,
+            i[(2, 1)] as f32,
+            i[(0, 2)] as f32,
+            i[(1, 2)] as f32,
+            i[(2, 2)] as f32,
+        ]) * scale as f32;
+        let mut c = link.com;
+        if k == m.root {
+            c += dynamics.base_com_offset;
+        }
+        let local = MassProperties::with_inertia_matrix(
+            Vector::new(c.x as f32, c.y as f32, c.z as f32),
+            (link.mass * scale) as f32,
+            inertia,
+        );
+        mp += local.transform_by(&rel);
+        if k == m.root && dynamics.base_added_mass != 0.0 {
+            // A point mass at the (shifted) root CoM; a negative one is clamped so
+            // the root keeps a positive mass.
+            let added = dynamics.base_added_mass.max(-0.9 * link.mass * scale);
+            let point = MassProperties::new(
+                Vector::new(c.x as f32, c.y as f32, c.z as f32),
+                added as f32,
+                Vector::ZERO,
+            );
+            mp += point.transform_by(&rel);
+        }
+    }
+    mp
+}
+
+/// The links in their initial world poses, grouped into bodies (`owner`, see
+/// [`body_owners`]).
+struct Layout<'a> {
+    m: &'a KinematicModel,
+    owner: &'a [usize],
+    world: &'a [Isometry3<f64>],
+}
+
+impl Layout<'_> {
+    /// The collision shapes of every link merged into body `l` (handle `h`), massless.
+    fn attach_colliders(
+        &self,
+        l: usize,
+        h: RigidBodyHandle,
+        (friction, groups): (f32, InteractionGroups),
+        colliders: &mut ColliderSet,
+        bodies: &mut RigidBodySet,
+    ) {
+        let (m, owner, world) = (self.m, self.owner, self.world);
+        for (k, link) in m.links.iter().enumerate() {
+            if owner[k] != l {
+                continue;
+            }
+            let rel = world[l].inverse() * world[k];
+            for c in &link.collisions {
+                let shape = match &c.shape {
+                    Shape::Box { size } => ColliderBuilder::cuboid(
+                        (size.x / 2.0) as f32,
+                        (size.y / 2.0) as f32,
+                        (size.z / 2.0) as f32,
+                    ),
+                    Shape::Capsule { radius, length } => {
+                        ColliderBuilder::capsule_z((length / 2.0) as f32, *radius as f32)
+                    }
+                    Shape::Cylinder { radius, length } => {
+                        // rapier's cylinder is along y; URDF's along z.
+                        ColliderBuilder::cylinder((length / 2.0) as f32, *radius as f32)
+                    }
+                    Shape::Sphere { radius } => ColliderBuilder::ball(*radius as f32),
+                    Shape::Mesh { .. } => continue,
+                };
+                let mut pose = rel * c.origin;
+                if matches!(c.shape, Shape::Cylinder { .. }) {
+                    pose *= UnitQuaternion::from_axis_angle(
+                        &Vector3::x_axis(),
+                        std::f64::consts::FRAC_PI_2,
+                    );
+                }
+                colliders.insert_with_parent(
+                    shape
+                        .density(0.0)
+                        .position(to_pose(&pose))
+                        .friction(friction)
+                        .collision_groups(groups)
+                        .build(),
+                    h,
+                    bodies,
+                );
+            }
+        }
+    }
+}
+
+/// One revolute multibody joint per movable URDF joint, its free axis (x) turned onto the
+/// URDF axis on both sides, with the walking PD motor and the joint limits.
+fn add_joints(
+    m: &KinematicModel,
+    ctl: &Control,
+    owner: &[usize],
+    handles: &[Option<RigidBodyHandle>],
+    world: &[Isometry3<f64>],
+) -> Result<(MultibodyJointSet, Vec<MultibodyJointHandle>)> {
+    let mut multibody_joints = MultibodyJointSet::new();
+    let mut dof_joints = Vec::with_capacity(m.dof_count());
+    for &j in &m.dofs {
+        let joint = &m.joints[j];
+        if joint.kind == JointKind::Prismatic {
+            bail!("joint {}: prismatic joints are not simulated", joint.name);
+        }
+        let parent_body = owner[joint.parent];
+        let (p, c) = (
+            handles[parent_body]
+                .ok_or_else(|| anyhow!("no body for {}", m.links[parent_body].name))?,
+            handles[joint.child]
+                .ok_or_else(|| anyhow!("no body for {}", m.links[joint.child].name))?,
+        );
+        let align = UnitQuaternion::rotation_between(&Vector3::x(), &joint.axis.into_inner())
+            .unwrap_or_else(|| {
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+            });
+        let frame_in_parent = world[parent_body].inverse() * world[joint.parent] * joint.origin;
+        let f1 = frame_in_parent * Isometry3::from_parts(Translation3::identity(), align);
+        let f2 = Isometry3::from_parts(Translation3::identity(), align);
+        let d = joint
+            .dof
+            .ok_or_else(|| anyhow!("joint {} has no dof", joint.name))?;
+        let mut builder = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+            .local_frame1(to_pose(&f1))
+            .local_frame2(to_pose(&f2))
+            .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+            .motor_position(
+                JointAxis::AngX,
+                ctl.default_q[d] as f32,
+                ctl.pd.stiffness[d] as f32,
+                ctl.pd.damping[d] as f32,
+            )
+            .motor_max_force(JointAxis::AngX, ctl.pd.torque_limit[d] as f32);
+        if joint.lower.is_finite() && joint.upper.is_finite() {
+            builder = builder.limits(JointAxis::AngX, [joint.lower as f32, joint.upper as f32]);
+        }
+        let h = multibody_joints
+            .insert(p, c, builder.build(), true)
+            .ok_or_else(|| anyhow!("joint {} would close a kinematic loop", joint.name))?;
+        dof_joints.push(h);
+    }
+    Ok((multibody_joints, dof_joints))
 }
 
 fn body_finite(b: &RigidBody) -> bool {
