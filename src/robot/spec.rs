@@ -380,71 +380,173 @@ fn build(
     sources: &Sources,
     raw: RawSpec,
 ) -> Result<Robot, Vec<Diagnostic>> {
-    let at = |p: &[Seg], msg: String| {
+    let located = |p: &[Seg], msg: String| {
         Diagnostic::at(sources, doc.origin_of(p, false), &path_string(p), msg)
-    };
-    let key = |parts: &[&str]| {
-        parts
-            .iter()
-            .map(|s| Seg::Key(s.to_string()))
-            .collect::<Vec<_>>()
     };
     let urdf = path
         .parent()
         .unwrap_or(Path::new("."))
         .join(&raw.robot.urdf);
     let urdf_text = std::fs::read_to_string(&urdf).map_err(|e| {
-        vec![at(
+        vec![located(
             &key(&["robot", "urdf"]),
             format!("cannot read {}: {e}", urdf.display()),
         )]
     })?;
     let parsed = urdf_rs::read_from_string(&urdf_text).map_err(|e| {
-        vec![at(
+        vec![located(
             &key(&["robot", "urdf"]),
             format!("{}: invalid URDF: {e}", urdf.display()),
         )]
     })?;
-    let model = KinematicModel::from_urdf(&parsed, &raw.robot.lock_joints)
-        .map_err(|e| vec![at(&key(&["robot"]), format!("{}: {e:#}", urdf.display()))])?;
+    let model = KinematicModel::from_urdf(&parsed, &raw.robot.lock_joints).map_err(|e| {
+        vec![located(
+            &key(&["robot"]),
+            format!("{}: {e:#}", urdf.display()),
+        )]
+    })?;
 
-    let mut errors = Vec::new();
+    let mut c = SpecCheck {
+        doc,
+        sources,
+        model: &model,
+        urdf: &urdf,
+        errors: Vec::new(),
+    };
     let h = &raw.robot;
-    for (name, v) in [
-        ("control_hz", h.control_hz),
-        ("physics_hz", h.physics_hz),
-        ("action_scale", h.action_scale),
-        ("nominal_base_height", h.nominal_base_height),
-    ] {
-        if !(v > 0.0 && v.is_finite()) {
-            errors.push(at(
-                &key(&["robot", name]),
-                "must be a positive number".into(),
-            ));
-        }
+    c.check_rates(h);
+    let default_q = c.default_angles(&raw.default_angles);
+    let pd = c.gains(&raw.pd, "pd");
+    let stand_gains = raw.stand.as_ref().map(|s| c.gains(&s.pd, "stand.pd"));
+    if raw.feet.links.is_empty() {
+        c.error(
+            &key(&["feet", "links"]),
+            "list at least one foot link".into(),
+        );
     }
-    if h.physics_hz > 0.0
-        && h.control_hz > 0.0
-        && (h.physics_hz / h.control_hz).fract().abs() > 1e-9
-    {
-        errors.push(at(
-            &key(&["robot", "physics_hz"]),
-            format!("must be a whole multiple of control_hz ({})", h.control_hz),
+    let feet = c.links(&key(&["feet", "links"]), &raw.feet.links);
+    let keypoints: Vec<Keypoint> = raw
+        .keypoints
+        .iter()
+        .enumerate()
+        .filter_map(|(i, k)| {
+            let l = c.link(
+                vec![
+                    Seg::Key("keypoints".into()),
+                    Seg::Index(i),
+                    Seg::Key("link".into()),
+                ],
+                &k.link,
+            )?;
+            Some(Keypoint {
+                name: k.name.clone(),
+                link: l,
+                offset: k.offset,
+            })
+        })
+        .collect();
+    let termination_contacts = c.links(
+        &key(&["termination", "contacts"]),
+        &raw.termination.contacts,
+    );
+    let retarget = raw
+        .retarget
+        .as_ref()
+        .map(|r| c.retarget(r, keypoints.len()));
+    if !c.errors.is_empty() {
+        return Err(c.errors);
+    }
+    Ok(Robot {
+        retarget,
+        name: raw.robot.name.clone(),
+        description: raw.robot.description.clone(),
+        urdf,
+        model,
+        control: Some(Control {
+            default_q,
+            pd,
+            stand_gains,
+            action_scale: h.action_scale,
+            control_hz: h.control_hz,
+            physics_hz: h.physics_hz,
+            nominal_base_height: h.nominal_base_height,
+            feet,
+            sole: raw.feet.sole,
+            keypoints,
+            termination_contacts,
+        }),
+    })
+}
+
+/// A key path from its parts.
+fn key(parts: &[&str]) -> Vec<Seg> {
+    parts.iter().map(|s| Seg::Key(s.to_string())).collect()
+}
+
+/// robot.toml checked against its URDF: every problem is collected, located in the file.
+struct SpecCheck<'a> {
+    doc: &'a SVal,
+    sources: &'a Sources,
+    model: &'a KinematicModel,
+    urdf: &'a Path,
+    errors: Vec<Diagnostic>,
+}
+
+impl SpecCheck<'_> {
+    fn error(&mut self, p: &[Seg], msg: String) {
+        self.errors.push(Diagnostic::at(
+            self.sources,
+            self.doc.origin_of(p, false),
+            &path_string(p),
+            msg,
         ));
     }
-    let n = model.dof_count();
-    let mut default_q = vec![0.0; n];
-    for (joint, v) in &raw.default_angles {
-        match model.joint(joint).and_then(|j| model.joints[j].dof) {
-            Some(d) => default_q[d] = *v,
-            None => errors.push(at(
-                &key(&["default_angles", joint]),
-                format!("`{joint}` is not a movable joint of {}", urdf.display()),
-            )),
+
+    fn check_rates(&mut self, h: &RawHeader) {
+        for (name, v) in [
+            ("control_hz", h.control_hz),
+            ("physics_hz", h.physics_hz),
+            ("action_scale", h.action_scale),
+            ("nominal_base_height", h.nominal_base_height),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                self.error(&key(&["robot", name]), "must be a positive number".into());
+            }
+        }
+        if h.physics_hz > 0.0
+            && h.control_hz > 0.0
+            && (h.physics_hz / h.control_hz).fract().abs() > 1e-9
+        {
+            self.error(
+                &key(&["robot", "physics_hz"]),
+                format!("must be a whole multiple of control_hz ({})", h.control_hz),
+            );
         }
     }
-    // PD rules: the first whose `match` is a substring of the joint name wins.
-    let gains = |rules: &[RawPd], table: &str, errors: &mut Vec<Diagnostic>| {
+
+    /// The default pose per dof (0 where not given).
+    fn default_angles(&mut self, angles: &BTreeMap<String, f64>) -> Vec<f64> {
+        let model = self.model;
+        let mut default_q = vec![0.0; model.dof_count()];
+        for (joint, v) in angles {
+            match model.joint(joint).and_then(|j| model.joints[j].dof) {
+                Some(d) => default_q[d] = *v,
+                None => self.error(
+                    &key(&["default_angles", joint]),
+                    format!(
+                        "`{joint}` is not a movable joint of {}",
+                        self.urdf.display()
+                    ),
+                ),
+            }
+        }
+        default_q
+    }
+
+    /// PD rules: the first whose `match` is a substring of the joint name wins.
+    fn gains(&mut self, rules: &[RawPd], table: &str) -> PdGains {
+        let model = self.model;
+        let n = model.dof_count();
         for (i, r) in rules.iter().enumerate() {
             for (name, v) in [
                 ("stiffness", Some(r.stiffness)),
@@ -454,7 +556,7 @@ fn build(
                 if v.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
                     let mut path: Vec<Seg> = table.split('.').map(|k| Seg::Key(k.into())).collect();
                     path.extend([Seg::Index(i), Seg::Key(name.into())]);
-                    errors.push(at(&path, "must be a number >= 0".into()));
+                    self.error(&path, "must be a number >= 0".into());
                 }
             }
         }
@@ -469,10 +571,10 @@ fn build(
                 }
                 None => {
                     let path: Vec<Seg> = table.split('.').map(|k| Seg::Key(k.into())).collect();
-                    errors.push(at(
+                    self.error(
                         &path,
                         format!("no [[{table}]] rule matches joint `{}`", joint.name),
-                    ))
+                    )
                 }
             }
         }
@@ -481,128 +583,70 @@ fn build(
             damping: kd,
             torque_limit: tau,
         }
-    };
-    let pd = gains(&raw.pd, "pd", &mut errors);
-    let stand_gains = raw
-        .stand
-        .as_ref()
-        .map(|s| gains(&s.pd, "stand.pd", &mut errors));
-    let link = |p: Vec<Seg>, name: &str, errors: &mut Vec<Diagnostic>| -> Option<usize> {
-        let l = model.link(name);
+    }
+
+    fn link(&mut self, p: Vec<Seg>, name: &str) -> Option<usize> {
+        let l = self.model.link(name);
         if l.is_none() {
-            errors.push(at(
-                &p,
-                format!("`{name}` is not a link of {}", urdf.display()),
-            ));
+            let msg = format!("`{name}` is not a link of {}", self.urdf.display());
+            self.error(&p, msg);
         }
         l
-    };
-    // A list of link names at `path` (e.g. feet.links), each checked against the URDF.
-    let links = |path: &[Seg], names: &[String], errors: &mut Vec<Diagnostic>| -> Vec<usize> {
+    }
+
+    /// A list of link names at `path` (e.g. feet.links), each checked against the URDF.
+    fn links(&mut self, path: &[Seg], names: &[String]) -> Vec<usize> {
         names
             .iter()
             .enumerate()
             .filter_map(|(i, n)| {
                 let mut p = path.to_vec();
                 p.push(Seg::Index(i));
-                link(p, n, errors)
+                self.link(p, n)
             })
             .collect()
-    };
-    if raw.feet.links.is_empty() {
-        errors.push(at(
-            &key(&["feet", "links"]),
-            "list at least one foot link".into(),
-        ));
     }
-    let feet = links(&key(&["feet", "links"]), &raw.feet.links, &mut errors);
-    let keypoints: Vec<Keypoint> = raw
-        .keypoints
-        .iter()
-        .enumerate()
-        .filter_map(|(i, k)| {
-            let l = link(
-                vec![
-                    Seg::Key("keypoints".into()),
-                    Seg::Index(i),
-                    Seg::Key("link".into()),
-                ],
-                &k.link,
-                &mut errors,
-            )?;
-            Some(Keypoint {
-                name: k.name.clone(),
-                link: l,
-                offset: k.offset,
-            })
+
+    fn point(&mut self, p: Vec<Seg>, s: &str) -> HumanPoint {
+        human_point(s).unwrap_or_else(|| {
+            self.error(&p, format!("`{s}`: expected `bone:start` or `bone:end`"));
+            HumanPoint {
+                bone: String::new(),
+                end: false,
+            }
         })
-        .collect();
-    let termination_contacts = links(
-        &key(&["termination", "contacts"]),
-        &raw.termination.contacts,
-        &mut errors,
-    );
-    let retarget = raw.retarget.as_ref().map(|r| {
+    }
+
+    /// The `[retarget]` table: links, human points and the IK groups, checked.
+    fn retarget(&mut self, r: &RawRetarget, robot_keypoints: usize) -> RetargetSpec {
+        let model = self.model;
         let seg = |parts: &[Seg]| {
             let mut p = vec![Seg::Key("retarget".into())];
             p.extend_from_slice(parts);
             p
         };
-        let point = |p: Vec<Seg>, s: &str, errors: &mut Vec<Diagnostic>| {
-            human_point(s).unwrap_or_else(|| {
-                errors.push(at(
-                    &p,
-                    format!("`{s}`: expected `bone:start` or `bone:end`"),
-                ));
-                HumanPoint {
-                    bone: String::new(),
-                    end: false,
-                }
-            })
-        };
-        let robot_leg = links(
-            &seg(&[Seg::Key("robot_leg".into())]),
-            &r.robot_leg,
-            &mut errors,
-        );
-        let robot_hips = links(
-            &seg(&[Seg::Key("robot_hips".into())]),
-            &r.robot_hips,
-            &mut errors,
-        );
+        let robot_leg = self.links(&seg(&[Seg::Key("robot_leg".into())]), &r.robot_leg);
+        let robot_hips = self.links(&seg(&[Seg::Key("robot_hips".into())]), &r.robot_hips);
         let human_hips = r
             .human_hips
             .iter()
             .enumerate()
-            .map(|(i, k)| {
-                point(
-                    seg(&[Seg::Key("human_hips".into()), Seg::Index(i)]),
-                    k,
-                    &mut errors,
-                )
-            })
+            .map(|(i, k)| self.point(seg(&[Seg::Key("human_hips".into()), Seg::Index(i)]), k))
             .collect();
         let kps: Vec<HumanPoint> = r
             .keypoints
             .iter()
             .enumerate()
-            .map(|(i, k)| {
-                point(
-                    seg(&[Seg::Key("keypoints".into()), Seg::Index(i)]),
-                    k,
-                    &mut errors,
-                )
-            })
+            .map(|(i, k)| self.point(seg(&[Seg::Key("keypoints".into()), Seg::Index(i)]), k))
             .collect();
-        if kps.len() != keypoints.len() {
-            errors.push(at(
+        if kps.len() != robot_keypoints {
+            self.error(
                 &seg(&[Seg::Key("keypoints".into())]),
                 format!(
-                    "{} human points for {} [[keypoints]]",
-                    kps.len(),
-                    keypoints.len()
+                    "{} human points for {robot_keypoints} [[keypoints]]",
+                    kps.len()
                 ),
-            ));
+            );
         }
         let mut groups = Vec::new();
         for (gi, g) in r.groups.iter().enumerate() {
@@ -615,10 +659,10 @@ fn build(
             for (ji, j) in g.joints.iter().enumerate() {
                 match model.joint(j).and_then(|x| model.joints[x].dof) {
                     Some(d) => dofs.push(d),
-                    None => errors.push(at(
+                    None => self.error(
                         &gp(&[Seg::Key("joints".into()), Seg::Index(ji)]),
-                        format!("`{j}` is not a movable joint of {}", urdf.display()),
-                    )),
+                        format!("`{j}` is not a movable joint of {}", self.urdf.display()),
+                    ),
                 }
             }
             let mut targets = Vec::new();
@@ -645,14 +689,14 @@ fn build(
                         b.clone(),
                     ),
                     HumanRef::Points([a, b]) => {
-                        let pa = point(tp("human"), a, &mut errors);
-                        let pb = point(tp("human"), b, &mut errors);
+                        let pa = self.point(tp("human"), a);
+                        let pb = self.point(tp("human"), b);
                         let bone = pb.bone.clone();
                         ([pa, pb], bone)
                     }
                 };
-                let from = link(tp("robot"), &t.robot[0], &mut errors);
-                let to = link(tp("robot"), &t.robot[1], &mut errors);
+                let from = self.link(tp("robot"), &t.robot[0]);
+                let to = self.link(tp("robot"), &t.robot[1]);
                 if let (Some(from), Some(to)) = (from, to) {
                     targets.push(RetargetTarget {
                         human,
@@ -674,30 +718,7 @@ fn build(
             keypoints: kps,
             groups,
         }
-    });
-    if !errors.is_empty() {
-        return Err(errors);
     }
-    Ok(Robot {
-        retarget,
-        name: raw.robot.name.clone(),
-        description: raw.robot.description.clone(),
-        urdf,
-        model,
-        control: Some(Control {
-            default_q,
-            pd,
-            stand_gains,
-            action_scale: h.action_scale,
-            control_hz: h.control_hz,
-            physics_hz: h.physics_hz,
-            nominal_base_height: h.nominal_base_height,
-            feet,
-            sole: raw.feet.sole,
-            keypoints,
-            termination_contacts,
-        }),
-    })
 }
 
 /// The URDF a robot directory's robot.toml names, when it lies outside that directory
