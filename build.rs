@@ -144,12 +144,11 @@ fn imports(file: &str, text: &str, texts: &BTreeMap<String, String>) -> BTreeSet
         for line in text.lines() {
             let l = line.trim_start();
             let l = l.strip_prefix("pub ").unwrap_or(l);
-            if let Some(name) = l.strip_prefix("mod ").and_then(|n| n.strip_suffix(';')) {
-                if text.contains(&format!("{name}::"))
-                    && let Some(f) = resolve(&dir, &[name.to_string()], texts)
-                {
-                    out.insert(f);
-                }
+            if let Some(name) = l.strip_prefix("mod ").and_then(|n| n.strip_suffix(';'))
+                && text.contains(&format!("{name}::"))
+                && let Some(f) = resolve(&dir, &[name.to_string()], texts)
+            {
+                out.insert(f);
             }
         }
     }

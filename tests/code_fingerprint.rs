@@ -86,10 +86,10 @@ fn copy_tree(from: &Path, to: &Path, link: bool) {
         let dest = to.join(rel);
         if entry.file_type().is_dir() {
             std::fs::create_dir_all(&dest).expect("mkdir");
-        } else if entry.file_type().is_file() {
-            if !link || std::fs::hard_link(entry.path(), &dest).is_err() {
-                std::fs::copy(entry.path(), &dest).expect("copy");
-            }
+        } else if entry.file_type().is_file()
+            && (!link || std::fs::hard_link(entry.path(), &dest).is_err())
+        {
+            std::fs::copy(entry.path(), &dest).expect("copy");
         }
     }
 }

@@ -63,10 +63,12 @@ fn without_joint_torque_the_robot_collapses_without_exploding() {
     // A passive drop with the terminations off: the pelvis ends near the ground and
     // never flies up (bounded energy).
     let mut drop = opts(4, 3.0, 0.0, 0);
-    drop.env.terminations.min_height_fraction = 0.0;
-    drop.env.terminations.max_roll = 10.0;
-    drop.env.terminations.max_pitch = 10.0;
-    drop.env.terminations.contact_force = f64::INFINITY;
+    let mut env = hwcpipe::env::config::EnvConfig::nominal();
+    env.terminations.min_height_fraction = 0.0;
+    env.terminations.max_roll = 10.0;
+    env.terminations.max_pitch = 10.0;
+    env.terminations.contact_force = f64::INFINITY;
+    drop.env = Some(env);
     let r = rollout(&robot, Agent::zero(), &drop).expect("rollout");
     assert_eq!(r.nan_resets, 0);
     assert!(r.base_height_min < 0.3, "{r:?}");

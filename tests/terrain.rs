@@ -152,7 +152,7 @@ fn the_stand_controller_holds_on_the_centre_platform_of_stairs() {
             push_n: 0.0,
             sim: Default::default(),
             terrain: build("stairs", 1),
-            env,
+            env: Some(env),
             record: None,
         },
     )

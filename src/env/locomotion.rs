@@ -598,8 +598,8 @@ impl LocoEnv {
         } else {
             0.0
         };
-        for d in 0..n {
-            m.targets[d] = shared.q_default[d] + shared.action_scale * applied[d];
+        for (d, a) in applied.iter().enumerate() {
+            m.targets[d] = shared.q_default[d] + shared.action_scale * a;
             let g = if gain_noise > 0.0 {
                 1.0 + sym(&mut self.rng, gain_noise)
             } else {
@@ -795,7 +795,7 @@ impl LocoEnv {
         self.episode.steps += 1;
         self.episode.ret += reward;
         self.episode.task_reward_sum += task_reward;
-        let info = StepInfo {
+        StepInfo {
             reward,
             task_reward,
             done: fell || timeout,
@@ -813,8 +813,7 @@ impl LocoEnv {
             feet_in_contact: z.feet_in_contact,
             foot_force_over_weight: foot_forces.iter().map(|f| f.z).sum::<f64>()
                 / (shared.robot.model.total_mass() * crate::sim::zmp::GRAVITY),
-        };
-        info
+        }
     }
 
     fn nan_reset(&mut self, shared: &EnvShared) -> Result<StepInfo> {

@@ -240,7 +240,7 @@ impl<'a> Retargeter<'a> {
         Ok(out)
     }
 
-    /// 1. Joint angles frame by frame, warm-started from the previous frame, with the
+    /// Phase 1: joint angles frame by frame, warm-started from the previous frame, with the
     /// root aligned to the scaled human's hip centre.
     fn solve_frames(&self, human: &ScaledHuman<'_>) -> Frames {
         let (hx, poses, scale, origin_xy) = (human.hx, human.poses, human.scale, human.origin_xy);
@@ -302,7 +302,7 @@ impl<'a> Retargeter<'a> {
         }
     }
 
-    /// 2. Keypoint error against the scaled human (before grounding: it moves both), and
+    /// Phase 2: keypoint error against the scaled human (before grounding: it moves both), and
     /// the lowest sole point of each frame for grounding (same FK, so taken here).
     fn keypoint_fit(&self, human: &ScaledHuman<'_>, frames: &Frames) -> KeypointFit {
         let (hx, poses, scale, origin_xy) = (human.hx, human.poses, human.scale, human.origin_xy);
@@ -365,7 +365,7 @@ impl<'a> Retargeter<'a> {
         }
     }
 
-    /// 3. Feet on the ground, then foot locking; returns per frame the floor taken off the
+    /// Phase 3: feet on the ground, then foot locking; returns per frame the floor taken off the
     /// root height and the horizontal shift foot locking added (for the human preview).
     fn ground_and_lock_feet(&self, frames: &mut Frames, lowest: &[f64], rate_hz: f64) -> Placement {
         let m = &self.robot.model;
@@ -422,7 +422,7 @@ impl<'a> Retargeter<'a> {
         Placement { floor, shifts }
     }
 
-    /// 4. Resample to the control rate.
+    /// Phase 4: resample to the control rate.
     fn resample(&self, frames: &Frames, rate_hz: f64) -> Resampled {
         let (qs, roots) = (&frames.qs, &frames.roots);
         let n = self.robot.model.dof_count();
@@ -735,7 +735,7 @@ impl Resampled {
     }
 }
 
-/// 5. Velocities by central differences, smoothed (world frame for the base).
+/// Phase 5: velocities by central differences, smoothed (world frame for the base).
 struct Velocities {
     dof_vel: Vec<Vec<f64>>,
     world_lin: Vec<Vector3<f64>>,

@@ -143,13 +143,16 @@ fn take_table(
     }
 }
 
+/// One expanded stage: its id and the matrix values it was made with.
+type Instance = (String, BTreeMap<String, SVal>);
+
 /// Every combination of a stage's matrix, in the order its keys were written, with its
 /// expanded id.
 fn combinations(
     id: &str,
     matrix: &Entry,
     sources: &Sources,
-) -> Result<Vec<(String, BTreeMap<String, SVal>)>, Vec<Diagnostic>> {
+) -> Result<Vec<Instance>, Vec<Diagnostic>> {
     let key = format!("stages.{id}.matrix");
     let Some(t) = matrix.value.as_table() else {
         return Err(vec![Diagnostic::at(
