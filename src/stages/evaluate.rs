@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use anyhow::{Result, anyhow};
 use serde::Deserialize;
 
+use crate::artifacts::controller;
 use crate::core::cancel::Interrupted;
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
@@ -135,11 +136,13 @@ impl StageKind for EvaluateKind {
             "push magnitudes and times must be finite and non-negative, the duration positive",
         );
         for (label, spec) in &p.controllers {
-            if !spec.starts_with('@') && spec != "stand" && spec != "zero" {
+            if !spec.starts_with('@') && !controller::SCRIPTED.contains(&spec.as_str()) {
                 errors.push(params.error(
                     &[Seg::Key("controllers".into()), Seg::Key(label.clone())],
                     format!(
-                        "unknown controller `{spec}` (stand, zero, or @stage of a trained policy)"
+                        "unknown controller `{spec}` ({}, or @stage of a trained policy or \
+                         controller)",
+                        controller::SCRIPTED.join(", ")
                     ),
                 ));
             }
@@ -255,7 +258,7 @@ impl Stage for EvaluateStage {
             } else {
                 None
             };
-            let mut agent = crate::artifacts::controller::load(spec, path)?;
+            let mut agent = controller::load(spec, path)?;
             for (si, sc) in scenarios.iter().enumerate() {
                 let mut seeds = Vec::new();
                 for s in 0..p.seeds {
