@@ -15,7 +15,7 @@ greeting = "hello"
 opts = { loud = true, times = 2 }
 
 [defaults.command]
-params = { shared = "from-defaults", label = "default" }
+params = { shared = "from-defaults", label = "default", who = "${greeting}" }
 
 [stages.make]
 kind = "command"
@@ -70,6 +70,8 @@ fn a_matrix_expands_into_stages_with_their_own_seeds_and_defaults_under_them() {
     assert_eq!(s["params"]["params"]["label"], "hello-2-slow");
     // Defaults go under the stage: its own keys win, the rest stay.
     assert_eq!(s["params"]["params"]["shared"], "from-defaults");
+    // Defaults are templates too.
+    assert_eq!(s["params"]["params"]["who"], "hello");
     assert!(s["params"].get("matrix").is_none());
 
     ws.run_ok(&["pipelines/grid.toml"]);

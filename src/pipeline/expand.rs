@@ -35,7 +35,9 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
         return finish(errors);
     };
     let templates = std::mem::take(stages);
-    let mut out: BTreeMap<String, Entry> = BTreeMap::new();
+    // Pass 1: every instance (its id, template and matrix values), and the partial tables
+    // that override one instance.
+    let mut instances: Vec<(String, Entry, BTreeMap<String, SVal>)> = Vec::new();
     let mut overrides: BTreeMap<String, Entry> = BTreeMap::new();
     for (id, entry) in templates {
         let matrix = entry
@@ -43,7 +45,7 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
             .as_table()
             .and_then(|t| t.get("matrix"))
             .cloned();
-        let instances = match matrix {
+        let made = match matrix {
             None => vec![(id.clone(), BTreeMap::new())],
             Some(m) => match combinations(&id, &m, sources) {
                 Ok(v) => v,
@@ -53,27 +55,16 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
                 }
             },
         };
-        // A table for a name a matrix makes: an override of that instance, applied below.
         let is_partial = entry
             .value
             .as_table()
-            .is_some_and(|t| !t.contains_key("kind"));
-        if instances.len() == 1 && is_partial && instances[0].1.is_empty() {
+            .is_some_and(|t| !t.contains_key("kind") && !t.contains_key("matrix"));
+        if is_partial {
             overrides.insert(id, entry);
             continue;
         }
-        for (inst_id, values) in instances {
-            let mut e = entry.clone();
-            if let Some(t) = e.value.as_table_mut() {
-                t.remove("matrix");
-            }
-            let mut scope = vars.clone();
-            scope.extend(values);
-            if let Err(d) = substitute(&mut e.value, &scope, sources) {
-                errors.push(d);
-                continue;
-            }
-            if out.contains_key(&inst_id) {
+        for (inst_id, values) in made {
+            if instances.iter().any(|(other, _, _)| *other == inst_id) {
                 errors.push(Diagnostic::at(
                     sources,
                     &entry.key_origin,
@@ -82,20 +73,17 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
                 ));
                 continue;
             }
-            out.insert(inst_id, e);
-        }
-    }
-    for (id, o) in overrides {
-        match out.get_mut(&id) {
-            Some(e) => e.value.merge(o.value),
-            // Not an instance: left for the loader, which reports the missing `kind`.
-            None => {
-                out.insert(id, o);
+            let mut e = entry.clone();
+            if let Some(t) = e.value.as_table_mut() {
+                t.remove("matrix");
             }
+            instances.push((inst_id, e, values));
         }
     }
-    // Defaults go under each stage of their kind: the stage's own keys win.
-    for e in out.values_mut() {
+    // Pass 2: defaults of the kind under the template, the instance's override over it,
+    // then every `${...}` with the vars and the instance's matrix values.
+    let mut out: BTreeMap<String, Entry> = BTreeMap::new();
+    for (inst_id, mut e, values) in instances {
         let kind = e
             .value
             .get("kind")
@@ -103,10 +91,24 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
             .map(str::to_string);
         if let Some(d) = kind.and_then(|k| defaults.get(&k)) {
             let mut merged = d.clone();
-            merged.merge(e.value.clone());
+            merged.merge(e.value);
             e.value = merged;
         }
+        if let Some(o) = overrides.remove(&inst_id) {
+            e.value.merge(o.value);
+        }
+        let mut scope = vars.clone();
+        scope.extend(values);
+        match substitute(&mut e.value, &scope, sources) {
+            Ok(()) => {
+                out.insert(inst_id, e);
+            }
+            Err(d) => errors.push(d),
+        }
     }
+    // Partial tables that match no instance are left for the loader, which reports the
+    // missing `kind` at their line.
+    out.extend(overrides);
     *stages = out;
     finish(errors)
 }
