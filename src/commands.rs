@@ -690,6 +690,21 @@ pub fn motion_inspect(
     Ok(0)
 }
 
+/// `hwcpipe robot export --mjcf FILE`.
+pub fn robot_export(ws: &Workspace, arg: &str, mjcf: &Path) -> Result<i32> {
+    let robot = crate::robot::spec::load(&ws.root, arg)?;
+    let text = crate::robot::mjcf::to_mjcf(&robot)?;
+    crate::core::files::write(mjcf, text)?;
+    println!(
+        "wrote {} ({} DoF, {} actuators, {:.2} kg)",
+        mjcf.display(),
+        robot.model.dof_count(),
+        robot.model.dof_count(),
+        robot.model.total_mass()
+    );
+    Ok(0)
+}
+
 /// `hwcpipe robot show`: the loaded model as the simulator and retargeting will see it.
 pub fn robot_show(ws: &Workspace, arg: &str, json: bool) -> Result<i32> {
     use nalgebra::Isometry3;

@@ -208,6 +208,15 @@ enum RobotCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Writes the robot in another simulator's format (MJCF: MuJoCo).
+    Export {
+        /// A name under robots/ or a robot.toml.
+        robot: String,
+        /// The MJCF file to write (bodies, inertials, colliders, joints, limits, PD
+        /// actuators, floor, a `stand` keyframe).
+        #[arg(long)]
+        mjcf: std::path::PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -475,6 +484,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         }
         Cmd::Robot { what } => match what {
             RobotCmd::Show { robot, json } => commands::robot_show(&ws()?, &robot, json),
+            RobotCmd::Export { robot, mjcf } => commands::robot_export(&ws()?, &robot, &mjcf),
         },
         Cmd::Motion { what } => match what {
             MotionCmd::Inspect {
