@@ -15,6 +15,14 @@ use nalgebra::{Isometry3, UnitQuaternion};
 use super::model::{JointKind, Shape};
 use super::spec::Robot;
 
+/// A URDF name as XML attribute text (names may hold `&`, `<` or quotes).
+fn esc(name: &str) -> String {
+    name.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
 fn vec3(v: &nalgebra::Vector3<f64>) -> String {
     format!("{} {} {}", v.x, v.y, v.z)
 }
@@ -44,11 +52,11 @@ pub fn to_mjcf(robot: &Robot) -> Result<String> {
     };
     let mut x = String::new();
     let dt = 1.0 / ctl.physics_hz;
-    writeln!(x, "<mujoco model=\"{}\">", robot.name)?;
+    writeln!(x, "<mujoco model=\"{}\">", esc(&robot.name))?;
     writeln!(
         x,
         "  <!-- exported by hwcpipe robot export from {} -->",
-        robot.urdf.display()
+        robot.urdf.display().to_string().replace("--", "- -")
     )?;
     writeln!(
         x,
@@ -76,7 +84,11 @@ pub fn to_mjcf(robot: &Robot) -> Result<String> {
             x,
             "    <position name=\"{0}\" joint=\"{0}\" kp=\"{1}\" kv=\"{2}\" forcelimited=\"true\" \
              forcerange=\"{3} {4}\"/>",
-            joint.name, ctl.pd.stiffness[d], ctl.pd.damping[d], -tau, tau
+            esc(&joint.name),
+            ctl.pd.stiffness[d],
+            ctl.pd.damping[d],
+            -tau,
+            tau
         )?;
     }
     writeln!(x, "  </actuator>")?;
@@ -114,7 +126,7 @@ fn write_body(
         Some(j) => pose_attrs(&m.joints[j].origin),
         None => format!("pos=\"0 0 {root_height}\""),
     };
-    writeln!(x, "{pad}<body name=\"{}\" {placement}>", link.name)?;
+    writeln!(x, "{pad}<body name=\"{}\" {placement}>", esc(&link.name))?;
     match joint {
         None => writeln!(x, "{pad}  <freejoint name=\"root\"/>")?,
         Some(j) => {
@@ -133,7 +145,7 @@ fn write_body(
                     writeln!(
                         x,
                         "{pad}  <joint name=\"{}\" type=\"hinge\" axis=\"{}\"{range}/>",
-                        jt.name,
+                        esc(&jt.name),
                         vec3(&jt.axis.into_inner())
                     )?;
                     if let Some(d) = jt.dof {
@@ -172,7 +184,7 @@ fn write_body(
             x,
             "{pad}  <geom name=\"{}_{k}\" type=\"{kind}\" size=\"{size}\" {} contype=\"1\" \
              conaffinity=\"0\"/>",
-            link.name,
+            esc(&link.name),
             pose_attrs(&c.origin)
         )?;
     }
