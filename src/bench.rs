@@ -113,10 +113,15 @@ pub fn env(
     envs: usize,
     steps: u64,
     threads: usize,
-    solver_iterations: usize,
-    pgs_iterations: usize,
+    bare: bool,
+    sim: crate::sim::world::SimOptions,
     json_out: bool,
 ) -> Result<i32> {
+    let physics = sim.physics.unwrap_or_default();
+    let (solver_iterations, pgs_iterations) = match physics {
+        crate::sim::world::Physics::Rapier => (sim.solver_iterations, sim.pgs_iterations),
+        crate::sim::world::Physics::Tree => (1, sim.tree_iterations),
+    };
     use crate::eval::rollout::{RolloutOptions, rollout};
     let robot = crate::robot::spec::load(root, robot)?;
     let hz = robot.control.as_ref().map_or(100.0, |c| c.control_hz);
@@ -126,19 +131,20 @@ pub fn env(
         seed: 0,
         threads,
         push_n: 0.0,
-        sim: crate::sim::world::SimOptions {
-            solver_iterations,
-            pgs_iterations,
-        },
+        sim,
         terrain: crate::sim::terrain::load(root, terrain, 0)?,
         env: None,
         record: None,
     };
     let t = Instant::now();
-    let r = rollout(&robot, crate::eval::Agent::stand(), &opts)?;
+    let r = if bare {
+        bare_worlds(&robot, &opts)?
+    } else {
+        rollout(&robot, crate::eval::Agent::stand(), &opts)?
+    };
     let secs = t.elapsed().as_secs_f64();
     let env_steps = r.control_steps as f64 * envs as f64 / secs;
-    let physics = r.physics_steps as f64 / secs;
+    let physics_rate = r.physics_steps as f64 / secs;
     let threads_used = if threads == 0 {
         rayon::current_num_threads()
     } else {
@@ -148,22 +154,99 @@ pub fn env(
         println!(
             "{}",
             serde_json::to_string_pretty(&json!({
-                "bench": "env", "robot": robot.name, "terrain": r.terrain, "envs": envs, "threads": threads_used,
+                "bench": if bare { "physics" } else { "env" }, "physics": physics.name(), "robot": robot.name, "terrain": r.terrain, "envs": envs, "threads": threads_used,
                 "solver_iterations": solver_iterations, "pgs_iterations": pgs_iterations, "control_steps": r.control_steps,
-                "seconds": secs, "env_steps_per_s": env_steps, "physics_steps_per_s": physics,
+                "seconds": secs, "env_steps_per_s": env_steps, "physics_steps_per_s": physics_rate,
                 "fell_fraction": r.fell_fraction,
             }))?
         );
     } else {
         println!(
-            "{} on {} · {envs} envs · {threads_used} threads · {solver_iterations}x{pgs_iterations} solver iterations: {env_steps:.0} env steps/s, {physics:.0} physics steps/s ({:.0} per thread); fell {:.0} %",
+            "{}{} on {} · {} physics · {envs} envs · {threads_used} threads{}: {env_steps:.0} env steps/s, {physics_rate:.0} physics steps/s ({:.0} per thread); fell {:.0} %",
             robot.name,
+            if bare { " (bare worlds)" } else { "" },
             r.terrain,
-            physics / threads_used as f64,
+            physics.name(),
+            if physics == crate::sim::world::Physics::Rapier {
+                format!(" · {solver_iterations}x{pgs_iterations} solver iterations")
+            } else {
+                format!(" · {pgs_iterations} contact sweeps")
+            },
+            physics_rate / threads_used as f64,
             100.0 * r.fell_fraction
         );
     }
     Ok(0)
+}
+
+/// `opts.envs` worlds of `robot` held by the stand gains at the standing pose for `opts.seconds`,
+/// stepped in parallel with nothing else: the simulator's own throughput.
+fn bare_worlds(
+    robot: &crate::robot::spec::Robot,
+    opts: &crate::eval::rollout::RolloutOptions,
+) -> Result<crate::eval::rollout::RolloutReport> {
+    use crate::sim::world::{Dynamics, RobotWorld};
+    use rayon::prelude::*;
+    let ctl = robot
+        .control
+        .as_ref()
+        .context("the robot has no control settings")?;
+    let q = &ctl.default_q;
+    let base = nalgebra::Isometry3::translation(0.0, 0.0, robot.standing_height(q) + 0.002);
+    let steps = (opts.seconds * ctl.control_hz).round() as u64;
+    let mut worlds = (0..opts.envs)
+        .map(|_| {
+            RobotWorld::new(
+                robot,
+                &base,
+                q,
+                &opts.sim,
+                &opts.terrain,
+                &Dynamics::default(),
+            )
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads)
+        .build()?;
+    // The scripted stand controller's gains, as `bench env` without --bare.
+    let gains = ctl.stand_gains.clone().unwrap_or_else(|| ctl.pd.clone());
+    pool.install(|| {
+        worlds.par_iter_mut().for_each(|w| {
+            w.set_pd(q, &gains.stiffness, &gains.damping, &gains.torque_limit);
+            for _ in 0..steps {
+                w.step();
+            }
+        })
+    });
+    let heights: Vec<f64> = worlds.iter().map(|w| w.base_pose().translation.z).collect();
+    let fell = heights
+        .iter()
+        .filter(|h| **h < 0.5 * ctl.nominal_base_height)
+        .count();
+    let (lo, hi) = heights
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), h| {
+            (a.min(*h), b.max(*h))
+        });
+    let mean = heights.iter().sum::<f64>() / heights.len().max(1) as f64;
+    Ok(crate::eval::rollout::RolloutReport {
+        robot: robot.name.clone(),
+        terrain: opts.terrain.name.clone(),
+        envs: opts.envs,
+        control_steps: steps,
+        physics_steps: steps * opts.envs as u64 * worlds[0].control_substeps() as u64,
+        fell_fraction: fell as f64 / opts.envs as f64,
+        base_height_min: lo,
+        base_height_mean: mean,
+        base_height_max: hi,
+        mean_speed_mps: 0.0,
+        zmp_phi_mean: 0.0,
+        zmp_phi_max: 0.0,
+        foot_force_over_weight: 0.0,
+        nan_resets: 0,
+        state_hash: String::new(),
+    })
 }
 
 /// PPO update throughput for HWC-LoCo's Table 10 networks (Gaussian, obs 65 -> 19 actions)

@@ -691,9 +691,9 @@ pub fn motion_inspect(
 }
 
 /// `hwcpipe robot export --mjcf FILE`.
-pub fn robot_export(ws: &Workspace, arg: &str, mjcf: &Path) -> Result<i32> {
+pub fn robot_export(ws: &Workspace, arg: &str, mjcf: &Path, stand_gains: bool) -> Result<i32> {
     let robot = crate::robot::spec::load(&ws.root, arg)?;
-    let text = crate::robot::mjcf::to_mjcf(&robot)?;
+    let text = crate::robot::mjcf::to_mjcf(&robot, stand_gains)?;
     crate::core::files::write(mjcf, text)?;
     println!(
         "wrote {} ({} DoF, {} actuators, {:.2} kg)",

@@ -173,9 +173,14 @@ enum Cmd {
         /// Solver iterations per physics step (each rebuilds the multibody mass matrix).
         #[arg(long, default_value_t = 1, value_parser = at_least_one)]
         solver_iterations: usize,
-        /// Gauss-Seidel passes per solver iteration.
-        #[arg(long, default_value_t = 4, value_parser = at_least_one)]
-        pgs_iterations: usize,
+        /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
+        /// step on tree (default 30).
+        #[arg(long, value_parser = at_least_one)]
+        pgs_iterations: Option<usize>,
+        /// The simulator (tree or rapier); default: the env's `physics` key (for a trained
+        /// policy, the backend it trained on). The other one is the sim2sim check.
+        #[arg(long)]
+        physics: Option<hwcpipe::sim::world::Physics>,
         /// Record env 0 as MCAP (Foxglove).
         #[arg(long, value_name = "OUT.mcap")]
         record: Option<PathBuf>,
@@ -216,6 +221,10 @@ enum RobotCmd {
         /// actuators, floor, a `stand` keyframe).
         #[arg(long)]
         mjcf: std::path::PathBuf,
+        /// Actuator gains of the scripted stand controller (robot.toml `[stand]`) instead
+        /// of the walking gains a policy drives.
+        #[arg(long)]
+        stand_gains: bool,
     },
 }
 
@@ -269,8 +278,17 @@ enum BenchCmd {
         threads: usize,
         #[arg(long, default_value_t = 1, value_parser = at_least_one)]
         solver_iterations: usize,
-        #[arg(long, default_value_t = 4, value_parser = at_least_one)]
-        pgs_iterations: usize,
+        /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
+        /// step on tree (default 30).
+        #[arg(long, value_parser = at_least_one)]
+        pgs_iterations: Option<usize>,
+        /// The simulator: tree or rapier (default: the default backend).
+        #[arg(long)]
+        physics: Option<hwcpipe::sim::world::Physics>,
+        /// Physics only, as MuJoCo's rollout measures it: the worlds stepped under PD to
+        /// the standing pose, without the env's observations, rewards and resets.
+        #[arg(long)]
+        bare: bool,
         #[arg(long)]
         json: bool,
     },
@@ -459,6 +477,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             push,
             solver_iterations,
             pgs_iterations,
+            physics,
             record,
             json,
         } => {
@@ -469,10 +488,11 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 seed,
                 threads,
                 push_n: push,
-                sim: hwcpipe::sim::world::SimOptions {
+                sim: hwcpipe::sim::world::SimOptions::with_iterations(
+                    physics,
                     solver_iterations,
                     pgs_iterations,
-                },
+                ),
                 terrain: hwcpipe::sim::terrain::load(&ws.root, &terrain, seed)?,
                 env: match &env {
                     Some(p) => Some(hwcpipe::env::config::EnvConfig::load(p)?),
@@ -484,7 +504,11 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         }
         Cmd::Robot { what } => match what {
             RobotCmd::Show { robot, json } => commands::robot_show(&ws()?, &robot, json),
-            RobotCmd::Export { robot, mjcf } => commands::robot_export(&ws()?, &robot, &mjcf),
+            RobotCmd::Export {
+                robot,
+                mjcf,
+                stand_gains,
+            } => commands::robot_export(&ws()?, &robot, &mjcf, stand_gains),
         },
         Cmd::Motion { what } => match what {
             MotionCmd::Inspect {
@@ -515,6 +539,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 threads,
                 solver_iterations,
                 pgs_iterations,
+                physics,
+                bare,
                 json,
             } => hwcpipe::bench::env(
                 &ws()?.root,
@@ -523,8 +549,12 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 envs,
                 steps,
                 threads,
-                solver_iterations,
-                pgs_iterations,
+                bare,
+                hwcpipe::sim::world::SimOptions::with_iterations(
+                    Some(physics.unwrap_or_default()),
+                    solver_iterations,
+                    pgs_iterations,
+                ),
                 json,
             ),
         },

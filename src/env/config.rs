@@ -24,6 +24,8 @@ pub enum Profile {
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
     pub profile: Profile,
+    /// The simulator: `tree` (this project's tree dynamics) or `rapier`.
+    pub physics: crate::sim::world::Physics,
     /// Episode length (s); reaching it is a timeout, not a termination.
     pub episode_s: f64,
     /// Frames of proprioception in the actor's history, the current one included.
@@ -46,6 +48,7 @@ impl Default for EnvConfig {
     fn default() -> Self {
         EnvConfig {
             profile: Profile::Hwcloco,
+            physics: crate::sim::world::Physics::default(),
             episode_s: 20.0,
             history: 5,
             action_clip: 100.0,

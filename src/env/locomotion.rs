@@ -59,10 +59,12 @@ impl EnvShared {
         robot: Robot,
         terrain: Terrain,
         cfg: EnvConfig,
-        sim: SimOptions,
+        mut sim: SimOptions,
         drive: Drive,
         gains: Option<PdGains>,
     ) -> Result<Arc<EnvShared>> {
+        // One backend per batch: the caller's override, else the env config's key.
+        sim.physics = Some(sim.physics.unwrap_or(cfg.physics));
         let Some(ctl) = &robot.control else {
             bail!(
                 "robot {} has no control settings (robot.toml) for an env",

@@ -41,14 +41,19 @@ fn pose_attrs(p: &Isometry3<f64>) -> String {
     )
 }
 
-/// The MJCF text of `robot` (which needs its robot.toml control settings).
-pub fn to_mjcf(robot: &Robot) -> Result<String> {
+/// The MJCF text of `robot` (which needs its robot.toml control settings), its position
+/// actuators with the walking gains, or with the stand controller's when `stand_gains`.
+pub fn to_mjcf(robot: &Robot, stand_gains: bool) -> Result<String> {
     let m = &robot.model;
     let Some(ctl) = &robot.control else {
         bail!(
             "robot {} has no control settings (robot.toml) to export gains from",
             robot.name
         );
+    };
+    let gains = match (&ctl.stand_gains, stand_gains) {
+        (Some(g), true) => g,
+        _ => &ctl.pd,
     };
     let mut x = String::new();
     let dt = 1.0 / ctl.physics_hz;
@@ -79,14 +84,14 @@ pub fn to_mjcf(robot: &Robot) -> Result<String> {
     writeln!(x, "  <actuator>")?;
     for (d, &j) in m.dofs.iter().enumerate() {
         let joint = &m.joints[j];
-        let tau = ctl.pd.torque_limit[d];
+        let tau = gains.torque_limit[d];
         writeln!(
             x,
             "    <position name=\"{0}\" joint=\"{0}\" kp=\"{1}\" kv=\"{2}\" forcelimited=\"true\" \
              forcerange=\"{3} {4}\"/>",
             esc(&joint.name),
-            ctl.pd.stiffness[d],
-            ctl.pd.damping[d],
+            gains.stiffness[d],
+            gains.damping[d],
             -tau,
             tau
         )?;

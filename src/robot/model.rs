@@ -294,6 +294,19 @@ impl KinematicModel {
             .collect()
     }
 
+    /// Per link, the link whose rigid body it belongs to: the nearest ancestor across a
+    /// movable joint (fixed joints merge links into one body in both physics backends).
+    pub fn body_owners(&self) -> Vec<usize> {
+        let mut owner = vec![usize::MAX; self.links.len()];
+        for &l in &self.order {
+            owner[l] = match self.links[l].parent_joint {
+                Some(j) if self.joints[j].kind == JointKind::Fixed => owner[self.joints[j].parent],
+                _ => l,
+            };
+        }
+        owner
+    }
+
     pub fn total_mass(&self) -> f64 {
         self.links.iter().map(|l| l.mass).sum()
     }

@@ -215,7 +215,7 @@ pub struct Terrain {
     pub tile_size: f64,
     pub tiles: Vec<Tile>,
     /// None for the infinite plane.
-    pub grid: Option<HeightGrid>,
+    pub grid: Option<std::sync::Arc<HeightGrid>>,
     /// The rapier shape of the grid, built once (an `Arc`, cloned into each world).
     pub shape: Option<rapier3d::geometry::SharedShape>,
 }
@@ -342,7 +342,7 @@ impl Terrain {
             columns: t.columns,
             tile_size: t.tile_size,
             tiles,
-            grid: Some(grid),
+            grid: Some(std::sync::Arc::new(grid)),
             shape,
         })
     }
