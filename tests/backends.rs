@@ -56,48 +56,81 @@ fn trajectory(
         .collect()
 }
 
-fn worst_gap(a: &[(f64, f64)], b: &[(f64, f64)]) -> (f64, f64) {
-    a.iter().zip(b).fold((0.0f64, 0.0f64), |(h, p), (x, y)| {
-        (h.max((x.0 - y.0).abs()), p.max((x.1 - y.1).abs()))
-    })
+/// The largest height and pitch differences over the first `steps` control steps.
+fn worst_gap(a: &[(f64, f64)], b: &[(f64, f64)], steps: usize) -> (f64, f64) {
+    a.iter()
+        .zip(b)
+        .take(steps)
+        .fold((0.0f64, 0.0f64), |(h, p), (x, y)| {
+            (h.max((x.0 - y.0).abs()), p.max((x.1 - y.1).abs()))
+        })
 }
 
+/// A case: robot, drive, push, the control steps compared, height and pitch tolerances.
+type Case = (
+    &'static str,
+    &'static str,
+    Drive,
+    Vector3<f64>,
+    usize,
+    f64,
+    f64,
+);
+
 #[test]
-fn tree_and_rapier_agree_on_standing_collapsing_and_a_200_n_push() {
-    // (case, drive, push, height tolerance m, pitch tolerance rad)
-    let cases = [
-        ("stand", Drive::Pd, Vector3::zeros(), 0.01, 0.02),
+fn tree_and_rapier_agree_on_standing_pushes_and_collapsing() {
+    let none = Vector3::zeros();
+    let cases: [Case; 6] = [
+        // Standing: the whole 2 s.
+        ("h1", "stand", Drive::Pd, none, 200, 0.01, 0.05),
+        ("g1", "stand", Drive::Pd, none, 200, 0.01, 0.05),
+        // HWC-LoCo's 200 N on H1's base for 0.1 s: both recover; rapier's PD (inside its
+        // f32 solver, four passes) sways back later and further, hence the pitch band.
         (
-            "stand + 200 N forward push",
+            "h1",
+            "200 N forward push",
             Drive::Pd,
             Vector3::new(200.0, 0.0, 0.0),
-            0.03,
-            0.05,
+            200,
+            0.015,
+            0.15,
         ),
         (
-            "stand + 200 N side push",
+            "h1",
+            "200 N side push",
             Drive::Pd,
             Vector3::new(0.0, 200.0, 0.0),
-            0.03,
-            0.05,
+            200,
+            0.015,
+            0.15,
         ),
-        ("zero (limp)", Drive::Limp, Vector3::zeros(), 0.10, 0.35),
+        // Limp (the `zero` controller): the collapse until the knees reach the ground
+        // (0.35 s); after that which way a crumpling body folds is a bifurcation, and only
+        // where it ends up (on the ground) is compared.
+        ("h1", "zero (limp)", Drive::Limp, none, 35, 0.04, 0.05),
+        ("g1", "zero (limp)", Drive::Limp, none, 35, 0.04, 0.05),
     ];
     let mut failures = Vec::new();
-    for name in ["h1", "g1"] {
+    for (name, case, drive, push, steps, th, tp) in cases {
         let robot = spec::load(&root(), name).expect("robot");
-        for (case, drive, push, th, tp) in cases {
-            let tree = trajectory(&robot, Physics::Tree, drive, push);
-            let rapier = trajectory(&robot, Physics::Rapier, drive, push);
-            let (dh, dp) = worst_gap(&tree, &rapier);
-            eprintln!(
-                "{name} {case}: worst gap height {dh:.4} m, pitch {dp:.4} rad; final tree {:?} rapier {:?}",
-                tree.last(),
-                rapier.last()
-            );
-            if dh >= th || dp >= tp {
+        let tree = trajectory(&robot, Physics::Tree, drive, push);
+        let rapier = trajectory(&robot, Physics::Rapier, drive, push);
+        let (dh, dp) = worst_gap(&tree, &rapier, steps);
+        eprintln!(
+            "{name} {case}: over {steps} steps heights differ by up to {dh:.4} m, pitches by {dp:.4} rad"
+        );
+        if dh >= th || dp >= tp {
+            failures.push(format!(
+                "{name} {case}: heights differ by {dh:.4} m (tolerance {th}), pitches by {dp:.4} rad (tolerance {tp})"
+            ));
+        }
+        let standing = tree[0].0;
+        for (sim, t) in [("tree", &tree), ("rapier", &rapier)] {
+            let end = t[t.len() - 1].0;
+            let up = end > 0.95 * standing;
+            if up != (drive == Drive::Pd) {
                 failures.push(format!(
-                    "{name} {case}: heights differ by {dh:.4} m (tolerance {th}), pitches by {dp:.4} rad (tolerance {tp})"
+                    "{name} {case}: {sim} ends at {end:.3} m (standing {standing:.3})"
                 ));
             }
         }

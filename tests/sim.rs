@@ -1,4 +1,5 @@
-//! The rapier simulation of our robots: standing, collapsing, pushes, determinism.
+//! The simulation of our robots on both physics backends (tree, the default, and
+//! rapier): standing, collapsing, pushes, determinism.
 
 mod common;
 
@@ -7,7 +8,19 @@ use std::path::PathBuf;
 use hwcpipe::eval::Agent;
 use hwcpipe::eval::rollout::{RolloutOptions, rollout};
 use hwcpipe::robot::spec;
-use hwcpipe::sim::world::SimOptions;
+use hwcpipe::sim::world::{Physics, SimOptions};
+
+const BACKENDS: [Physics; 2] = [Physics::Tree, Physics::Rapier];
+
+fn on(physics: Physics, o: RolloutOptions) -> RolloutOptions {
+    RolloutOptions {
+        sim: SimOptions {
+            physics: Some(physics),
+            ..o.sim
+        },
+        ..o
+    }
+}
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -29,10 +42,15 @@ fn opts(envs: usize, seconds: f64, push_n: f64, threads: usize) -> RolloutOption
 
 #[test]
 fn h1_and_g1_stand_for_ten_seconds_at_their_nominal_height() {
-    for name in ["h1", "g1"] {
+    for (name, physics) in ["h1", "g1"]
+        .into_iter()
+        .flat_map(|n| BACKENDS.map(|p| (n, p)))
+    {
         let robot = spec::load(&root(), name).expect("robot");
         let nominal = robot.control.as_ref().expect("control").nominal_base_height;
-        let r = rollout(&robot, Agent::stand(), &opts(8, 10.0, 0.0, 0)).expect("rollout");
+        let r =
+            rollout(&robot, Agent::stand(), &on(physics, opts(8, 10.0, 0.0, 0))).expect("rollout");
+        let name = format!("{name} on {}", physics.name());
         assert_eq!(r.fell_fraction, 0.0, "{name}: {r:?}");
         assert_eq!(r.nan_resets, 0, "{name}");
         assert!(
@@ -93,20 +111,26 @@ fn pushes_of_up_to_200_newtons_topple_some_envs_but_not_all() {
 #[test]
 fn results_are_identical_for_one_and_two_threads_and_across_runs() {
     let robot = spec::load(&root(), "h1").expect("h1");
-    let a = rollout(&robot, Agent::stand(), &opts(4, 1.0, 150.0, 1)).expect("1 thread");
-    let b = rollout(&robot, Agent::stand(), &opts(4, 1.0, 150.0, 2)).expect("2 threads");
-    let c = rollout(&robot, Agent::stand(), &opts(4, 1.0, 150.0, 2)).expect("again");
-    assert_eq!(a.state_hash, b.state_hash);
-    assert_eq!(b.state_hash, c.state_hash);
-    let other_seed = RolloutOptions {
-        seed: 4,
-        ..opts(4, 1.0, 150.0, 2)
-    };
+    let mut hashes = Vec::new();
+    for physics in BACKENDS {
+        let run = |threads: usize, seed: u64| {
+            let o = RolloutOptions {
+                seed,
+                ..on(physics, opts(4, 1.0, 150.0, threads))
+            };
+            rollout(&robot, Agent::stand(), &o)
+                .expect("rollout")
+                .state_hash
+        };
+        let a = run(1, 3);
+        assert_eq!(a, run(2, 3), "{}: 1 vs 2 threads", physics.name());
+        assert_eq!(a, run(2, 3), "{}: across runs", physics.name());
+        assert_ne!(run(2, 4), a, "{}: another seed", physics.name());
+        hashes.push(a);
+    }
     assert_ne!(
-        rollout(&robot, Agent::stand(), &other_seed)
-            .expect("seed 4")
-            .state_hash,
-        a.state_hash
+        hashes[0], hashes[1],
+        "the backends are different simulators"
     );
 }
 

@@ -147,9 +147,14 @@ fn write_body(
                     } else {
                         String::new()
                     };
+                    let armature = jt
+                        .dof
+                        .and_then(|d| robot.control.as_ref()?.armature.get(d).copied())
+                        .filter(|a| *a > 0.0)
+                        .map_or(String::new(), |a| format!(" armature=\"{a}\""));
                     writeln!(
                         x,
-                        "{pad}  <joint name=\"{}\" type=\"hinge\" axis=\"{}\"{range}/>",
+                        "{pad}  <joint name=\"{}\" type=\"hinge\" axis=\"{}\"{range}{armature}/>",
                         esc(&jt.name),
                         vec3(&jt.axis.into_inner())
                     )?;

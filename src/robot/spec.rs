@@ -174,6 +174,10 @@ struct RawPd {
     stiffness: f64,
     damping: f64,
     torque_limit: Option<f64>,
+    /// Rotor inertia reflected to the joint (kg m^2; MJCF's `armature`), walking rules
+    /// only: it is the motor's, not the gains'.
+    #[serde(default)]
+    armature: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -219,6 +223,9 @@ pub struct PdGains {
 #[derive(Clone, Debug)]
 pub struct Control {
     pub default_q: Vec<f64>,
+    /// Per dof: rotor inertia (kg m^2) from the `[[pd]]` rules' `armature` (default 0).
+    /// The tree backend and the MJCF export use it; rapier's multibody has none.
+    pub armature: Vec<f64>,
     /// The walking gains (robot.toml `[[pd]]`): what a policy's actions drive.
     pub pd: PdGains,
     /// The scripted stand controller's gains (`[[stand.pd]]`), when given.
@@ -417,7 +424,23 @@ fn build(
     c.check_rates(h);
     let default_q = c.default_angles(&raw.default_angles);
     let pd = c.gains(&raw.pd, "pd");
+    let armature = c.armature(&raw.pd);
     let stand_gains = raw.stand.as_ref().map(|s| c.gains(&s.pd, "stand.pd"));
+    if let Some(stand) = &raw.stand {
+        for (i, r) in stand.pd.iter().enumerate() {
+            if r.armature.is_some() {
+                c.error(
+                    &[
+                        Seg::Key("stand".into()),
+                        Seg::Key("pd".into()),
+                        Seg::Index(i),
+                        Seg::Key("armature".into()),
+                    ],
+                    "armature is the motor's: set it in the walking [[pd]] rules".into(),
+                );
+            }
+        }
+    }
     if raw.feet.links.is_empty() {
         c.error(
             &key(&["feet", "links"]),
@@ -464,6 +487,7 @@ fn build(
         model,
         control: Some(Control {
             default_q,
+            armature,
             pd,
             stand_gains,
             action_scale: h.action_scale,
@@ -541,6 +565,33 @@ impl SpecCheck<'_> {
             }
         }
         default_q
+    }
+
+    /// Per dof: the `armature` of the first walking rule that matches (0 if unset).
+    fn armature(&mut self, rules: &[RawPd]) -> Vec<f64> {
+        for (i, r) in rules.iter().enumerate() {
+            if r.armature.is_some_and(|v| !(v.is_finite() && v >= 0.0)) {
+                self.error(
+                    &[
+                        Seg::Key("pd".into()),
+                        Seg::Index(i),
+                        Seg::Key("armature".into()),
+                    ],
+                    "must be a number >= 0".into(),
+                );
+            }
+        }
+        let m = self.model;
+        m.dofs
+            .iter()
+            .map(|&j| {
+                rules
+                    .iter()
+                    .find(|r| m.joints[j].name.contains(&r.pattern))
+                    .and_then(|r| r.armature)
+                    .unwrap_or(0.0)
+            })
+            .collect()
     }
 
     /// PD rules: the first whose `match` is a substring of the joint name wins.

@@ -17,9 +17,9 @@ use crate::robot::spec::Robot;
 #[serde(rename_all = "lowercase")]
 pub enum Physics {
     /// Floating-base tree dynamics in generalized coordinates (`sim::tree`).
+    #[default]
     Tree,
     /// rapier3d's reduced-coordinate multibody (`sim::rapier`).
-    #[default]
     Rapier,
 }
 

@@ -131,15 +131,10 @@ mod tests {
             heights: vec![0.0, 0.1, 0.3, 0.2, 0.4, 0.1, 0.0, 0.0, 0.5],
         };
         let ground = Ground::Grid(Arc::new(g.clone()));
-        for (x, y) in [
-            (0.0, 0.0),
-            (0.5, 0.0),
-            (0.5, 0.5),
-            (0.0, 0.5),
-            (1.0, 1.0),
-            (0.5, 1.0),
-        ] {
-            let z = g.heights[(y / 0.5) as usize * 3 + (x / 0.5) as usize] as f64;
+        // Vertices inside the grid (the last row and column border the plane outside it,
+        // as `HeightGrid::height_at` has it).
+        for (x, y) in [(0.0, 0.0), (0.5, 0.0), (0.5, 0.5), (0.0, 0.5)] {
+            let z = g.height_at(x, y);
             let (d, n) = ground.distance(&V3::new(x, y, z));
             assert!(d.abs() < 1e-6, "vertex ({x}, {y}) at {d}");
             assert!(n.z > 0.0);

@@ -175,6 +175,7 @@ impl TreeWorld {
             .iter()
             .map(|&f| (w.model.link_body[f], w.model.link_in_body[f] * sole))
             .collect();
+        w.set_armature(&ctl.armature);
         w.drive = Drive::Pd;
         w.targets = ctl.default_q.clone();
         w.kp = ctl.pd.stiffness.clone();
