@@ -20,7 +20,10 @@ use crate::sim::terrain::{HeightGrid, Terrain};
 /// margin, or will be after this step at its present speed (no tunnelling).
 #[derive(Clone, Copy, Debug)]
 pub struct ContactParams {
+    /// Gauss-Seidel sweeps at most; the solve ends early once a sweep changes no impulse
+    /// by more than `tolerance` (N s).
     pub iterations: usize,
+    pub tolerance: f64,
     pub erp: f64,
     pub slop: f64,
     pub regularization: f64,
@@ -35,6 +38,7 @@ impl Default for ContactParams {
     fn default() -> Self {
         ContactParams {
             iterations: 30,
+            tolerance: 1e-6,
             erp: 0.2,
             slop: 5e-4,
             regularization: 0.1,

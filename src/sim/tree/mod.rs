@@ -783,6 +783,8 @@ impl TreeWorld {
             self.inv_den.push(1.0 / (diag + reg));
         }
         for _ in 0..p.iterations {
+            // The largest impulse change of this sweep: converged sweeps end the solve.
+            let mut change = 0.0f64;
             for c in 0..self.contacts.len() {
                 let (rn, r1, r2) = (3 * c, 3 * c + 1, 3 * c + 2);
                 // Normal: a non-negative impulse.
@@ -822,6 +824,10 @@ impl TreeWorld {
                 );
                 self.impulse[r1] = n1;
                 self.impulse[r2] = n2;
+                change = change
+                    .max((new - old).abs())
+                    .max((n1 - o1).abs())
+                    .max((n2 - o2).abs());
             }
             for l in 0..self.limits.len() {
                 let r = base + l;
@@ -836,6 +842,10 @@ impl TreeWorld {
                     );
                     self.impulse[r] = new;
                 }
+                change = change.max((new - old).abs());
+            }
+            if change <= p.tolerance {
+                break;
             }
         }
         // The velocity change of the impulses: M^-1 Jᵀ lambda, one solve.
