@@ -789,16 +789,7 @@ impl TreeWorld {
                 let (rn, r1, r2) = (3 * c, 3 * c + 1, 3 * c + 2);
                 // Normal: a non-negative impulse.
                 let old = self.impulse[rn];
-                let residual = self.row_velocity[rn] + self.compliance[rn] * old - self.target[rn];
-                let new = (old - residual * self.inv_den[rn]).max(0.0);
-                if new != old {
-                    add_column(
-                        &mut self.row_velocity,
-                        &a[rn * rows..(rn + 1) * rows],
-                        new - old,
-                    );
-                    self.impulse[rn] = new;
-                }
+                let new = self.unilateral(&a, rows, rn);
                 // Friction: inside the cone mu * normal.
                 let (o1, o2) = (self.impulse[r1], self.impulse[r2]);
                 let mut n1 =
@@ -832,16 +823,7 @@ impl TreeWorld {
             for l in 0..self.limits.len() {
                 let r = base + l;
                 let old = self.impulse[r];
-                let residual = self.row_velocity[r] + self.compliance[r] * old - self.target[r];
-                let new = (old - residual * self.inv_den[r]).max(0.0);
-                if new != old {
-                    add_column(
-                        &mut self.row_velocity,
-                        &a[r * rows..(r + 1) * rows],
-                        new - old,
-                    );
-                    self.impulse[r] = new;
-                }
+                let new = self.unilateral(&a, rows, r);
                 change = change.max((new - old).abs());
             }
             if change <= p.tolerance {
@@ -873,6 +855,23 @@ impl TreeWorld {
         self.jac = jac;
         self.half = half;
         self.delassus = a;
+    }
+
+    /// One Gauss-Seidel step of unilateral row `r` (a contact normal or a joint limit):
+    /// its soft target velocity, a non-negative impulse; returns the new impulse.
+    fn unilateral(&mut self, a: &[f64], rows: usize, r: usize) -> f64 {
+        let old = self.impulse[r];
+        let residual = self.row_velocity[r] + self.compliance[r] * old - self.target[r];
+        let new = (old - residual * self.inv_den[r]).max(0.0);
+        if new != old {
+            add_column(
+                &mut self.row_velocity,
+                &a[r * rows..(r + 1) * rows],
+                new - old,
+            );
+            self.impulse[r] = new;
+        }
+        new
     }
 
     // ---- Readout ----
@@ -1069,11 +1068,11 @@ impl TreeWorld {
         let set = |w: &mut TreeWorld, s: f64, k: &(V3, V3, Vec<f64>, Vec<f64>)| {
             w.base_pos = p0 + k.0 * s;
             w.base_rot = r0 * UnitQuaternion::from_scaled_axis(k.1 * s);
-            for b in 1..nb {
-                w.q[b] = q0[b] + k.2[b] * s;
+            for ((q, q0), qd) in w.q.iter_mut().zip(&q0).zip(&k.2).skip(1) {
+                *q = q0 + qd * s;
             }
-            for (i, v) in w.v.iter_mut().enumerate() {
-                *v = v0[i] + k.3[i] * s;
+            for ((v, v0), a) in w.v.iter_mut().zip(&v0).zip(&k.3) {
+                *v = v0 + a * s;
             }
             w.kinematics();
         };
