@@ -1,10 +1,10 @@
 //! One locomotion env: a robot on its terrain tile following velocity commands.
 //!
 //! Actions are PD targets around the default pose (`q0 + action_scale * a`), applied after
-//! the randomized action delay. Every reset rebuilds the rapier world with freshly drawn
-//! dynamics (Table 8), so masses, friction and gravity change per episode. All randomness
-//! comes from the env's own ChaCha stream, so an env's trajectory depends only on the
-//! seed, its index and its actions.
+//! the randomized action delay. Every reset rebuilds the physics world (either backend)
+//! with freshly drawn dynamics (Table 8), so masses, friction and gravity change per
+//! episode. All randomness comes from the env's own ChaCha stream, so an env's trajectory
+//! depends only on the seed, its index and its actions.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
