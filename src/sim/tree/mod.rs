@@ -24,7 +24,7 @@ pub mod model;
 pub mod spatial;
 
 use anyhow::{Result, anyhow, bail};
-use nalgebra::{DMatrix, DVector, Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, DVector, Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use contact::{ContactParams, Ground, tangents};
 use model::TreeModel;
@@ -276,10 +276,6 @@ impl TreeWorld {
 
     pub fn model(&self) -> &TreeModel {
         &self.model
-    }
-
-    pub fn params_mut(&mut self) -> &mut ContactParams {
-        &mut self.params
     }
 
     /// Rotor inertia (kg m^2) of each joint, robot dof order.
@@ -676,14 +672,7 @@ impl TreeWorld {
             }
             let warm = self.warm[ct.point];
             let ln = warm.dot(&ct.normal).max(0.0);
-            let (mut l1, mut l2) = (warm.dot(&ct.t1), warm.dot(&ct.t2));
-            let cap = self.friction * ln;
-            let norm = (l1 * l1 + l2 * l2).sqrt();
-            if norm > cap {
-                let s = if norm > 0.0 { cap / norm } else { 0.0 };
-                l1 *= s;
-                l2 *= s;
-            }
+            let (l1, l2) = into_cone(warm.dot(&ct.t1), warm.dot(&ct.t2), self.friction * ln);
             self.impulse.extend_from_slice(&[ln, l1, l2]);
             self.target
                 .extend_from_slice(&[target_of(ct.distance), 0.0, 0.0]);
@@ -792,17 +781,9 @@ impl TreeWorld {
                 let new = self.unilateral(&a, rows, rn);
                 // Friction: inside the cone mu * normal.
                 let (o1, o2) = (self.impulse[r1], self.impulse[r2]);
-                let mut n1 =
-                    o1 - (self.row_velocity[r1] + self.compliance[r1] * o1) * self.inv_den[r1];
-                let mut n2 =
-                    o2 - (self.row_velocity[r2] + self.compliance[r2] * o2) * self.inv_den[r2];
-                let cap = self.friction * new;
-                let norm = (n1 * n1 + n2 * n2).sqrt();
-                if norm > cap {
-                    let s = if norm > 0.0 { cap / norm } else { 0.0 };
-                    n1 *= s;
-                    n2 *= s;
-                }
+                let n1 = o1 - (self.row_velocity[r1] + self.compliance[r1] * o1) * self.inv_den[r1];
+                let n2 = o2 - (self.row_velocity[r2] + self.compliance[r2] * o2) * self.inv_den[r2];
+                let (n1, n2) = into_cone(n1, n2, self.friction * new);
                 add_column(
                     &mut self.row_velocity,
                     &a[r1 * rows..(r1 + 1) * rows],
@@ -1120,11 +1101,6 @@ impl TreeWorld {
         }
         (lin, ang)
     }
-
-    /// The world position of body `b`'s point `p` (body frame).
-    pub fn point(&self, b: usize, p: &Point3<f64>) -> Vector3<f64> {
-        self.pos[b] + self.rot[b] * p.coords
-    }
 }
 
 /// Appends the velocity indices from `k` up its ancestor chain (descending) to `chain`;
@@ -1143,5 +1119,17 @@ fn push_chain(chain: &mut Vec<usize>, lambda: &[usize], k: usize) -> (usize, usi
 fn add_column(w: &mut [f64], column: &[f64], d: f64) {
     for (wi, ai) in w.iter_mut().zip(column) {
         *wi += ai * d;
+    }
+}
+
+/// Friction impulses `(l1, l2)` projected onto the disc of radius `cap` (mu times the
+/// normal impulse): the Coulomb cone.
+fn into_cone(l1: f64, l2: f64, cap: f64) -> (f64, f64) {
+    let norm = (l1 * l1 + l2 * l2).sqrt();
+    if norm > cap {
+        let s = if norm > 0.0 { cap / norm } else { 0.0 };
+        (l1 * s, l2 * s)
+    } else {
+        (l1, l2)
     }
 }
