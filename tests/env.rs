@@ -44,7 +44,7 @@ fn observation_sizes_follow_the_papers() {
     }
     // NFPO A.11: URG-H1 41 / 44, URG-G1 47 / 50.
     for (robot, actor, critic) in [("h1_lower", 41, 44), ("g1_lower", 47, 50)] {
-        let s = shared(robot, Terrain::flat(), EnvConfig::urg());
+        let s = shared(robot, Terrain::flat(), EnvConfig::urg(robot));
         assert_eq!(s.cfg.profile, Profile::Urg);
         assert_eq!((s.actor_dim, s.critic_dim), (actor, critic), "{robot}");
     }
@@ -342,5 +342,282 @@ fn an_env_file_with_a_bad_value_names_file_line_and_key() {
     assert!(
         msg.contains("env.toml:4:") && msg.contains("randomization.friction"),
         "{msg}"
+    );
+}
+
+/// The URG env without its noise, randomization, kicks and spread starts: what the
+/// gait tests below isolate one ingredient from.
+fn quiet_urg() -> EnvConfig {
+    let mut cfg = EnvConfig::urg("h1_lower");
+    cfg.noise.enabled = false;
+    cfg.randomization.enabled = false;
+    cfg.kicks.interval_s = 0.0;
+    cfg.init.random_episode_start = false;
+    cfg.init.dof_pos_scale = [1.0, 1.0];
+    cfg.init.base_velocity = 0.0;
+    cfg.commands.heading = false;
+    cfg.commands.vx = [0.0, 0.0];
+    cfg.commands.vy = [0.0, 0.0];
+    cfg.commands.wz = [0.0, 0.0];
+    cfg
+}
+
+#[test]
+fn the_urg_preset_runs_at_unitree_rl_gyms_rate_and_gains() {
+    let s = shared("h1_lower", Terrain::flat(), EnvConfig::urg("h1_lower"));
+    assert!((s.control_dt() - 0.02).abs() < 1e-12, "50 Hz control");
+    let names = s.robot.model.dof_names();
+    let (kp, kd) = s.pd_gains();
+    for (d, n) in names.iter().enumerate() {
+        let want = if n.contains("knee") {
+            (200.0, 4.0)
+        } else if n.contains("ankle") {
+            (40.0, 2.0)
+        } else {
+            (150.0, 2.0)
+        };
+        assert_eq!((kp[d], kd[d]), want, "{n}");
+    }
+    // A world of this env takes 4 physics steps (5 ms) per action.
+    let b = VecEnv::new(s, 1, 1, 1).expect("batch");
+    assert_eq!(b.envs[0].world().control_substeps(), 4);
+}
+
+#[test]
+fn the_reference_gait_lifts_each_foot_in_turn_with_zero_actions() {
+    // Highest sole per foot over one gait period, and the phase (0..1) it was reached at.
+    // Open-loop marching is not balance: it only has to hold for the period.
+    let apex = |reference: bool| {
+        let mut cfg = quiet_urg();
+        cfg.reference_gait.enabled = reference;
+        let s = shared("h1_lower", Terrain::flat(), cfg);
+        let period = s.cfg.rewards.gait_period;
+        let mut b = VecEnv::new(s, 1, 3, 1).expect("batch");
+        let zero = vec![0.0f32; 10];
+        let mut best = [(0.0f64, 0.0f64); 2];
+        for t in 1..=40 {
+            b.step(&zero).expect("step");
+            assert!(
+                !b.infos[0].fell,
+                "marching in place must not fall (step {t})"
+            );
+            let phase = (t as f64 * 0.02 % period) / period;
+            for (k, (p, _)) in b.envs[0].world().foot_states().iter().enumerate() {
+                if p.z > best[k].0 {
+                    best[k] = (p.z, phase);
+                }
+            }
+        }
+        best
+    };
+    let still = apex(false);
+    let marching = apex(true);
+    for k in 0..2 {
+        assert!(
+            marching[k].0 > still[k].0 + 0.01,
+            "foot {k}: apex {:.3} m with the reference gait vs {:.3} m without",
+            marching[k].0,
+            still[k].0
+        );
+    }
+    // The left foot swings in the second part of its phase, the right half a period later.
+    let swing_mid = 0.55 + 0.45 / 2.0;
+    let dist = |a: f64, b: f64| ((a - b).rem_euclid(1.0)).min((b - a).rem_euclid(1.0));
+    assert!(
+        dist(marching[0].1, swing_mid) < 0.2,
+        "left apex at {:.2}",
+        marching[0].1
+    );
+    assert!(
+        dist(marching[1].1, swing_mid - 0.5) < 0.2,
+        "right apex at {:.2}",
+        marching[1].1
+    );
+}
+
+#[test]
+fn kicks_set_the_base_velocity_and_are_off_by_default() {
+    let speed_after = |interval: f64| {
+        let mut cfg = quiet_urg();
+        cfg.kicks.interval_s = interval;
+        let s = shared("h1_lower", Terrain::flat(), cfg);
+        let mut b = VecEnv::new(s, 8, 5, 1).expect("batch");
+        let zero = vec![0.0f32; 8 * 10];
+        // A kick at step 10 (0.2 s); the speed two steps later.
+        for _ in 0..12 {
+            b.step(&zero).expect("step");
+        }
+        b.infos.iter().map(|i| i.speed).sum::<f64>() / 8.0
+    };
+    let calm = speed_after(0.0);
+    let kicked = speed_after(0.2);
+    assert!(calm < 0.1, "no kicks: {calm:.3} m/s");
+    assert!(
+        kicked > 0.3,
+        "kicks up to 1.5 m/s per axis: mean {kicked:.3} m/s"
+    );
+}
+
+#[test]
+fn random_episode_starts_spread_the_gait_phase_over_the_batch() {
+    let phases = |spread: bool| {
+        let mut cfg = quiet_urg();
+        cfg.init.random_episode_start = spread;
+        let s = shared("h1_lower", Terrain::flat(), cfg);
+        let dim = s.actor_dim;
+        let b = VecEnv::new(s, 16, 2, 1).expect("batch");
+        // The URG frame ends with sin and cos of the phase.
+        let mut v: Vec<(i64, i64)> = (0..16)
+            .map(|k| {
+                let o = &b.actor_obs[k * dim..(k + 1) * dim];
+                ((o[dim - 2] * 1e4) as i64, (o[dim - 1] * 1e4) as i64)
+            })
+            .collect();
+        v.sort();
+        v.dedup();
+        v.len()
+    };
+    assert_eq!(phases(false), 1, "every env starts at phase 0");
+    assert!(
+        phases(true) >= 12,
+        "spread starts: {} distinct phases of 16",
+        phases(true)
+    );
+}
+
+#[test]
+fn heading_mode_turns_towards_the_drawn_heading_until_a_command_is_set() {
+    let mut cfg = quiet_urg();
+    cfg.commands.heading = true;
+    cfg.commands.wz = [-1.0, 1.0];
+    let s = shared("h1_lower", Terrain::flat(), cfg);
+    let mut b = VecEnv::new(s, 16, 9, 1).expect("batch");
+    let wz: Vec<f64> = b.envs.iter().map(|e| e.command[2]).collect();
+    assert!(wz.iter().all(|w| w.abs() <= 1.0));
+    assert!(
+        wz.iter().filter(|w| w.abs() > 0.05).count() >= 8,
+        "headings in +-pi give turning commands: {wz:?}"
+    );
+    for e in &mut b.envs {
+        e.set_command([0.5, 0.0, 0.0]);
+    }
+    b.step(&vec![0.0f32; 16 * 10]).expect("step");
+    assert!(b.envs.iter().all(|e| e.command == [0.5, 0.0, 0.0]));
+}
+
+#[test]
+fn the_gait_clock_adds_the_phase_to_the_hwcloco_frame() {
+    let mut cfg = EnvConfig::nominal();
+    cfg.gait_clock = true;
+    let s = shared("h1", Terrain::flat(), cfg);
+    assert_eq!(s.proprio_dim, 68 + 2);
+    assert_eq!(s.actor_dim, 5 * 70);
+    let p = s.proprio_dim;
+    let mut b = VecEnv::new(s, 1, 1, 1).expect("batch");
+    // Phase 0: sin 0, cos 1 at the end of the current frame; a quarter period later, sin 1.
+    assert_eq!((b.actor_obs[p - 2], b.actor_obs[p - 1]), (0.0, 1.0));
+    for _ in 0..20 {
+        b.step(&[0.0f32; 19]).expect("step");
+    }
+    assert!(
+        (b.actor_obs[p - 2] - 1.0).abs() < 1e-6,
+        "0.2 s of a 0.8 s period"
+    );
+}
+
+#[test]
+fn mirrors_are_derived_from_the_urdf_and_undo_themselves() {
+    use hwcpipe::robot::mirror::{joint_mirror, mirror_name};
+    use nalgebra::{Isometry3, Vector3};
+    for robot in ["h1", "h1_lower", "g1", "g1_lower"] {
+        let r = spec::load(&root(), robot).expect("robot");
+        let m = &r.model;
+        let jm = joint_mirror(m).expect("mirror");
+        // Forward kinematics: the mirrored posture puts each link where its partner's
+        // reflection through the x-z plane is.
+        let q: Vec<f64> = (0..m.dof_count())
+            .map(|i| 0.3 * ((i as f64 * 1.7).sin()))
+            .collect();
+        let qm = jm.apply(&q);
+        assert_eq!(jm.apply(&qm), q, "{robot}: mirroring twice");
+        let a = m.forward(&q, &Isometry3::identity());
+        let b = m.forward(&qm, &Isometry3::identity());
+        let zero = m.forward(&vec![0.0; m.dof_count()], &Isometry3::identity());
+        for (l, link) in m.links.iter().enumerate() {
+            let partner = m.link(&mirror_name(&link.name)).expect("partner link");
+            // A mid-line link off the mid-plane (H1's IMU, 5 mm aside) has no image.
+            if partner == l && zero[l].translation.y.abs() > 1e-4 {
+                continue;
+            }
+            let p = a[l].translation.vector;
+            let want = Vector3::new(p.x, -p.y, p.z);
+            let got = b[partner].translation.vector;
+            assert!(
+                (got - want).norm() < 1e-3, // the URDFs differ left to right by ~1e-5 m
+                "{robot}: {} mirrored to {got:?}, want {want:?}",
+                link.name
+            );
+        }
+        // The observation mirror of both layouts, with history, undoes itself too.
+        for cfg in [EnvConfig::default(), EnvConfig::urg(robot)] {
+            let s = shared(robot, Terrain::flat(), cfg);
+            let (om, am) = s.mirror().expect("env mirror");
+            assert_eq!((om.len(), am.len()), (s.actor_dim, s.dofs()));
+            let x: Vec<f32> = (0..s.actor_dim).map(|i| i as f32 + 1.0).collect();
+            assert_eq!(om.apply_rows(&om.apply_rows(&x)), x, "{robot}");
+        }
+    }
+}
+
+#[test]
+fn the_mirror_loss_makes_the_policy_left_right_symmetric() {
+    use hwcpipe::learn::ppo::PpoConfig;
+    use hwcpipe::train::{Hooks, TrainSpec, train};
+    use std::sync::atomic::AtomicBool;
+    // Mean squared asymmetry of the deterministic policy on the batch's observations:
+    // pi(mirror(o)) against mirror(pi(o)).
+    let asymmetry = |coef: f64| {
+        let s = shared("h1_lower", Terrain::flat(), EnvConfig::urg("h1_lower"));
+        let (om, am) = s.mirror().expect("mirror");
+        let ppo = PpoConfig {
+            mirror_loss: coef,
+            steps_per_env: 8,
+            ..PpoConfig::urg()
+        };
+        let dir = tempfile::tempdir().expect("tmp");
+        let spec = TrainSpec {
+            shared: s.clone(),
+            envs: 16,
+            iterations: 20,
+            checkpoint_every: 100,
+            ppo,
+            prior: None,
+            constraint: None,
+            seed: 4,
+            threads: 1,
+        };
+        let cancel = AtomicBool::new(false);
+        let hooks = Hooks {
+            checkpoint_dir: dir.path(),
+            cancel: &cancel,
+            progress: &|_, _, _| {},
+        };
+        let t = train(&spec, &hooks).expect("train");
+        let b = VecEnv::new(s, 16, 8, 1).expect("batch");
+        let a = t.ppo.act_deterministic(&b.actor_obs);
+        let mirrored_then_acted = t.ppo.act_deterministic(&om.apply_rows(&b.actor_obs));
+        let acted_then_mirrored = am.apply_rows(&a);
+        mirrored_then_acted
+            .iter()
+            .zip(&acted_then_mirrored)
+            .map(|(x, y)| ((x - y) as f64).powi(2))
+            .sum::<f64>()
+            / a.len() as f64
+    };
+    let free = asymmetry(0.0);
+    let mirrored = asymmetry(1.0);
+    assert!(
+        mirrored < 0.25 * free,
+        "asymmetry {mirrored:.5} with the mirror loss vs {free:.5} without"
     );
 }

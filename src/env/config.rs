@@ -26,10 +26,20 @@ pub struct EnvConfig {
     pub profile: Profile,
     /// The simulator: `tree` (this project's tree dynamics) or `rapier`.
     pub physics: crate::sim::world::Physics,
+    /// Policy rate (Hz), overriding robot.toml's `control_hz` (unitree_rl_gym: 50 Hz, its
+    /// 5 ms physics step with decimation 4). The robot's `physics_hz` must be a whole
+    /// multiple of it.
+    pub control_hz: Option<f64>,
+    /// PD gains overriding robot.toml's `[[pd]]` ones, matched by joint-name substring
+    /// as there (torque limits stay the robot's).
+    pub gains: Vec<GainRule>,
     /// Episode length (s); reaching it is a timeout, not a termination.
     pub episode_s: f64,
     /// Frames of proprioception in the actor's history, the current one included.
     pub history: usize,
+    /// The HWC-LoCo frame ends with sin and cos of the gait phase (`rewards.gait_period`),
+    /// as the official code's humanoid configs and the URG frame have it (+2 per frame).
+    pub gait_clock: bool,
     /// Actions are clipped to +- this before scaling.
     pub action_clip: f64,
     pub obs_scales: ObsScales,
@@ -42,6 +52,66 @@ pub struct EnvConfig {
     pub terminations: Terminations,
     pub curriculum: Curriculum,
     pub height_samples: HeightSamples,
+    /// legged_gym's `push_robots`: the base's horizontal velocity is set at random.
+    pub kicks: Kicks,
+    /// A phase-driven stepping motion the actions are added to.
+    pub reference_gait: ReferenceGait,
+}
+
+/// One PD gain override (`[[env.gains]]`).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GainRule {
+    /// Applies to every dof whose joint name contains this.
+    #[serde(rename = "match")]
+    pub pattern: String,
+    pub stiffness: f64,
+    pub damping: f64,
+}
+
+/// legged_gym's `push_robots`: every `interval_s` of an episode the base's horizontal
+/// velocity is replaced by one uniform in +- `max_speed` per axis (off at 0).
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Kicks {
+    pub interval_s: f64,
+    pub max_speed: f64,
+}
+
+impl Default for Kicks {
+    fn default() -> Self {
+        Kicks {
+            interval_s: 0.0,
+            max_speed: 1.5,
+        }
+    }
+}
+
+/// A reference stepping motion (Humanoid-Gym's `ref_dof_pos`, used as `use_ref_actions`):
+/// while a leg's gait phase is in swing (from the stance fraction to 1), its hip pitch
+/// flexes by `amplitude * sin(pi s)` (s: swing progress), its knee by twice that and its
+/// ankle pitch back by the same, so the sole lifts level; stance legs keep the default
+/// pose. The PD target is the default pose plus this plus the scaled action. The
+/// legs' phases are the gait clock's (`rewards.gait_period`, half a period apart).
+#[derive(Clone, Debug, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReferenceGait {
+    pub enabled: bool,
+    /// Hip pitch flexion at mid-swing (rad). Humanoid-Gym's `target_joint_pos_scale` is
+    /// 0.17 for its smaller robot; on H1 that lifts the sole 7 mm, 0.3 lifts it ~3 cm.
+    pub amplitude: f64,
+    /// Share of the period a leg stands (the URG `contact` reward's 0.55).
+    pub stance: f64,
+}
+
+impl Default for ReferenceGait {
+    fn default() -> Self {
+        ReferenceGait {
+            enabled: false,
+            amplitude: 0.3,
+            stance: 0.55,
+        }
+    }
 }
 
 impl Default for EnvConfig {
@@ -49,8 +119,11 @@ impl Default for EnvConfig {
         EnvConfig {
             profile: Profile::Hwcloco,
             physics: crate::sim::world::Physics::default(),
+            control_hz: None,
+            gains: Vec::new(),
             episode_s: 20.0,
             history: 5,
+            gait_clock: false,
             action_clip: 100.0,
             obs_scales: ObsScales::default(),
             commands: Commands::default(),
@@ -62,18 +135,79 @@ impl Default for EnvConfig {
             terminations: Terminations::default(),
             curriculum: Curriculum::default(),
             height_samples: HeightSamples::default(),
+            kicks: Kicks::default(),
+            reference_gait: ReferenceGait::default(),
         }
     }
 }
 
 impl EnvConfig {
-    /// The NFPO URG task: unitree_rl_gym's rewards, flat ground, its noise levels.
-    pub fn urg() -> EnvConfig {
+    /// The NFPO URG task as unitree_rl_gym runs it for `robot` (its H1 and G1 configs
+    /// differ in a few reward scales and the PD gains; other robots get G1's): 50 Hz
+    /// control, its rewards, noise, commands (+-1 m/s, heading mode), domain
+    /// randomization (friction and base mass only), kicks every 5 s, reset ranges and
+    /// its random initial episode lengths.
+    pub fn urg(robot: &str) -> EnvConfig {
+        let h1 = robot.starts_with("h1");
+        let gains: &[(&str, f64, f64)] = if h1 {
+            &[
+                ("hip", 150.0, 2.0),
+                ("knee", 200.0, 4.0),
+                ("ankle", 40.0, 2.0),
+                ("torso", 300.0, 6.0),
+                ("shoulder", 150.0, 2.0),
+                ("elbow", 100.0, 2.0),
+            ]
+        } else {
+            &[
+                ("hip", 100.0, 2.0),
+                ("knee", 150.0, 4.0),
+                ("ankle", 40.0, 2.0),
+            ]
+        };
         EnvConfig {
             profile: Profile::Urg,
-            rewards: Rewards::urg(),
+            control_hz: Some(50.0),
+            gains: gains
+                .iter()
+                .map(|(m, kp, kd)| GainRule {
+                    pattern: m.to_string(),
+                    stiffness: *kp,
+                    damping: *kd,
+                })
+                .collect(),
+            rewards: Rewards::urg(h1),
             noise: Noise::unitree_rl_gym(),
             history: 1,
+            commands: Commands {
+                vx: [-1.0, 1.0],
+                vy: [-1.0, 1.0],
+                wz: [-1.0, 1.0],
+                heading: true,
+                ..Commands::default()
+            },
+            randomization: Randomization {
+                friction: [0.1, 1.25],
+                base_mass: [-1.0, 3.0],
+                base_com: 0.0,
+                motor_strength: [1.0, 1.0],
+                action_delay: [0, 0],
+                link_mass: [1.0, 1.0],
+                gravity: 0.0,
+                ..Randomization::default()
+            },
+            kicks: Kicks {
+                interval_s: 5.0,
+                max_speed: 1.5,
+            },
+            init: Init {
+                yaw: 0.0,
+                position: 1.0,
+                dof_pos_scale: [0.5, 1.5],
+                base_velocity: 0.5,
+                random_episode_start: true,
+                ..Init::default()
+            },
             ..EnvConfig::default()
         }
     }
@@ -122,6 +256,59 @@ impl EnvConfig {
             "must be at least 1 (the current frame)",
         );
         need(pos(self.action_clip), &["action_clip"], "must be positive");
+        need(
+            self.control_hz.is_none_or(pos),
+            &["control_hz"],
+            "must be a positive rate (Hz)",
+        );
+        need(
+            self.gains.iter().all(|g| {
+                g.stiffness >= 0.0 && g.damping >= 0.0 && (g.stiffness + g.damping).is_finite()
+            }),
+            &["gains"],
+            "stiffness and damping must be finite and >= 0",
+        );
+        need(
+            self.kicks.interval_s >= 0.0 && self.kicks.interval_s.is_finite(),
+            &["kicks", "interval_s"],
+            "must be >= 0 (s; 0 is off)",
+        );
+        need(
+            self.kicks.max_speed >= 0.0 && self.kicks.max_speed.is_finite(),
+            &["kicks", "max_speed"],
+            "must be >= 0 (m/s)",
+        );
+        let rg = &self.reference_gait;
+        need(
+            rg.amplitude.is_finite() && rg.amplitude.abs() <= 1.0,
+            &["reference_gait", "amplitude"],
+            "must be a hip angle within +-1 rad",
+        );
+        need(
+            (0.0..1.0).contains(&rg.stance),
+            &["reference_gait", "stance"],
+            "a share of the period in [0, 1)",
+        );
+        need(
+            pos(self.rewards.gait_period),
+            &["rewards", "gait_period"],
+            "must be positive (s)",
+        );
+        need(
+            self.rewards.foot_contact_force >= 0.0,
+            &["rewards", "foot_contact_force"],
+            "must be >= 0 (N)",
+        );
+        need(
+            ordered(self.init.dof_pos_scale) && self.init.dof_pos_scale[0] >= 0.0,
+            &["init", "dof_pos_scale"],
+            "a range is [low, high] with 0 <= low <= high",
+        );
+        need(
+            self.init.base_velocity >= 0.0 && self.init.base_velocity.is_finite(),
+            &["init", "base_velocity"],
+            "must be >= 0",
+        );
         for (k, r) in [
             ("vx", self.commands.vx),
             ("vy", self.commands.vy),
@@ -259,6 +446,9 @@ pub struct Commands {
     pub resample_s: f64,
     /// Commands with a planar speed below this are set to zero (legged_gym: 0.2 m/s).
     pub min_speed: f64,
+    /// legged_gym's heading mode: a heading in +-pi is drawn instead of w_z, and w_z is
+    /// 0.5 x the heading error, clipped to `wz`.
+    pub heading: bool,
     /// "Malicious" commands (HWC-LoCo A.4): resampled at `hz` once the terrain curriculum
     /// has passed `after_progress` of its levels.
     pub malicious: bool,
@@ -274,6 +464,7 @@ impl Default for Commands {
             wz: [-1.0, 1.0],
             resample_s: 10.0,
             min_speed: 0.2,
+            heading: false,
             malicious: false,
             malicious_hz: 5.0,
             malicious_after_progress: 0.5,
@@ -297,8 +488,15 @@ pub struct Rewards {
     /// Target base height above the terrain for `base_height` (m); the robot's nominal
     /// height when absent.
     pub base_height_target: Option<f64>,
-    /// Swing-foot apex for `feet_swing_height` (m).
+    /// Swing-foot height target for `feet_swing_height` (m), of the point `swing_height_of`.
     pub feet_swing_height: f64,
+    /// Which point of a swinging foot `feet_swing_height` measures.
+    pub swing_height_of: SwingPoint,
+    /// A foot is in contact above this ground force (N) for the gait terms and air time.
+    pub foot_contact_force: f64,
+    /// legged_gym's `feet_air_time`: each touchdown pays its air time minus this (s),
+    /// while the command moves.
+    pub air_time_target: f64,
     /// Gait period (s) of the URG phase; the two legs are half a period apart.
     pub gait_period: f64,
     /// A joint counts as at its limit beyond this fraction of its range.
@@ -336,6 +534,9 @@ impl Rewards {
             only_positive: true,
             base_height_target: None,
             feet_swing_height: 0.08,
+            swing_height_of: SwingPoint::Sole,
+            foot_contact_force: crate::sim::zmp::CONTACT_FORCE_N,
+            air_time_target: 0.5,
             gait_period: 0.8,
             soft_dof_limit: 1.0,
             collision_force: 1.0,
@@ -343,8 +544,14 @@ impl Rewards {
         }
     }
 
-    /// unitree_rl_gym's G1/H1 reward scales (the NFPO URG tasks).
-    pub fn urg() -> Rewards {
+    /// unitree_rl_gym's reward scales (the NFPO URG tasks): its H1 config's, or G1's,
+    /// which adds torque and joint-velocity penalties and drops the collision one.
+    pub fn urg(h1: bool) -> Rewards {
+        let (torques, dof_vel, collision) = if h1 {
+            (0.0, 0.0, -1.0)
+        } else {
+            (-1e-5, -1e-3, 0.0)
+        };
         let weights = [
             ("tracking_lin_vel", 1.0),
             ("tracking_ang_vel", 0.5),
@@ -353,10 +560,11 @@ impl Rewards {
             ("orientation", -1.0),
             ("base_height", -10.0),
             ("dof_acc", -2.5e-7),
-            ("dof_vel", -1e-3),
+            ("dof_vel", dof_vel),
             ("action_rate", -0.01),
-            ("torques", -1e-5),
-            ("dof_pos_limits", -5.0),
+            ("torques", torques),
+            ("collision", collision),
+            ("dof_pos_excess", -5.0),
             ("alive", 0.15),
             ("hip_pos", -1.0),
             ("contact_no_vel", -0.2),
@@ -365,10 +573,25 @@ impl Rewards {
         ];
         Rewards {
             soft_dof_limit: 0.9,
+            base_height_target: Some(if h1 { 1.05 } else { 0.78 }),
+            swing_height_of: SwingPoint::Link,
+            foot_contact_force: 1.0,
+            collision_force: 0.1,
             weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
             ..Rewards::hwcloco()
         }
     }
+}
+
+/// The point of a foot whose height `feet_swing_height` measures.
+#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum SwingPoint {
+    /// The sole's centre.
+    #[default]
+    Sole,
+    /// The foot link's origin (unitree_rl_gym: the ankle, 0.062 m above H1's sole).
+    Link,
 }
 
 /// Proprioception noise: uniform in +- the value, added to the actor's observation;
@@ -518,6 +741,16 @@ pub struct Init {
     /// ranges. The paper uses both and gives no share.
     pub from_dataset: f64,
     pub extreme: ExtremeInit,
+    /// A normal reset's joint positions are the default pose times a factor uniform in
+    /// this range, per joint (legged_gym: [0.5, 1.5]).
+    pub dof_pos_scale: [f64; 2],
+    /// A normal reset's base linear and angular velocity, uniform in +- this per axis
+    /// (legged_gym: 0.5 m/s, rad/s).
+    pub base_velocity: f64,
+    /// legged_gym's `init_at_random_ep_len`: when a batch starts (or restarts at a
+    /// checkpoint), each env's episode clock starts at a random point of the episode, so
+    /// timeouts and gait phases spread over the batch.
+    pub random_episode_start: bool,
 }
 
 impl Default for Init {
@@ -528,6 +761,9 @@ impl Default for Init {
             extreme_probability: 0.0,
             from_dataset: 0.5,
             extreme: ExtremeInit::default(),
+            dof_pos_scale: [1.0, 1.0],
+            base_velocity: 0.0,
+            random_episode_start: false,
         }
     }
 }

@@ -18,11 +18,12 @@ use super::config::{DisturbedBodies, EnvConfig, Profile};
 use super::reward::{FootState, RewardInput, RewardSet};
 use super::start_states::{self, StartState, StateTable};
 use crate::learn::estimator::EstimatorTargets;
+use crate::robot::mirror::SignedPermutation;
 use crate::robot::spec::PdGains;
 use crate::robot::spec::Robot;
 use crate::sim::terrain::Terrain;
 use crate::sim::world::{Drive, Dynamics, RobotWorld, SimOptions};
-use crate::sim::zmp::{CONTACT_FORCE_N, ZmpTracker};
+use crate::sim::zmp::ZmpTracker;
 
 /// What stays the same for every env of a batch.
 pub struct EnvShared {
@@ -45,6 +46,10 @@ pub struct EnvShared {
     /// URDF links whose ground contact ends the episode.
     termination_links: Vec<usize>,
     hip_dofs: Vec<usize>,
+    /// Per foot: its leg's hip pitch, knee and ankle (pitch) dofs, for the reference gait.
+    gait_dofs: Vec<[usize; 3]>,
+    /// Height of the foot link's origin above its sole (m).
+    foot_link_height: f64,
     height_points: Vec<(f64, f64)>,
     pub proprio_dim: usize,
     pub actor_dim: usize,
@@ -65,12 +70,27 @@ impl EnvShared {
     ) -> Result<Arc<EnvShared>> {
         // One backend per batch: the caller's override, else the env config's key.
         sim.physics = Some(sim.physics.unwrap_or(cfg.physics));
-        let Some(ctl) = &robot.control else {
+        let mut robot = robot;
+        let Some(ctl) = robot.control.as_mut() else {
             bail!(
                 "robot {} has no control settings (robot.toml) for an env",
                 robot.name
             );
         };
+        // The env's control rate replaces the robot's, so every world built from this
+        // robot takes physics_hz / control_hz steps per action.
+        if let Some(hz) = cfg.control_hz {
+            let ratio = ctl.physics_hz / hz;
+            if !(hz > 0.0 && ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
+                bail!(
+                    "env.control_hz: {hz} Hz does not divide robot {}'s physics_hz ({} Hz)",
+                    robot.name,
+                    ctl.physics_hz
+                );
+            }
+            ctl.control_hz = hz;
+        }
+        let ctl = &*ctl;
         // Configs built in code get the same checks as files (which also name the line).
         if let Some((key, msg)) = cfg.problems().into_iter().next() {
             bail!("env.{}: {msg}", key.join("."));
@@ -99,11 +119,47 @@ impl EnvShared {
             .map(|(i, _)| i)
             .collect();
         let PdGains {
-            stiffness: kp,
-            damping: kd,
+            stiffness: mut kp,
+            damping: mut kd,
             torque_limit: tau_max,
-        } = gains.unwrap_or_else(|| ctl.pd.clone());
-        let proprio_dim = 11 + 3 * n;
+        } = gains.clone().unwrap_or_else(|| ctl.pd.clone());
+        // The env's gain rules apply to the walking gains, not to a scripted controller's.
+        if gains.is_none() {
+            for (d, name) in names.iter().enumerate() {
+                if let Some(r) = cfg.gains.iter().find(|r| name.contains(&r.pattern)) {
+                    kp[d] = r.stiffness;
+                    kd[d] = r.damping;
+                }
+            }
+        }
+        let mut gait_dofs = Vec::new();
+        if cfg.reference_gait.enabled {
+            for &f in &ctl.feet {
+                let link = &m.links[f].name;
+                let side = if link.contains("left") {
+                    "left"
+                } else {
+                    "right"
+                };
+                let find = |parts: &[&str]| {
+                    names
+                        .iter()
+                        .position(|n| n.starts_with(side) && parts.iter().all(|p| n.contains(p)))
+                };
+                let hip = find(&["hip_pitch"]);
+                let knee = find(&["knee"]);
+                let ankle = find(&["ankle_pitch"]).or_else(|| find(&["ankle"]));
+                let (Some(h), Some(k), Some(a)) = (hip, knee, ankle) else {
+                    bail!(
+                        "env.reference_gait: robot {} has no {side} hip pitch, knee and ankle dofs for foot {link}",
+                        robot.name
+                    );
+                };
+                gait_dofs.push([h, k, a]);
+            }
+        }
+        let clock = cfg.gait_clock && cfg.profile == Profile::Hwcloco;
+        let proprio_dim = 11 + 3 * n + if clock { 2 } else { 0 };
         let height_points = cfg.height_samples.points();
         let critic_dim = match cfg.profile {
             Profile::Hwcloco => proprio_dim + 3 + 6 + 3 + 2 + height_points.len(),
@@ -123,6 +179,8 @@ impl EnvShared {
             nominal_height: ctl.nominal_base_height,
             termination_links: ctl.termination_contacts.clone(),
             hip_dofs,
+            gait_dofs,
+            foot_link_height: -ctl.sole.z_offset,
             height_points,
             proprio_dim,
             actor_dim: proprio_dim * cfg.history,
@@ -173,6 +231,53 @@ impl EnvShared {
             encoded_from,
             frame: p,
         }
+    }
+
+    /// The left-right mirror of the actor observation and of the action (rsl_rl's
+    /// symmetry), from the robot's joint mirror (`robot::mirror`) and the frame layout:
+    /// base-frame angular velocity and roll flip x and z, gravity and commands flip y
+    /// (and w_z), the gait phase moves half a period (the legs swap).
+    pub fn mirror(&self) -> Result<(SignedPermutation, SignedPermutation)> {
+        let joints = crate::robot::mirror::joint_mirror(&self.robot.model)?;
+        let mut frame = SignedPermutation::identity(0);
+        let ang_vel = [-1.0, 1.0, -1.0];
+        let gravity = [1.0, -1.0, 1.0];
+        let command = [1.0, -1.0, -1.0];
+        let clock = [-1.0, -1.0];
+        match self.cfg.profile {
+            Profile::Hwcloco => {
+                frame.extend_signs(&ang_vel);
+                frame.extend_signs(&[-1.0, 1.0]);
+                for _ in 0..3 {
+                    frame.extend(&joints);
+                }
+                frame.extend_signs(&gravity);
+                frame.extend_signs(&command);
+                if self.cfg.gait_clock {
+                    frame.extend_signs(&clock);
+                }
+            }
+            Profile::Urg => {
+                frame.extend_signs(&ang_vel);
+                frame.extend_signs(&gravity);
+                frame.extend_signs(&command);
+                for _ in 0..3 {
+                    frame.extend(&joints);
+                }
+                frame.extend_signs(&clock);
+            }
+        }
+        debug_assert_eq!(frame.len(), self.proprio_dim);
+        let mut actor = SignedPermutation::identity(0);
+        for _ in 0..self.cfg.history {
+            actor.extend(&frame);
+        }
+        Ok((actor, joints))
+    }
+
+    /// The walking PD gains (stiffness, damping) per dof, after the env's rules.
+    pub fn pd_gains(&self) -> (&[f64], &[f64]) {
+        (&self.kp, &self.kd)
     }
 
     pub fn control_dt(&self) -> f64 {
@@ -238,6 +343,12 @@ pub struct LocoEnv {
     last_zmp: (f64, [f64; 2]),
     /// Gait phase time (s).
     phase_t: f64,
+    /// Per foot: time since lift-off (s), and contact at the last step.
+    air_time: Vec<f64>,
+    last_contact: Vec<bool>,
+    /// Heading-mode target (rad); w_z follows it unless a command was set from outside.
+    heading: f64,
+    command_set: bool,
     /// Whether malicious command resampling is on (set by the batch from the curriculum).
     pub malicious: bool,
     episode: EpisodeStats,
@@ -308,6 +419,10 @@ impl LocoEnv {
             zmp: ZmpTracker::default(),
             last_zmp: (0.0, [0.0; 2]),
             phase_t: 0.0,
+            air_time: Vec::new(),
+            last_contact: Vec::new(),
+            heading: 0.0,
+            command_set: false,
             malicious: false,
             episode: EpisodeStats::default(),
             track_n: 0,
@@ -318,7 +433,18 @@ impl LocoEnv {
             scratch_terms: vec![0.0; shared.rewards.names.len()],
         };
         env.reset(shared)?;
+        env.spread_episode_start(shared);
         Ok(env)
+    }
+
+    /// legged_gym's `init_at_random_ep_len`, when configured: the episode clock (and with
+    /// it the gait phase and the time to the timeout) starts at a random step.
+    fn spread_episode_start(&mut self, shared: &EnvShared) {
+        if shared.cfg.init.random_episode_start {
+            let k = self.rng.next_u64() % shared.episode_steps;
+            self.step_in_episode = k;
+            self.phase_t = k as f64 * shared.control_dt;
+        }
     }
 
     pub fn world(&self) -> &RobotWorld {
@@ -333,7 +459,9 @@ impl LocoEnv {
             seed,
             &format!("env/{}/epoch/{epoch}", self.index),
         ));
-        self.reset(shared)
+        self.reset(shared)?;
+        self.spread_episode_start(shared);
+        Ok(())
     }
 
     /// This env's row of the discriminator input s^d (`motion::features`).
@@ -441,14 +569,29 @@ impl LocoEnv {
                 .map(|_| range(&mut self.rng, e.dof_vel))
                 .collect::<Vec<f64>>();
         } else {
-            q = shared.q_default.clone();
+            let [lo, hi] = init.dof_pos_scale;
+            q = if lo == 1.0 && hi == 1.0 {
+                shared.q_default.clone()
+            } else {
+                let q0 = &shared.q_default;
+                q0.iter()
+                    .map(|d| d * range(&mut self.rng, [lo, hi]))
+                    .collect()
+            };
             offset = [
                 sym(&mut self.rng, init.position),
                 sym(&mut self.rng, init.position),
             ];
             rpy = [0.0, 0.0, sym(&mut self.rng, init.yaw)];
-            lin = Vector3::zeros();
-            ang = Vector3::zeros();
+            let v = init.base_velocity;
+            if v > 0.0 {
+                let mut draw = || Vector3::new(0.0, 0.0, 0.0).map(|_: f64| sym(&mut self.rng, v));
+                lin = draw();
+                ang = draw();
+            } else {
+                lin = Vector3::zeros();
+                ang = Vector3::zeros();
+            }
             qd = vec![0.0; n];
         }
         let q: Vec<f64> = q
@@ -486,6 +629,10 @@ impl LocoEnv {
         self.zmp = ZmpTracker::default();
         self.last_zmp = (0.0, [0.0; 2]);
         self.phase_t = 0.0;
+        let feet = shared.robot.control.as_ref().map_or(0, |c| c.feet.len());
+        self.air_time = vec![0.0; feet];
+        self.last_contact = vec![true; feet];
+        self.command_set = false;
         self.episode = EpisodeStats {
             level: self.level,
             ..Default::default()
@@ -507,12 +654,29 @@ impl LocoEnv {
             cmd[0] = 0.0;
             cmd[1] = 0.0;
         }
+        if c.heading {
+            self.heading = sym(&mut self.rng, std::f64::consts::PI);
+        }
         self.command = cmd;
+        self.follow_heading(shared);
     }
 
-    /// Overrides the command (evaluation and scripted runs).
+    /// Heading mode: w_z is half the heading error, within the `wz` range.
+    fn follow_heading(&mut self, shared: &EnvShared) {
+        let c = &shared.cfg.commands;
+        if c.heading && !self.command_set {
+            let (_, _, yaw) = self.world.base_pose().rotation.euler_angles();
+            let err = (self.heading - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            self.command[2] = (0.5 * err).clamp(c.wz[0], c.wz[1]);
+        }
+    }
+
+    /// Overrides the command (evaluation and scripted runs); heading mode leaves it alone
+    /// until the next reset.
     pub fn set_command(&mut self, cmd: [f64; 3]) {
         self.command = cmd;
+        self.command_set = true;
     }
 
     /// An impulse push: `force` and `torque` (world frame) on the base for `steps`
@@ -536,6 +700,7 @@ impl LocoEnv {
         }
         let motors = self.drive_motors(shared, action);
         self.apply_disturbances(shared);
+        self.kick(shared);
         self.world.step();
         self.step_in_episode += 1;
         self.phase_t += shared.control_dt;
@@ -565,8 +730,28 @@ impl LocoEnv {
             || self.step_in_episode.is_multiple_of(every(c.resample_s))
         {
             self.resample_command(shared);
+        } else {
+            self.follow_heading(shared);
         }
         Ok(info)
+    }
+
+    /// legged_gym's `push_robots`: at every `kicks.interval_s` of the episode, a new
+    /// horizontal base velocity.
+    fn kick(&mut self, shared: &EnvShared) {
+        let k = &shared.cfg.kicks;
+        if k.interval_s <= 0.0 {
+            return;
+        }
+        let every = ((k.interval_s / shared.control_dt).round().max(1.0)) as u64;
+        if self.step_in_episode == 0 || !self.step_in_episode.is_multiple_of(every) {
+            return;
+        }
+        let (mut v, w) = self.world.base_velocity();
+        v.x = sym(&mut self.rng, k.max_speed);
+        v.y = sym(&mut self.rng, k.max_speed);
+        let (_, qd) = self.world.joint_state();
+        self.world.set_velocities(v, w, &qd);
     }
 
     /// Clips the action, delays it, and sets the PD targets, (noisy) gains and torque
@@ -600,8 +785,9 @@ impl LocoEnv {
         } else {
             0.0
         };
+        let reference = self.reference_offsets(shared);
         for (d, a) in applied.iter().enumerate() {
-            m.targets[d] = shared.q_default[d] + shared.action_scale * a;
+            m.targets[d] = shared.q_default[d] + reference[d] + shared.action_scale * a;
             let g = if gain_noise > 0.0 {
                 1.0 + sym(&mut self.rng, gain_noise)
             } else {
@@ -614,6 +800,29 @@ impl LocoEnv {
         }
         self.world.set_pd(&m.targets, &m.kp, &m.kd, &m.tau);
         m
+    }
+
+    /// The reference gait's offsets from the default pose at this step's phase (zeros when
+    /// it is off).
+    fn reference_offsets(&self, shared: &EnvShared) -> Vec<f64> {
+        let mut out = vec![0.0; shared.dofs()];
+        let rg = &shared.cfg.reference_gait;
+        if !rg.enabled {
+            return out;
+        }
+        let period = shared.cfg.rewards.gait_period;
+        let phase = (self.phase_t % period) / period;
+        for (k, [hip, knee, ankle]) in shared.gait_dofs.iter().enumerate() {
+            let p = (phase + 0.5 * k as f64) % 1.0;
+            if p >= rg.stance {
+                let lift = rg.amplitude
+                    * (std::f64::consts::PI * (p - rg.stance) / (1.0 - rg.stance)).sin();
+                out[*hip] -= lift;
+                out[*knee] += 2.0 * lift;
+                out[*ankle] -= lift;
+            }
+        }
+        out
     }
 
     /// The A.4 disturbances (redrawn at their rate) and any impulse push, as wrenches.
@@ -693,12 +902,34 @@ impl LocoEnv {
         let feet: Vec<FootState> = foot_states
             .iter()
             .zip(&foot_bodies)
-            .map(|((p, v), b)| FootState {
-                contact: forces[*b].z > CONTACT_FORCE_N,
-                height: p.z - shared.terrain.height_at(p.x, p.y),
-                velocity: *v,
+            .map(|((p, v), b)| {
+                let height = p.z - shared.terrain.height_at(p.x, p.y);
+                FootState {
+                    contact: forces[*b].z > cfg.rewards.foot_contact_force,
+                    height,
+                    link_height: height + shared.foot_link_height,
+                    velocity: *v,
+                    touchdown_air_time: 0.0,
+                }
             })
             .collect();
+        // legged_gym's air time: a touchdown (contact now or at the last step, the filter
+        // against PhysX's contact flicker) pays the time the foot was in the air.
+        let mut feet = feet;
+        for (k, f) in feet.iter_mut().enumerate() {
+            if k >= self.air_time.len() {
+                break;
+            }
+            let filtered = f.contact || self.last_contact[k];
+            self.last_contact[k] = f.contact;
+            self.air_time[k] += shared.control_dt;
+            if filtered {
+                if self.air_time[k] > shared.control_dt {
+                    f.touchdown_air_time = self.air_time[k];
+                }
+                self.air_time[k] = 0.0;
+            }
+        }
         let mut collisions = 0;
         for (b, f) in forces.iter().enumerate() {
             if !foot_bodies.contains(&b) && f.norm() > cfg.rewards.collision_force {
@@ -770,6 +1001,8 @@ impl LocoEnv {
             sigma_lin: cfg.rewards.sigma_lin,
             sigma_ang: cfg.rewards.sigma_ang,
             swing_height: cfg.rewards.feet_swing_height,
+            swing_height_of: cfg.rewards.swing_height_of,
+            air_time_target: cfg.rewards.air_time_target,
             terminated: fell,
         };
         let scale = if cfg.rewards.scale_by_dt {
@@ -905,6 +1138,10 @@ impl LocoEnv {
                     f.extend(&self.action);
                     f.extend(&g);
                     f.extend(cmd);
+                    if cfg.gait_clock {
+                        f.push(phase.sin());
+                        f.push(phase.cos());
+                    }
                 }
                 Profile::Urg => {
                     f.extend(&w);

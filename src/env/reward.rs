@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use anyhow::{Result, bail};
 use nalgebra::Vector3;
 
-use super::config::Rewards;
+use super::config::{Rewards, SwingPoint};
 
 /// Per foot, this control step.
 #[derive(Clone, Copy, Debug, Default)]
@@ -15,7 +15,11 @@ pub struct FootState {
     pub contact: bool,
     /// Sole centre above the terrain (m).
     pub height: f64,
+    /// The foot link's origin above the terrain (m).
+    pub link_height: f64,
     pub velocity: Vector3<f64>,
+    /// At a touchdown, the time the foot was in the air (s); 0 otherwise.
+    pub touchdown_air_time: f64,
 }
 
 /// Everything a term may read.
@@ -46,6 +50,8 @@ pub struct RewardInput<'a> {
     pub sigma_lin: f64,
     pub sigma_ang: f64,
     pub swing_height: f64,
+    pub swing_height_of: SwingPoint,
+    pub air_time_target: f64,
     /// This step ends the episode by a fall (not a timeout).
     pub terminated: bool,
 }
@@ -74,6 +80,14 @@ pub const TERMS: &[(&str, Term)] = &[
             .zip(r.q_lower.iter().zip(r.q_upper))
             .filter(|(q, (lo, hi))| **q < **lo || **q > **hi)
             .count() as f64
+    }),
+    // legged_gym's `dof_pos_limits` (unitree_rl_gym's URG tasks): how far (rad) each dof
+    // is beyond its soft limit, summed; HWC-LoCo's term above only counts them.
+    ("dof_pos_excess", |r| {
+        r.q.iter()
+            .zip(r.q_lower.iter().zip(r.q_upper))
+            .map(|(q, (lo, hi))| (lo - q).max(0.0) + (q - hi).max(0.0))
+            .sum()
     }),
     ("dof_acc", |r| {
         r.qd.iter()
@@ -113,7 +127,25 @@ pub const TERMS: &[(&str, Term)] = &[
         r.feet
             .iter()
             .filter(|f| !f.contact)
-            .map(|f| (f.height - r.swing_height).powi(2))
+            .map(|f| {
+                let h = match r.swing_height_of {
+                    SwingPoint::Sole => f.height,
+                    SwingPoint::Link => f.link_height,
+                };
+                (h - r.swing_height).powi(2)
+            })
+            .sum()
+    }),
+    // legged_gym's feet_air_time: long steps pay at touchdown, short ones cost; nothing
+    // for a standing command, so standing still is not a way to collect it.
+    ("feet_air_time", |r| {
+        if r.command[0].hypot(r.command[1]) <= 0.1 {
+            return 0.0;
+        }
+        r.feet
+            .iter()
+            .filter(|f| f.touchdown_air_time > 0.0)
+            .map(|f| f.touchdown_air_time - r.air_time_target)
             .sum()
     }),
     ("contact", |r| {
@@ -223,5 +255,100 @@ impl RewardSet {
             total = total.max(0.0);
         }
         ((total + terminal) * scale, task)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn eval_term(name: &str, command: [f64; 3], feet: &[FootState], q: [f64; 2]) -> f64 {
+        let z = [0.0; 2];
+        let input = RewardInput {
+            command,
+            lin_vel: Vector3::zeros(),
+            ang_vel: Vector3::zeros(),
+            projected_gravity: Vector3::new(0.0, 0.0, -1.0),
+            base_height: 1.0,
+            base_height_target: 1.0,
+            q: &q,
+            q_default: &z,
+            qd: &z,
+            qd_prev: &z,
+            q_lower: &[-1.0; 2],
+            q_upper: &[1.0; 2],
+            dt: 0.02,
+            action: &z,
+            action_prev: &z,
+            torque: &z,
+            collisions: 0,
+            feet,
+            leg_phase: &[0.0, 0.5],
+            hip_dofs: &[],
+            sigma_lin: 0.25,
+            sigma_ang: 0.25,
+            swing_height: 0.08,
+            swing_height_of: SwingPoint::Link,
+            air_time_target: 0.5,
+            terminated: false,
+        };
+        let (_, f) = TERMS.iter().find(|(n, _)| *n == name).expect("term");
+        f(&input)
+    }
+
+    #[test]
+    fn air_time_pays_long_steps_at_touchdown_and_nothing_for_a_standing_command() {
+        let landing = |t: f64| FootState {
+            contact: true,
+            touchdown_air_time: t,
+            ..Default::default()
+        };
+        let feet = [landing(0.7), landing(0.0)];
+        let paid = eval_term("feet_air_time", [0.8, 0.0, 0.0], &feet, [0.0; 2]);
+        assert!(
+            (paid - 0.2).abs() < 1e-12,
+            "0.7 s in the air, target 0.5: {paid}"
+        );
+        let short = eval_term("feet_air_time", [0.8, 0.0, 0.0], &[landing(0.2)], [0.0; 2]);
+        assert!(
+            (short + 0.3).abs() < 1e-12,
+            "a 0.2 s shuffle costs: {short}"
+        );
+        assert_eq!(
+            eval_term("feet_air_time", [0.05, 0.0, 0.0], &feet, [0.0; 2]),
+            0.0
+        );
+    }
+
+    #[test]
+    fn swing_height_reads_the_configured_point() {
+        let swing = FootState {
+            contact: false,
+            height: 0.02,
+            link_height: 0.08,
+            ..Default::default()
+        };
+        // The link origin is at its 0.08 m target: no cost; the sole would be 6 cm short.
+        assert_eq!(
+            eval_term("feet_swing_height", [0.0; 3], &[swing], [0.0; 2]),
+            0.0
+        );
+        let low = FootState {
+            height: 0.0,
+            link_height: 0.06,
+            ..swing
+        };
+        let cost = eval_term("feet_swing_height", [0.0; 3], &[low], [0.0; 2]);
+        assert!((cost - 0.02f64.powi(2)).abs() < 1e-15, "{cost}");
+    }
+
+    #[test]
+    fn limit_terms_count_or_measure_what_lies_beyond_the_limits() {
+        // Limits are +-1: one dof 0.2 over, one 0.5 under.
+        let q = [1.2, -1.5];
+        assert_eq!(eval_term("dof_pos_limits", [0.0; 3], &[], q), 2.0);
+        let excess = eval_term("dof_pos_excess", [0.0; 3], &[], q);
+        assert!((excess - 0.7).abs() < 1e-12, "{excess}");
+        assert_eq!(eval_term("dof_pos_excess", [0.0; 3], &[], [0.9, -0.9]), 0.0);
     }
 }

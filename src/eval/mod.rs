@@ -147,6 +147,8 @@ pub struct ScenarioResult {
 
 /// Frames of env 0 with the active policy at each step.
 pub struct Recording {
+    /// Frames per second (the controller's control rate).
+    pub hz: f64,
     pub frames: Vec<EnvFrame>,
     pub active: Vec<String>,
 }
@@ -166,6 +168,9 @@ pub fn scenario_env(base: &EnvConfig, sc: &Scenario, seconds: f64) -> EnvConfig 
     cfg.curriculum.enabled = false;
     cfg.disturbances.enabled = false;
     cfg.init.extreme_probability = 0.0;
+    cfg.init.random_episode_start = false;
+    cfg.kicks.interval_s = 0.0;
+    cfg.commands.heading = false;
     cfg.episode_s = seconds + 1.0;
     cfg
 }
@@ -195,18 +200,20 @@ pub fn run_scenario(
         gains,
     )?;
     agent.check(&shared)?;
+    let hz = 1.0 / shared.control_dt();
     let mut batch = VecEnv::new(shared, opts.envs, opts.seed, opts.threads)?;
-    let steps = (opts.seconds * ctl.control_hz).round() as u64;
+    let steps = (opts.seconds * hz).round() as u64;
     let n = opts.envs;
     let mut up = vec![true; n];
     let (mut task, mut err, mut phi, mut count) = (0.0, [0.0f64; 3], 0.0, 0u64);
     let (mut recovery_steps, mut nan) = (0u64, 0u64);
     let mut feats: Vec<f32> = Vec::new();
     let mut rec = opts.record.then(|| Recording {
+        hz,
         frames: Vec::new(),
         active: Vec::new(),
     });
-    let push_steps = |s: f64| (s * ctl.control_hz).round().max(1.0) as u64;
+    let push_steps = |s: f64| (s * hz).round().max(1.0) as u64;
     for t in 0..steps {
         if let Some((kind, p)) = &sc.push {
             let since = t as i64 - push_steps(p.first_s) as i64;

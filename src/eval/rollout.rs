@@ -70,7 +70,6 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
     if !(opts.seconds > 0.0 && opts.seconds.is_finite()) || opts.envs == 0 {
         bail!("need at least one env and a positive duration");
     }
-    let steps = (opts.seconds * ctl.control_hz).round() as u64;
     let mut cfg = match &opts.env {
         Some(env) => env.clone(),
         None => {
@@ -78,6 +77,8 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
             env.noise.enabled = false;
             env.randomization.enabled = false;
             env.disturbances.enabled = false;
+            env.kicks.interval_s = 0.0;
+            env.init.random_episode_start = false;
             env
         }
     };
@@ -108,6 +109,8 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
         gains,
     )?;
     agent.check(&shared)?;
+    let hz = 1.0 / shared.control_dt();
+    let steps = (opts.seconds * hz).round() as u64;
     let mut batch = VecEnv::new(shared, opts.envs, opts.seed, opts.threads)?;
     let mut fell = vec![false; opts.envs];
     let (mut h_min, mut h_max, mut h_sum) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
@@ -139,7 +142,7 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
         }
     }
     if let Some(path) = &opts.record {
-        record(path, robot, &opts.terrain, ctl.control_hz, &frames, None)?;
+        record(path, robot, &opts.terrain, hz, &frames, None)?;
     }
     let samples = (steps * opts.envs as u64).max(1) as f64;
     Ok(RolloutReport {

@@ -20,6 +20,7 @@ use super::nn::{
 };
 use super::normalizer::Normalizer;
 use super::policy::{Actor, Critic, PolicySpec, noise};
+use crate::robot::mirror::SignedPermutation;
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -57,6 +58,11 @@ pub struct PpoConfig {
     /// the actor its estimates of the privileged explicit features (base velocity; ZMP
     /// features, Fourier-encoded) and a latent. None: no estimator.
     pub estimator: Option<EstimatorConfig>,
+    /// rsl_rl's mirror loss: this times the mean squared difference between the policy's
+    /// deterministic action for the mirrored observation and the mirrored action for the
+    /// observation (the target held fixed), so the gait comes out left-right symmetric.
+    /// 0 is off; it needs the env's mirror (robot joints named left/right).
+    pub mirror_loss: f64,
 }
 
 /// The actor's history encoder and merger (HWC-LoCo A.5; the paper gives no sizes).
@@ -106,6 +112,7 @@ impl Default for PpoConfig {
             normalize_obs: true,
             history: None,
             estimator: None,
+            mirror_loss: 0.0,
         }
     }
 }
@@ -133,6 +140,12 @@ impl PpoConfig {
                 "must be a positive number",
             ),
             ("gamma", unit(self.gamma), "a discount lies in [0, 1]"),
+            (
+                "mirror_loss",
+                non_negative(self.mirror_loss)
+                    && (self.mirror_loss == 0.0 || self.estimator.is_none()),
+                "must be >= 0, and 0 with an estimator (its features have no mirror)",
+            ),
             ("lam", unit(self.lam), "GAE's lambda lies in [0, 1]"),
             ("clip", positive(self.clip), "must be a positive number"),
             (
@@ -166,6 +179,19 @@ impl PpoConfig {
             }
         }
         out
+    }
+
+    /// NFPO Table S1's Unitree RL Gym column: a Gaussian actor [96, 96, 64] (initial std
+    /// 0.8, unitree_rl_gym's), a [32] critic, learning rate 5e-4.
+    pub fn urg() -> PpoConfig {
+        PpoConfig {
+            critic_hidden: vec![32],
+            learning_rate: 5e-4,
+            ..PpoConfig::nfpo(PolicySpec::Gaussian {
+                hidden: vec![96, 96, 64],
+                init_std: 0.8,
+            })
+        }
     }
 
     /// NFPO Table S1 (shared part), with the given policy.
@@ -282,6 +308,9 @@ pub struct Ppo {
     pub act_dim: usize,
     /// What the estimator estimates, when the config has one.
     pub estimator_targets: Option<EstimatorTargets>,
+    /// The env's mirror of the actor observation and of the action, for `mirror_loss`
+    /// (set by the trainer from the env; not part of a checkpoint).
+    pub mirror: Option<(SignedPermutation, SignedPermutation)>,
 }
 
 /// Adam with PyTorch's epsilon (burn defaults to 1e-5).
@@ -302,6 +331,9 @@ struct UpdateData<'a> {
     est_w: usize,
     est_batch: Option<EstimatorBatch>,
     dims: (usize, usize, usize),
+    /// Normalized mirrored observations and the action mirror as a matrix (row-major
+    /// [A x A]), when the mirror loss is on.
+    mirror: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// A gradient and its losses (each already weighted by the slice's share).
@@ -368,6 +400,16 @@ fn slice_pass(
     let mut loss = policy_loss.clone() + vl.clone() * cfg.value_coef;
     if !model.actor.is_flow() && cfg.entropy_coef != 0.0 {
         loss = loss - entropy.clone() * cfg.entropy_coef;
+    }
+    if let Some((mirrored, p)) = &d.mirror {
+        let zero: Tensor<2> = Tensor::zeros([m, ad], dev);
+        let mu = model
+            .actor
+            .act(model.actor_features(obs.clone()), zero.clone(), 0.0);
+        let target = mu.detach().matmul(matrix(p.clone(), ad, ad, dev));
+        let mobs = matrix(gather(mirrored, od), m, od, dev);
+        let mu_m = model.actor.act(model.actor_features(mobs), zero, 0.0);
+        loss = loss + (mu_m - target).square().mean() * cfg.mirror_loss;
     }
     if w != 1.0 {
         loss = loss * w;
@@ -524,6 +566,7 @@ impl Ppo {
             consecutive_trips: 0,
             act_dim: act,
             estimator_targets: targets,
+            mirror: None,
         })
     }
 
@@ -702,6 +745,27 @@ impl Ppo {
             .map(values);
         let est_w = est_all.as_ref().map_or(0, |e| e.len() / b.max(1));
         let est_batch = self.estimator_batch(r, &obs_all);
+        let mirror = match &self.mirror {
+            Some((om, am)) if self.cfg.mirror_loss > 0.0 => {
+                if om.len() != od || am.len() != ad {
+                    bail!(
+                        "the mirror covers {} observations and {} actions; the policy has {od} and {ad}",
+                        om.len(),
+                        am.len()
+                    );
+                }
+                let mut p = vec![0.0f32; ad * ad];
+                for i in 0..ad {
+                    p[i * ad + am.to[i]] = am.sign[i] as f32;
+                }
+                let mirrored = self.normalized(&self.obs_norm, &om.apply_rows(&r.actor_obs));
+                Some((mirrored, p))
+            }
+            _ if self.cfg.mirror_loss > 0.0 => {
+                bail!("ppo.mirror_loss is on but the env gave no mirror")
+            }
+            _ => None,
+        };
         let data = UpdateData {
             r,
             obs: obs_all,
@@ -712,6 +776,7 @@ impl Ppo {
             est_w,
             est_batch,
             dims: (od, cd, ad),
+            mirror,
         };
         let mut est_mse = 0.0;
         let mb = (b / self.cfg.minibatches.max(1)).max(1);

@@ -10,7 +10,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Result, anyhow};
+use anyhow::{Result, bail};
 use serde::Deserialize;
 
 use crate::artifacts::controller;
@@ -208,11 +208,9 @@ impl Stage for EvaluateStage {
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
         let p = &self.p;
         let robot = spec::load_robot_input(ctx.input("robot")?)?;
-        let hz = robot
-            .control
-            .as_ref()
-            .ok_or_else(|| anyhow!("robot {} has no control settings", robot.name))?
-            .control_hz;
+        if robot.control.is_none() {
+            bail!("robot {} has no control settings", robot.name);
+        }
         let expert = match &p.expert {
             Some(_) => Some(crate::artifacts::expert_clips::read(
                 ctx.input("expert")?,
@@ -282,16 +280,12 @@ impl Stage for EvaluateStage {
                     let (r, rec) =
                         eval::run_scenario(&robot, &mut agent, sc, &opts, expert.as_ref())?;
                     if let Some(rec) = rec {
-                        write_timeline(
-                            &rec_dir.join(format!("{label}_{}.csv", sc.name)),
-                            &rec,
-                            hz,
-                        )?;
+                        write_timeline(&rec_dir.join(format!("{label}_{}.csv", sc.name)), &rec)?;
                         crate::eval::recording::record(
                             &rec_dir.join(format!("{label}_{}.mcap", sc.name)),
                             &robot,
                             &sc.terrain,
-                            hz,
+                            rec.hz,
                             &rec.frames,
                             Some(&rec.active),
                         )?;
@@ -342,7 +336,8 @@ impl Stage for EvaluateStage {
 
 /// A recorded episode as a table (the switch timeline of HWC-LoCo Figure 8): time, the
 /// acting policy, roll, pitch, base height and ZMP phi per control step.
-fn write_timeline(path: &std::path::Path, rec: &eval::Recording, hz: f64) -> Result<()> {
+fn write_timeline(path: &std::path::Path, rec: &eval::Recording) -> Result<()> {
+    let hz = rec.hz;
     let mut w = csv::Writer::from_path(path)?;
     w.write_record(["t_s", "active", "roll", "pitch", "base_z", "zmp_phi"])?;
     for (k, (f, a)) in rec.frames.iter().zip(&rec.active).enumerate() {

@@ -147,10 +147,7 @@ impl StageKind for TrainPolicyKind {
                 (EnvConfig::uncertainty_set(), PpoConfig::default())
             }
             Preset::Hwcloco => (EnvConfig::default(), PpoConfig::default()),
-            Preset::Urg => (
-                EnvConfig::urg(),
-                PpoConfig::nfpo(PpoConfig::default().policy),
-            ),
+            Preset::Urg => (EnvConfig::urg(&p.robot), PpoConfig::urg()),
         };
         let mut errors = Vec::new();
         let env = params.decode_over("env", &env_base, &[]);

@@ -201,6 +201,9 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
                 (ppo, disc, state, None)
             }
         };
+    if ppo.cfg.mirror_loss > 0.0 {
+        ppo.mirror = Some(shared.mirror()?);
+    }
     let steps = ppo.cfg.steps_per_env;
     let mut restart_due = true;
     // Wall time per phase, for the log only (never in an artifact).
