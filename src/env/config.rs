@@ -102,6 +102,11 @@ pub struct ReferenceGait {
     pub amplitude: f64,
     /// Share of the period a leg stands (the URG `contact` reward's 0.55).
     pub stance: f64,
+    /// Sagittal hip swing per m/s of commanded v_x (rad s/m): a stance leg's hip pitch
+    /// moves from `stride * v_x` forward to as far back (the ankle keeping the sole
+    /// level), and swings forward again in the air, so the reference walks at the
+    /// command rather than marching in place. 0 marches.
+    pub stride: f64,
 }
 
 impl Default for ReferenceGait {
@@ -110,6 +115,7 @@ impl Default for ReferenceGait {
             enabled: false,
             amplitude: 0.3,
             stance: 0.55,
+            stride: 0.0,
         }
     }
 }
@@ -283,6 +289,11 @@ impl EnvConfig {
             rg.amplitude.is_finite() && rg.amplitude.abs() <= 1.0,
             &["reference_gait", "amplitude"],
             "must be a hip angle within +-1 rad",
+        );
+        need(
+            rg.stride.is_finite() && rg.stride.abs() <= 2.0,
+            &["reference_gait", "stride"],
+            "must be within +-2 rad s/m",
         );
         need(
             (0.0..1.0).contains(&rg.stance),

@@ -812,15 +812,22 @@ impl LocoEnv {
         }
         let period = shared.cfg.rewards.gait_period;
         let phase = (self.phase_t % period) / period;
+        // Hip pitch is negative forward on both robots, knee positive when bent.
+        let theta = rg.stride * self.command[0];
         for (k, [hip, knee, ankle]) in shared.gait_dofs.iter().enumerate() {
             let p = (phase + 0.5 * k as f64) % 1.0;
-            if p >= rg.stance {
-                let lift = rg.amplitude
-                    * (std::f64::consts::PI * (p - rg.stance) / (1.0 - rg.stance)).sin();
+            let sagittal = if p < rg.stance {
+                theta * (2.0 * p / rg.stance - 1.0)
+            } else {
+                let s = (p - rg.stance) / (1.0 - rg.stance);
+                let lift = rg.amplitude * (std::f64::consts::PI * s).sin();
                 out[*hip] -= lift;
                 out[*knee] += 2.0 * lift;
                 out[*ankle] -= lift;
-            }
+                theta * (std::f64::consts::PI * s).cos()
+            };
+            out[*hip] += sagittal;
+            out[*ankle] -= sagittal;
         }
         out
     }
