@@ -20,7 +20,7 @@ use super::nn::{
 };
 use super::normalizer::Normalizer;
 use super::policy::{Actor, Critic, PolicySpec, noise};
-use crate::robot::mirror::SignedPermutation;
+use crate::core::permutation::SignedPermutation;
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
