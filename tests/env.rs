@@ -593,6 +593,7 @@ fn the_mirror_loss_makes_the_policy_left_right_symmetric() {
             ppo,
             prior: None,
             constraint: None,
+            init: None,
             seed: 4,
             threads: 1,
         };
@@ -620,4 +621,79 @@ fn the_mirror_loss_makes_the_policy_left_right_symmetric() {
         mirrored < 0.25 * free,
         "asymmetry {mirrored:.5} with the mirror loss vs {free:.5} without"
     );
+}
+
+#[test]
+fn a_warm_started_policy_acts_as_the_one_it_starts_from_and_then_learns_on() {
+    use hwcpipe::learn::checkpoint;
+    use hwcpipe::learn::policy::PolicySpec;
+    use hwcpipe::learn::ppo::{Ppo, PpoConfig};
+    use hwcpipe::train::{Hooks, TrainSpec, train};
+    use std::sync::atomic::AtomicBool;
+    let s = shared("h1_lower", Terrain::flat(), EnvConfig::urg("h1_lower"));
+    let ppo = PpoConfig {
+        steps_per_env: 8,
+        ..PpoConfig::urg()
+    };
+    let spec = |init: Option<PathBuf>, ppo: PpoConfig| TrainSpec {
+        shared: s.clone(),
+        envs: 8,
+        iterations: 3,
+        checkpoint_every: 100,
+        ppo,
+        prior: None,
+        constraint: None,
+        init,
+        seed: 5,
+        threads: 1,
+    };
+    let cancel = AtomicBool::new(false);
+    let run = |spec: &TrainSpec| {
+        let dir = tempfile::tempdir().expect("tmp");
+        let hooks = Hooks {
+            checkpoint_dir: dir.path(),
+            cancel: &cancel,
+            progress: &|_, _, _| {},
+        };
+        train(spec, &hooks).expect("train").ppo
+    };
+    let first = run(&spec(None, ppo.clone()));
+    let art = tempfile::tempdir().expect("tmp");
+    checkpoint::save_policy(&first, &art.path().join("policy")).expect("save");
+    let obs = VecEnv::new(s.clone(), 8, 9, 1).expect("batch").actor_obs;
+
+    // Before any update it is the same policy, with this stage's settings and a fresh count.
+    let tuned_cfg = PpoConfig {
+        learning_rate: 1e-4,
+        ..ppo.clone()
+    };
+    let from = checkpoint::load(&art.path().join("policy")).expect("load");
+    let dims = (s.actor_dim, s.critic_dim, s.dofs());
+    let warm = Ppo::warm_start(tuned_cfg.clone(), from, dims, 1).expect("warm start");
+    assert_eq!(warm.act_deterministic(&obs), first.act_deterministic(&obs));
+    assert_eq!((warm.iteration, warm.lr), (0, 1e-4));
+
+    // Training from it moves it on from there.
+    let tuned = run(&spec(Some(art.path().to_path_buf()), tuned_cfg));
+    assert_eq!(tuned.iteration, 3);
+    assert_ne!(tuned.act_deterministic(&obs), first.act_deterministic(&obs));
+
+    // Other networks, or another env, are refused with the key that differs.
+    let other = PpoConfig {
+        policy: PolicySpec::Gaussian {
+            hidden: vec![16],
+            init_std: 0.8,
+        },
+        ..ppo.clone()
+    };
+    let from = checkpoint::load(&art.path().join("policy")).expect("load");
+    let err = Ppo::warm_start(other, from, dims, 1)
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("ppo.policy"), "{err}");
+    let from = checkpoint::load(&art.path().join("policy")).expect("load");
+    let err = Ppo::warm_start(ppo, from, (dims.0 + 1, dims.1, dims.2), 1)
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("this env has"), "{err}");
 }

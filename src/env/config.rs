@@ -403,7 +403,14 @@ impl EnvConfig {
     /// stand reward. The paper gives neither the share of extreme starts nor the stand
     /// weight: half of the resets, and -0.5 on the squared distance to the standing pose.
     pub fn uncertainty_set() -> EnvConfig {
-        let mut c = EnvConfig::default();
+        EnvConfig::recovery_of(EnvConfig::default())
+    }
+
+    /// `base` (a goal-tracking env: its observations, rewards and action semantics) as the
+    /// recovery env of [`EnvConfig::uncertainty_set`]: the perturbations, the extreme
+    /// starts and the stand reward added.
+    pub fn recovery_of(base: EnvConfig) -> EnvConfig {
+        let mut c = base;
         c.disturbances.enabled = true;
         c.noise = Noise::table7();
         c.commands.malicious = true;

@@ -54,6 +54,19 @@ pub enum PolicySpec {
     },
 }
 
+impl PolicySpec {
+    /// Whether both describe the same networks (the Gaussian's initial std only seeds a
+    /// fresh policy, so it does not count).
+    pub fn same_networks(&self, other: &PolicySpec) -> bool {
+        match (self, other) {
+            (PolicySpec::Gaussian { hidden: a, .. }, PolicySpec::Gaussian { hidden: b, .. }) => {
+                a == b
+            }
+            (a, b) => a == b,
+        }
+    }
+}
+
 fn default_hidden() -> Vec<usize> {
     vec![512, 256, 128]
 }

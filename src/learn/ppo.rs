@@ -570,6 +570,55 @@ impl Ppo {
         })
     }
 
+    /// A learner that starts from `from`'s networks and normalizers (fine-tuning): `cfg`'s
+    /// settings, a fresh optimizer and iteration count. The networks must be the ones
+    /// `cfg` describes, and the env's (actor obs, critic obs, actions) must be `from`'s.
+    pub fn warm_start(
+        cfg: PpoConfig,
+        from: Ppo,
+        dims: (usize, usize, usize),
+        seed: u64,
+    ) -> Result<Ppo> {
+        let theirs = (from.obs_norm.dim(), from.critic_norm.dim(), from.act_dim);
+        if theirs != dims {
+            bail!(
+                "the policy takes {} actor / {} critic observations and gives {} actions; this \
+                 env has {} / {} and takes {}",
+                theirs.0,
+                theirs.1,
+                theirs.2,
+                dims.0,
+                dims.1,
+                dims.2
+            );
+        }
+        let same = [
+            ("ppo.policy", from.cfg.policy.same_networks(&cfg.policy)),
+            (
+                "ppo.critic_hidden",
+                from.cfg.critic_hidden == cfg.critic_hidden,
+            ),
+            ("ppo.history", from.cfg.history == cfg.history),
+            ("ppo.estimator", from.cfg.estimator == cfg.estimator),
+        ];
+        if let Some((key, _)) = same.iter().find(|(_, ok)| !ok) {
+            bail!(
+                "{key} differs from the policy's: the networks must be the same to start from it"
+            );
+        }
+        Ok(Ppo {
+            lr: cfg.learning_rate,
+            cfg,
+            optim: new_optim(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            iteration: 0,
+            nan_trips_total: 0,
+            consecutive_trips: 0,
+            mirror: None,
+            ..from
+        })
+    }
+
     /// The actor's whole input for normalized observations: the observation features and,
     /// with an estimator, its features. `model` is the inference copy, so the estimator's
     /// part carries no gradient (PPO's loss does not train the estimator).

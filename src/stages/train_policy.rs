@@ -39,7 +39,8 @@ pub enum Preset {
     /// the uncertainty set (`EnvConfig::uncertainty_set`).
     #[default]
     Hwcloco,
-    /// NFPO's URG task: unitree_rl_gym rewards and observations, NFPO Table S1 PPO.
+    /// NFPO's URG task: unitree_rl_gym rewards and observations, NFPO Table S1 PPO; for
+    /// `recovery`, the URG env under the uncertainty set (`EnvConfig::recovery_of`).
     Urg,
 }
 
@@ -59,6 +60,10 @@ struct TrainParams {
     uncertainty: Option<String>,
     #[serde(default)]
     preset: Preset,
+    /// A `train_policy` output to start from: its networks and normalizers, with a fresh
+    /// optimizer and this stage's settings (fine-tuning, e.g. recovery from goal tracking).
+    #[serde(default)]
+    init: Option<String>,
     #[serde(default = "default_envs")]
     envs: usize,
     iterations: u64,
@@ -121,6 +126,7 @@ struct TrainPolicyStage {
     terrain: String,
     expert: Option<String>,
     uncertainty: Option<String>,
+    init: Option<String>,
     envs: usize,
     iterations: u64,
     checkpoint_every: u64,
@@ -147,6 +153,10 @@ impl StageKind for TrainPolicyKind {
                 (EnvConfig::uncertainty_set(), PpoConfig::default())
             }
             Preset::Hwcloco => (EnvConfig::default(), PpoConfig::default()),
+            Preset::Urg if p.role == Role::Recovery => (
+                EnvConfig::recovery_of(EnvConfig::urg(&p.robot)),
+                PpoConfig::urg(),
+            ),
             Preset::Urg => (EnvConfig::urg(&p.robot), PpoConfig::urg()),
         };
         let mut errors = Vec::new();
@@ -233,6 +243,7 @@ impl StageKind for TrainPolicyKind {
             terrain: p.terrain,
             expert: p.expert,
             uncertainty: p.uncertainty,
+            init: p.init,
             envs: p.envs,
             iterations: p.iterations,
             checkpoint_every: p.checkpoint_every,
@@ -251,7 +262,11 @@ impl Stage for TrainPolicyStage {
             InputDecl::param("robot", &self.robot, super::ROBOT),
             InputDecl::param("terrain", &self.terrain, super::TERRAIN),
         ];
-        for (name, spec) in [("expert", &self.expert), ("uncertainty", &self.uncertainty)] {
+        for (name, spec) in [
+            ("expert", &self.expert),
+            ("uncertainty", &self.uncertainty),
+            ("init", &self.init),
+        ] {
             if let Some(s) = spec {
                 v.push(InputDecl::param(name, s, InputKind::Path));
             }
@@ -315,6 +330,10 @@ impl Stage for TrainPolicyStage {
                 signal: CostSignal::ZmpPhi,
                 config,
             }),
+            init: match &self.init {
+                Some(_) => Some(ctx.input("init")?.to_path_buf()),
+                None => None,
+            },
             seed: ctx.seed,
             threads: ctx.threads,
         };

@@ -56,6 +56,8 @@ pub struct TrainSpec {
     pub ppo: PpoConfig,
     pub prior: Option<MotionPrior>,
     pub constraint: Option<Constraint>,
+    /// A trained policy's directory (its `policy/`) to start from instead of fresh networks.
+    pub init: Option<std::path::PathBuf>,
     pub seed: u64,
     pub threads: usize,
 }
@@ -184,9 +186,25 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
                     .estimator
                     .as_ref()
                     .map(|_| shared.estimator_targets());
-                let mut ppo =
-                    Ppo::with_targets(spec.ppo.clone(), a_dim, c_dim, n, targets, spec.seed)?;
-                ppo.seed_normalizers(&vec.actor_obs, &vec.critic_obs);
+                let ppo = match &spec.init {
+                    Some(dir) => {
+                        let from = checkpoint::load(&dir.join("policy"))?;
+                        Ppo::warm_start(spec.ppo.clone(), from, (a_dim, c_dim, n), spec.seed)
+                            .with_context(|| format!("init {}", dir.display()))?
+                    }
+                    None => {
+                        let mut ppo = Ppo::with_targets(
+                            spec.ppo.clone(),
+                            a_dim,
+                            c_dim,
+                            n,
+                            targets,
+                            spec.seed,
+                        )?;
+                        ppo.seed_normalizers(&vec.actor_obs, &vec.critic_obs);
+                        ppo
+                    }
+                };
                 let disc = spec.prior.as_ref().map(|p| new_disc(p, disc_seed));
                 let state = TrainerState {
                     format: 1,
