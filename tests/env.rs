@@ -239,6 +239,42 @@ fn disturbances_on_every_body_topple_more_robots_than_none() {
 }
 
 #[test]
+fn a_disturbance_with_a_duration_acts_for_that_long_and_then_stops() {
+    // Same seed, same draws: a held disturbance and a 0.1 s one move the robots alike for
+    // the first 0.1 s (10 control steps at 100 Hz) and apart from then on.
+    let run = |duration_s: Option<f64>| {
+        let mut cfg = EnvConfig::nominal();
+        cfg.commands.vx = [0.0, 0.0];
+        cfg.disturbances.enabled = true;
+        cfg.disturbances.duration_s = duration_s;
+        let robot = spec::load(&root(), "h1").expect("robot");
+        let gains = robot.control.as_ref().and_then(|c| c.stand_gains.clone());
+        let s = EnvShared::new(
+            robot,
+            Terrain::flat(),
+            cfg,
+            SimOptions::default(),
+            Drive::Pd,
+            gains,
+        )
+        .expect("env");
+        let mut b = VecEnv::new(s, 2, 4, 1).expect("batch");
+        let zero = vec![0.0f32; 2 * 19];
+        (0..14)
+            .map(|_| {
+                b.step(&zero).expect("step");
+                b.actor_obs.clone()
+            })
+            .collect::<Vec<_>>()
+    };
+    let (held, impulse) = (run(None), run(Some(0.1)));
+    for t in 0..10 {
+        assert_eq!(held[t], impulse[t], "step {t}: the same draw acts on both");
+    }
+    assert_ne!(held[11], impulse[11], "the impulse has stopped by step 11");
+}
+
+#[test]
 fn domain_randomization_changes_mass_between_envs() {
     let s = shared("h1", Terrain::flat(), EnvConfig::default());
     let mut b = VecEnv::new(s.clone(), 4, 9, 1).expect("batch");

@@ -380,6 +380,13 @@ impl EnvConfig {
             "must be >= 0 (Hz)",
         );
         need(
+            self.disturbances
+                .duration_s
+                .is_none_or(|d| d.is_finite() && d > 0.0),
+            &["disturbances", "duration_s"],
+            "must be a positive duration (s)",
+        );
+        need(
             (0.0..=1.0).contains(&self.init.extreme_probability),
             &["init", "extreme_probability"],
             "a probability lies in [0, 1]",
@@ -720,6 +727,10 @@ pub struct Disturbances {
     pub force_n: f64,
     pub torque_nm: f64,
     pub hz: f64,
+    /// How long each draw acts (s), from the start of its period; none: the whole period
+    /// (A.4). Short draws are impulses like Table 3's pushes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f64>,
     /// `all` bodies or only the `base`.
     pub bodies: DisturbedBodies,
 }
@@ -739,6 +750,7 @@ impl Default for Disturbances {
             force_n: 200.0,
             torque_nm: 200.0,
             hz: 1.0,
+            duration_s: None,
             bodies: DisturbedBodies::All,
         }
     }

@@ -866,6 +866,13 @@ impl LocoEnv {
                 self.wrenches.push((f * k, t * k));
             }
         }
+        // A draw shorter than its period stops acting after `duration_s`.
+        let held = dist.duration_s.map_or(u64::MAX, |d| {
+            (d / shared.control_dt).round().max(1.0) as u64
+        });
+        if dist.enabled && held < per && self.step_in_episode % per == held {
+            self.wrenches.clear();
+        }
         let mut wrenches = self.wrenches.clone();
         if let Some((f, t, left)) = &mut self.push {
             if wrenches.is_empty() {

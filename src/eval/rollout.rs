@@ -96,6 +96,7 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
             force_n: opts.push_n,
             torque_nm: 0.0,
             hz: 1.0,
+            duration_s: None,
             bodies: DisturbedBodies::Base,
         };
     }
