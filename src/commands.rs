@@ -269,12 +269,34 @@ pub fn report(ws: &Workspace, pipeline: Option<&Path>, sets: &[String], open: bo
         ));
     }
     html.push_str("</table></section>\n");
+    // The headline's line: the run time of every stage that ran, and their sum.
+    let ran: Vec<(String, f64)> = all
+        .iter()
+        .filter_map(|(sid, st)| match st {
+            StageStatus::UpToDate { entry, .. } => entry.seconds.map(|s| (sid.clone(), s)),
+            _ => None,
+        })
+        .collect();
+    let times = if ran.is_empty() {
+        String::new()
+    } else {
+        let list: Vec<String> = ran
+            .iter()
+            .map(|(sid, s)| format!("{} {s:.0} s", crate::report::esc(sid)))
+            .collect();
+        format!(
+            "<p>Stage run times (when each last ran; stages that ran together overlap): {}; \
+             sum {:.0} s.</p>",
+            list.join(", "),
+            ran.iter().map(|(_, s)| s).sum::<f64>()
+        )
+    };
     let out_dir = store.dir.join("reports");
     std::fs::create_dir_all(&out_dir)?;
     let out = out_dir.join(format!("{}.html", p.name));
     crate::pipeline::store::write_atomic(
         &out,
-        crate::report::with_run_section(&page, &html).as_bytes(),
+        crate::report::with_run_section(&page, &html, &times).as_bytes(),
     )?;
     crate::pipeline::store::write_atomic(
         &out_dir.join(format!("{}.md", p.name)),

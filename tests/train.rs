@@ -35,7 +35,7 @@ kind = "retarget"
 robot = "h1"
 motions = "@motions"
 labels = ["walk"]
-record = 0
+record = 1
 
 [stages.walk]
 kind = "train_policy"
@@ -379,6 +379,33 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
             "the page would fetch something: {fetch}"
         );
     }
+    // The headline comes first: whether each controller walks, and the budget.
+    let first = html.find("<h2>").map(|i| &html[i..]);
+    assert!(
+        first.is_some_and(|h| h.starts_with("<h2>Headline</h2>\n<h3>")),
+        "the page opens on the headline"
+    );
+    assert!(html.contains("<h3>eval: does it walk?</h3>") && html.contains("<h3>Budget</h3>"));
+    let walks = if eval["stand"]["flat_forward"]["success_rate"].as_f64() >= Some(0.9)
+        && eval["stand"]["flat_forward"]["vx_abs_error"].as_f64() <= Some(0.25)
+    {
+        "yes"
+    } else {
+        "no"
+    };
+    assert!(
+        html.contains(&format!("<tr><td>stand</td><td><b>{walks}</b></td>")),
+        "the headline's verdict for stand is {walks}"
+    );
+    // A filmstrip per recorded episode, and one of the retargeted clip beside the human.
+    assert!(
+        html.contains("first recorded clip: the robot"),
+        "no clip filmstrip"
+    );
+    assert!(
+        html.contains("walk_flat_stand: filmstrip"),
+        "no episode filmstrip"
+    );
     for section in [
         "expert: retargeting quality",
         "walk: training curves",
@@ -416,6 +443,10 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
     assert!(
         full.contains("<td>uncertainty</td><td>uncertainty_set</td><td>walk</td>"),
         "{full}"
+    );
+    assert!(
+        full.contains("Stage run times (when each last ran") && !full.contains("<!--run-times-->"),
+        "the headline gets the run times"
     );
 
     let chromium = ["chromium", "chromium-browser"].into_iter().find(|c| {
@@ -455,6 +486,50 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
     assert!(
         size > 60_000,
         "screenshot of {size} bytes: the page did not render"
+    );
+
+    // The filmstrip is drawn: alone on a page it renders to much more than the same strip
+    // with its stick figures taken out (frame lines and labels only).
+    let start = html.find("<svg class=\"filmstrip\"").expect("a filmstrip");
+    let strip = &html[start..start + html[start..].find("</svg>").expect("svg end") + 6];
+    let bare: String = strip
+        .split("<path ")
+        .enumerate()
+        .map(|(i, part)| match i {
+            0 => part,
+            _ => part.split_once("/>").map_or("", |(_, rest)| rest),
+        })
+        .collect();
+    assert!(
+        bare.len() < strip.len() / 2,
+        "the strip is mostly its figures"
+    );
+    let render = |name: &str, svg: &str| {
+        let page = ws.path(&format!("{name}.html"));
+        std::fs::write(
+            &page,
+            format!("<html><body style=\"margin:0\">{svg}</body></html>"),
+        )
+        .expect("page");
+        let png = ws.path(&format!("{name}.png"));
+        Command::new(chromium)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--hide-scrollbars",
+            ])
+            .arg("--window-size=2000,260")
+            .arg(format!("--screenshot={}", png.display()))
+            .arg(format!("file://{}", page.display()))
+            .output()
+            .expect("chromium");
+        std::fs::metadata(&png).map_or(0, |m| m.len())
+    };
+    let (drawn, empty) = (render("strip", strip), render("bare", &bare));
+    assert!(
+        empty > 0 && drawn > 2 * empty,
+        "filmstrip screenshot {drawn} bytes vs {empty} without its figures: not drawn"
     );
 }
 

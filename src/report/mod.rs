@@ -4,6 +4,8 @@
 //! an uncertainty set (`stats.json`), an evaluation (`tables.md`), a retargeting
 //! (`clips.json`); anything else shows its `metrics.json`.
 
+pub mod filmstrip;
+pub mod headline;
 pub mod plots;
 
 use std::collections::BTreeMap;
@@ -42,6 +44,10 @@ pub fn esc(s: &str) -> String {
 /// keys, cache status, run times) with `with_run_section`.
 pub fn build(title: &str, sources: &[Source]) -> Result<Built> {
     let mut b = Builder::default();
+    if let Some((html, md)) = headline::section(sources)? {
+        b.sections.push(("Headline".into(), html));
+        let _ = writeln!(b.markdown, "## Headline\n\n{md}");
+    }
     for s in sources {
         b.source(s)
             .with_context(|| format!("report source {} ({})", s.label, s.dir.display()))?;
@@ -74,16 +80,18 @@ pub fn build(title: &str, sources: &[Source]) -> Result<Built> {
     })
 }
 
-/// Puts `section` (HTML) into a built page at its run marker.
-pub fn with_run_section(page: &str, section: &str) -> String {
+/// Puts `section` (HTML) into a built page at its run marker, and `times` (HTML) at the
+/// headline's.
+pub fn with_run_section(page: &str, section: &str, times: &str) -> String {
     page.replacen("<!--run-->", section, 1)
+        .replacen(headline::RUN_TIMES_MARKER, times, 1)
 }
 
 const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:1200px;color:#222}\
 nav a{margin-right:10px}section{margin-top:28px}.plots{display:flex;flex-wrap:wrap;gap:8px}figure{margin:0}\
 table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:3px 8px;\
 text-align:right;font-size:13px}th{background:#eee}td:first-child,th:first-child{text-align:left}\
-.note{color:#666;font-size:13px}";
+.note{color:#666;font-size:13px}.strip{overflow-x:auto;margin:6px 0}";
 
 #[derive(Default)]
 struct Builder {
@@ -99,6 +107,23 @@ impl Builder {
             Some(s) => {
                 self.plots += 1;
                 let _ = write!(out, "<figure class=\"plot\">{s}</figure>");
+            }
+            None => self.empty.push(title.to_string()),
+        }
+    }
+
+    /// A filmstrip under its caption (one SVG, counted with the plots).
+    fn strip(&mut self, out: &mut String, title: &str, svg: Option<String>) {
+        match svg {
+            Some(svg) => {
+                self.plots += 1;
+                let _ = write!(
+                    out,
+                    "<figure class=\"strip\"><figcaption class=\"note\">{} (every {} s: \
+                     side view above top view, feet in contact in red)</figcaption>{svg}</figure>",
+                    esc(title),
+                    filmstrip::EVERY_S
+                );
             }
             None => self.empty.push(title.to_string()),
         }
@@ -272,6 +297,16 @@ impl Builder {
             self.plot(&mut body, &title, svg);
         }
         body.push_str("</div>");
+        // The first episode of every recorded controller and scenario, as a filmstrip.
+        for f in files
+            .iter()
+            .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
+        {
+            let name = f.file_stem().and_then(|n| n.to_str()).unwrap_or("?");
+            let title = format!("{name}: filmstrip");
+            let svg = filmstrip::from_recording(f, "/robot/scene", Some("/robot/contacts"))?;
+            self.strip(&mut body, &title, svg);
+        }
         let _ = writeln!(self.markdown, "## {}\n\n{md}\n", s.label);
         self.sections
             .push((format!("{}: evaluation", s.label), body));
@@ -287,6 +322,12 @@ impl Builder {
                 let _ = write!(body, "<tr><td>{}</td><td>{}</td></tr>", esc(k), fmt_num(*v));
             }
             body.push_str("</table>");
+            let preview = s.dir.join("preview.mcap");
+            if preview.is_file() {
+                let title = "first recorded clip: the robot (blue) and the scaled human (orange)";
+                let svg = filmstrip::from_recording(&preview, "/retarget/scene", None)?;
+                self.strip(&mut body, title, svg);
+            }
             return self.finish(s, "retargeting quality", body, 12);
         }
         self.finish(s, "metrics", String::new(), 12)
