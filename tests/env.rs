@@ -197,6 +197,21 @@ fn extreme_resets_start_from_collected_states() {
     assert!(format!("{err}").contains("columns"), "{err}");
 }
 
+/// H1 on flat ground under the stand gains, which hold the default pose by PD alone.
+fn standing_h1(cfg: EnvConfig) -> Arc<EnvShared> {
+    let robot = spec::load(&root(), "h1").expect("robot");
+    let gains = robot.control.as_ref().and_then(|c| c.stand_gains.clone());
+    EnvShared::new(
+        robot,
+        Terrain::flat(),
+        cfg,
+        SimOptions::default(),
+        Drive::Pd,
+        gains,
+    )
+    .expect("env")
+}
+
 #[test]
 fn disturbances_on_every_body_topple_more_robots_than_none() {
     // The stand gains hold the default pose indefinitely, so every fall is the pushes'.
@@ -206,17 +221,7 @@ fn disturbances_on_every_body_topple_more_robots_than_none() {
         cfg.commands.vy = [0.0, 0.0];
         cfg.commands.wz = [0.0, 0.0];
         cfg.disturbances.enabled = enabled;
-        let robot = spec::load(&root(), "h1").expect("robot");
-        let gains = robot.control.as_ref().and_then(|c| c.stand_gains.clone());
-        let s = EnvShared::new(
-            robot,
-            Terrain::flat(),
-            cfg,
-            SimOptions::default(),
-            Drive::Pd,
-            gains,
-        )
-        .expect("env");
+        let s = standing_h1(cfg);
         let mut b = VecEnv::new(s, 8, 4, 2).expect("batch");
         let zero = vec![0.0f32; 8 * 19];
         let mut fell = [false; 8];
@@ -247,17 +252,7 @@ fn a_disturbance_with_a_duration_acts_for_that_long_and_then_stops() {
         cfg.commands.vx = [0.0, 0.0];
         cfg.disturbances.enabled = true;
         cfg.disturbances.duration_s = duration_s;
-        let robot = spec::load(&root(), "h1").expect("robot");
-        let gains = robot.control.as_ref().and_then(|c| c.stand_gains.clone());
-        let s = EnvShared::new(
-            robot,
-            Terrain::flat(),
-            cfg,
-            SimOptions::default(),
-            Drive::Pd,
-            gains,
-        )
-        .expect("env");
+        let s = standing_h1(cfg);
         let mut b = VecEnv::new(s, 2, 4, 1).expect("batch");
         let zero = vec![0.0f32; 2 * 19];
         (0..14)

@@ -363,6 +363,22 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
 /// The report: every source has its section, plots have data, the tables hold the
 /// evaluation's numbers, `hwcpipe report` adds the run facts, and the page renders in
 /// headless Chromium (required where `HWCPIPE_REQUIRE_CHROMIUM` is set, as in CI).
+/// Headless Chromium's screenshot of `page` at `window` ("width,height") into `png`.
+fn screenshot(chromium: &str, page: &Path, png: &Path, window: &str) -> std::process::Output {
+    Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+        ])
+        .arg(format!("--window-size={window}"))
+        .arg(format!("--screenshot={}", png.display()))
+        .arg(format!("file://{}", page.display()))
+        .output()
+        .expect("chromium")
+}
+
 fn check_report(ws: &Ws, eval: &serde_json::Value) {
     let dir = output(ws, "report");
     let html = std::fs::read_to_string(dir.join("report.html")).expect("report");
@@ -464,18 +480,7 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
         return;
     };
     let shot = ws.path("report.png");
-    let out = Command::new(chromium)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--hide-scrollbars",
-        ])
-        .arg("--window-size=1280,4000")
-        .arg(format!("--screenshot={}", shot.display()))
-        .arg(format!("file://{}", page.display()))
-        .output()
-        .expect("chromium");
+    let out = screenshot(chromium, &page, &shot, "1280,4000");
     assert!(
         shot.is_file(),
         "no screenshot: {}",
@@ -512,18 +517,7 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
         )
         .expect("page");
         let png = ws.path(&format!("{name}.png"));
-        Command::new(chromium)
-            .args([
-                "--headless",
-                "--no-sandbox",
-                "--disable-gpu",
-                "--hide-scrollbars",
-            ])
-            .arg("--window-size=2000,260")
-            .arg(format!("--screenshot={}", png.display()))
-            .arg(format!("file://{}", page.display()))
-            .output()
-            .expect("chromium");
+        screenshot(chromium, &page, &png, "2000,260");
         std::fs::metadata(&png).map_or(0, |m| m.len())
     };
     let (drawn, empty) = (render("strip", strip), render("bare", &bare));
