@@ -51,7 +51,7 @@ fn read(path: &Path, scene_topic: &str, contacts_topic: Option<&str>) -> Result<
         let topic = msg.channel.topic.as_str();
         let t = msg.log_time as f64 * 1e-9;
         if Some(topic) == contacts_topic {
-            let v: serde_json::Value = serde_json::from_slice(&msg.data)?;
+            let v = message_json(path, topic, &msg.data)?;
             let feet = v["feet"].as_array().into_iter().flatten();
             let down = feet
                 .filter(|f| f["in_contact"].as_bool() == Some(true))
@@ -71,7 +71,7 @@ fn read(path: &Path, scene_topic: &str, contacts_topic: Option<&str>) -> Result<
             continue;
         }
         next_s += EVERY_S;
-        let v: serde_json::Value = serde_json::from_slice(&msg.data)?;
+        let v = message_json(path, topic, &msg.data)?;
         let figures = v["entities"]
             .as_array()
             .into_iter()
@@ -95,6 +95,11 @@ fn read(path: &Path, scene_topic: &str, contacts_topic: Option<&str>) -> Result<
         }
     }
     Ok(frames)
+}
+
+fn message_json(path: &Path, topic: &str, data: &[u8]) -> Result<serde_json::Value> {
+    serde_json::from_slice(data)
+        .with_context(|| format!("{}: a message on {topic} is not JSON", path.display()))
 }
 
 fn point3(v: &serde_json::Value) -> Option<[f64; 3]> {
