@@ -590,6 +590,14 @@ pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> R
     Ok(0)
 }
 
+/// `hwcpipe schema`: the pipeline format's JSON Schema.
+pub fn schema() -> Result<i32> {
+    print_json(&crate::pipeline::schema::pipeline_schema(
+        &crate::stages::registry(),
+    ))?;
+    Ok(0)
+}
+
 pub fn kinds(json: bool) -> Result<i32> {
     let reg = crate::stages::registry();
     if json {

@@ -127,6 +127,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// The JSON Schema of the pipeline format (every stage kind's parameters, their types,
+    /// defaults and doc text), for editors: see the README.
+    Schema,
     /// The stage kinds this build knows.
     Kinds {
         #[arg(long)]
@@ -463,6 +466,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             dry_run,
             json,
         } => commands::gc(&ws()?, pipelines, dry_run, json),
+        Cmd::Schema => commands::schema(),
         Cmd::Kinds { json } => commands::kinds(json),
         Cmd::Selftest { names, list, json } => commands::selftest(&names, list, json),
         Cmd::Rollout {

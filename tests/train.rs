@@ -358,6 +358,118 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
     assert_eq!(active, 300, "one active-policy message per control step");
 
     check_report(&ws, &e);
+
+    // The curves as TensorBoard reads them: in the outputs, and live beside the logs
+    // (the killed attempt's file and the resumed one's).
+    check_tensorboard(&walk, &walk.join("curves.csv"), "iteration", true);
+    check_tensorboard(&sel, &sel.join("curves.csv"), "step", true);
+    let live = std::fs::read_dir(ws.path(".hwcpipe/logs"))
+        .expect("logs")
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| {
+            p.is_dir()
+                && p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("walk-"))
+        })
+        .expect("a live TensorBoard directory for walk");
+    let files = std::fs::read_dir(&live).expect("live").count();
+    assert!(files >= 2, "one event file per attempt: {files}");
+    check_tensorboard(&live, &walk.join("curves.csv"), "iteration", false);
+}
+
+/// Reads the event files in `dir` with the Python `tensorboard` package's reader (required
+/// where `HWCPIPE_REQUIRE_TENSORBOARD` is set, as in CI) and checks each scalar series
+/// against the CSV's column (as f32): all of them, or (`whole` false, a live directory
+/// whose attempts overlap) the last value at each step.
+fn check_tensorboard(dir: &Path, csv: &Path, step_column: &str, whole: bool) {
+    let script = r#"
+import csv, json, sys, math
+from tensorboard.backend.event_processing import event_accumulator as ea
+acc = ea.EventAccumulator(sys.argv[1], size_guidance={ea.SCALARS: 0})
+acc.Reload()
+out = {}
+for tag in acc.Tags()["scalars"]:
+    out[tag] = [[e.step, e.value] for e in acc.Scalars(tag)]
+print(json.dumps(out))
+"#;
+    let available = Command::new("python3")
+        .args(["-c", "import tensorboard"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !available {
+        assert!(
+            std::env::var_os("HWCPIPE_REQUIRE_TENSORBOARD").is_none(),
+            "HWCPIPE_REQUIRE_TENSORBOARD is set but python3 cannot import tensorboard"
+        );
+        eprintln!("skipping the TensorBoard read-back: pip install tensorboard");
+        return;
+    }
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(dir)
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "tensorboard reader: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let series: std::collections::BTreeMap<String, Vec<(u64, f64)>> =
+        serde_json::from_slice(&out.stdout).expect("json");
+    let mut reader = csv::Reader::from_path(csv).expect("csv");
+    let header: Vec<String> = reader
+        .headers()
+        .expect("header")
+        .iter()
+        .map(String::from)
+        .collect();
+    let rows: Vec<csv::StringRecord> = reader.records().map(|r| r.expect("row")).collect();
+    let col = |name: &str| header.iter().position(|h| h == name).expect("column");
+    let step = col(step_column);
+    let mut checked = 0;
+    for (tag, points) in &series {
+        let name = tag.rsplit('/').next().expect("tag");
+        let c = col(name);
+        // The CSV's defined cells, as TensorBoard stores them (f32).
+        let want: Vec<(u64, f64)> = rows
+            .iter()
+            .filter(|r| !r[c].is_empty())
+            .map(|r| {
+                let v: f64 = r[c].parse().expect("number");
+                (r[step].parse().expect("step"), v as f32 as f64)
+            })
+            .collect();
+        let got: Vec<(u64, f64)> = if whole {
+            points.clone()
+        } else {
+            let last: std::collections::BTreeMap<u64, f64> = points.iter().copied().collect();
+            last.into_iter().collect()
+        };
+        let same = |a: f64, b: f64| a == b || (a.is_nan() && b.is_nan());
+        assert!(
+            got.len() == want.len()
+                && got
+                    .iter()
+                    .zip(&want)
+                    .all(|(g, w)| g.0 == w.0 && same(g.1, w.1)),
+            "{}: {tag}: TensorBoard {got:?} vs CSV {want:?}",
+            dir.display()
+        );
+        checked += 1;
+    }
+    // Every column but the step, where it has a value.
+    let defined = (0..header.len())
+        .filter(|&c| c != step && rows.iter().any(|r| !r[c].is_empty()))
+        .count();
+    assert_eq!(
+        checked,
+        defined,
+        "{}: tags {:?}",
+        dir.display(),
+        series.keys()
+    );
 }
 
 /// The report: every source has its section, plots have data, the tables hold the

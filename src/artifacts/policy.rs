@@ -1,7 +1,7 @@
 //! A `train_policy` output: the PPO checkpoint (`policy/`), the actor as ONNX
 //! (`actor.onnx`), the env it was trained in (`env.toml`: observations and actions are
 //! only meaningful in it), the motion prior's critic (`discriminator/`, with one) and the
-//! learning curves (`curves.csv`).
+//! learning curves (`curves.csv`; as TensorBoard events, `events.out.tfevents.curves`).
 
 use std::path::Path;
 
@@ -41,7 +41,8 @@ pub fn write(
         out.join("env.toml"),
         toml::to_string(env).context("env.toml")?,
     )?;
-    crate::train::curves::write_csv(&out.join("curves.csv"), curves)
+    crate::train::curves::write_csv(&out.join("curves.csv"), curves)?;
+    crate::train::curves::write_tfevents(out, curves)
 }
 
 /// Whether `dir` looks like a `train_policy` output.

@@ -7,7 +7,9 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 /// Which observation and reward layout the env produces.
-#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(
+    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
     /// HWC-LoCo A.2: [w, roll, pitch, q - q0, qd, a_prev, g] + command (65 + 3 on H1,
@@ -20,7 +22,7 @@ pub enum Profile {
     Urg,
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
     pub profile: Profile,
@@ -59,7 +61,7 @@ pub struct EnvConfig {
 }
 
 /// One PD gain override (`[[env.gains]]`).
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GainRule {
     /// Applies to every dof whose joint name contains this.
@@ -71,7 +73,7 @@ pub struct GainRule {
 
 /// legged_gym's `push_robots`: every `interval_s` of an episode the base's horizontal
 /// velocity is replaced by one uniform in +- `max_speed` per axis (off at 0).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Kicks {
     pub interval_s: f64,
@@ -93,7 +95,7 @@ impl Default for Kicks {
 /// ankle pitch back by the same, so the sole lifts level; stance legs keep the default
 /// pose. The PD target is the default pose plus this plus the scaled action. The
 /// legs' phases are the gait clock's (`rewards.gait_period`, half a period apart).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReferenceGait {
     pub enabled: bool,
@@ -437,7 +439,7 @@ impl EnvConfig {
 }
 
 /// legged_gym's observation scales.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ObsScales {
     pub lin_vel: f64,
@@ -461,7 +463,7 @@ impl Default for ObsScales {
 }
 
 /// Velocity commands (HWC-LoCo A.2 ranges).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Commands {
     pub vx: [f64; 2],
@@ -498,7 +500,7 @@ impl Default for Commands {
 }
 
 /// Reward terms by name with their weights; the terms themselves are in `reward.rs`.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Rewards {
     /// sigma^2 of the linear and angular tracking terms of r_T.
@@ -528,7 +530,20 @@ pub struct Rewards {
     pub soft_dof_limit: f64,
     /// Contacts of non-foot bodies above this force count as collisions (N).
     pub collision_force: f64,
+    /// Weight per reward term (`env/reward.rs` names them); a term left out keeps the
+    /// preset's weight.
+    #[schemars(schema_with = "reward_weights_schema")]
     pub weights: BTreeMap<String, f64>,
+}
+
+/// The weights table: a number per known reward term.
+fn reward_weights_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    let names: Vec<&str> = crate::env::reward::TERMS.iter().map(|(n, _)| *n).collect();
+    schemars::json_schema!({
+        "type": "object",
+        "propertyNames": { "enum": names },
+        "additionalProperties": { "type": "number" },
+    })
 }
 
 impl Default for Rewards {
@@ -609,7 +624,9 @@ impl Rewards {
 }
 
 /// The point of a foot whose height `feet_swing_height` measures.
-#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(
+    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum SwingPoint {
     /// The sole's centre.
@@ -623,7 +640,7 @@ pub enum SwingPoint {
 /// `pd_gains` scales kp and kd by 1 + U(-v, v) at every control step. The default is the
 /// learning env's (the official HWC-LoCo code; the paper gives none): Table 7's
 /// "hardware magnification" levels belong to the uncertainty set (`Noise::table7`).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Noise {
     pub enabled: bool,
@@ -682,7 +699,7 @@ impl Noise {
 }
 
 /// Domain randomization (HWC-LoCo Table 8), drawn at every reset.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Randomization {
     pub enabled: bool,
@@ -720,7 +737,7 @@ impl Default for Randomization {
 /// resampled at `hz`: on the base, or on every body with the limit scaled by the body's
 /// share of the robot's mass (the paper's "multi-scale"; full limits on every link made
 /// light links diverge).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Disturbances {
     pub enabled: bool,
@@ -735,7 +752,9 @@ pub struct Disturbances {
     pub bodies: DisturbedBodies,
 }
 
-#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(
+    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum DisturbedBodies {
     #[default]
@@ -758,7 +777,7 @@ impl Default for Disturbances {
 
 /// Initial states. A normal reset stands the robot in its default pose on its tile; with
 /// probability `extreme_probability` it starts from Table 9's ranges instead.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Init {
     /// Yaw of a normal reset, uniform in +- this (rad).
@@ -799,7 +818,7 @@ impl Default for Init {
 }
 
 /// HWC-LoCo Table 9.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExtremeInit {
     pub lin_vel_x: [f64; 2],
@@ -831,7 +850,7 @@ impl Default for ExtremeInit {
 }
 
 /// When an episode ends early.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Terminations {
     /// Contact of a robot.toml `[termination]` link with the ground above this force (N).
@@ -856,7 +875,7 @@ impl Default for Terminations {
 
 /// Terrain curriculum (HWC-LoCo A.2): a level up when the episode tracked `up` of the
 /// commanded velocity, down below `down`; beyond the last level, a random one.
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Curriculum {
     pub enabled: bool,
@@ -879,7 +898,7 @@ impl Default for Curriculum {
 
 /// Terrain heights around the base for the privileged observation (legged_gym's
 /// 17 x 11 points, 0.1 m apart).
-#[derive(Clone, Debug, Deserialize, Serialize)]
+#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct HeightSamples {
     pub x: [f64; 2],

@@ -27,7 +27,9 @@ pub use agent::Agent;
 
 /// Command ranges of the evaluation (HWC-LoCo 5.1), plus `forward` for walking checks
 /// and `stand` for standing still.
-#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(
+    Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Speed {
     /// v_x [0, 1], v_y [-0.3, 0.3], w_z [-0.5, 0.5].
@@ -60,7 +62,9 @@ impl Speed {
 }
 
 /// Impulse directions of Table 3, relative to the robot's heading.
-#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(
+    Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum PushKind {
     Front,
@@ -80,7 +84,7 @@ impl PushKind {
     }
 }
 
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct PushSpec {
     pub force_n: f64,

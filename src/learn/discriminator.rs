@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use super::activation::{elu, elu_slope};
 use super::nn::{Mlp, matrix, train_device, uniform, values};
 
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DiscriminatorConfig {
     pub hidden: Vec<usize>,

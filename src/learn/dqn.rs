@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::nn::{linear, matrix, train_device, uniform, values, vector};
 
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DqnConfig {
     pub batch_size: usize,

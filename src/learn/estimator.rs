@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::nn::{Mlp, matrix, train_device, values};
 use super::policy::noise;
 
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
     pub hidden: Vec<usize>,

@@ -15,7 +15,9 @@ use super::nn::{Mlp, matrix, vector};
 const LN_2PI: f64 = 1.837_877_066_409_345_3;
 
 /// How a coupling layer bounds its log-scale s (NFPO Figure 2's study).
-#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(
+    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum ScaleBound {
     /// s unchanged (`s_none`: unstable, the NaN guard's test case).
@@ -30,7 +32,7 @@ pub enum ScaleBound {
 }
 
 /// Which policy family, and its sizes.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(tag = "family", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PolicySpec {
     Gaussian {

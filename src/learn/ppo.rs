@@ -22,31 +22,47 @@ use super::normalizer::Normalizer;
 use super::policy::{Actor, Critic, PolicySpec, noise};
 use crate::core::permutation::SignedPermutation;
 
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
     pub policy: PolicySpec,
     pub critic_hidden: Vec<usize>,
+    /// Discount per control step.
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub gamma: f64,
+    /// GAE's lambda.
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub lam: f64,
+    /// Passes over each rollout.
+    #[schemars(range(min = 1))]
     pub epochs: usize,
+    /// Minibatches per pass.
+    #[schemars(range(min = 1))]
     pub minibatches: usize,
     /// Each minibatch's gradient is summed over this many equal slices, computed in
     /// parallel where threads allow (the networks' matrices are too small for the matrix
     /// kernels to split). Results depend on it, never on the thread count.
+    #[schemars(range(min = 1))]
     pub slices: usize,
+    /// PPO's ratio clip epsilon.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub clip: f64,
     pub value_coef: f64,
     /// Gaussian only (the flow has no closed-form entropy; NFPO drops the term).
     pub entropy_coef: f64,
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub learning_rate: f64,
     /// `fixed` or `adaptive` (rsl_rl: scale the rate by 1.5 to keep KL near `desired_kl`).
     pub schedule: Schedule,
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub desired_kl: f64,
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub max_grad_norm: f64,
     /// Env steps per env per update.
+    #[schemars(range(min = 1))]
     pub steps_per_env: usize,
     /// Sampling temperature tau (z ~ N(0, tau^2 I), or tau * std).
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub temperature: f64,
     /// Consecutive non-finite updates before training fails.
     pub max_nan_trips: usize,
@@ -66,7 +82,7 @@ pub struct PpoConfig {
 }
 
 /// The actor's history encoder and merger (HWC-LoCo A.5; the paper gives no sizes).
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HistorySpec {
     /// Frames in the actor input (the current one first).
@@ -77,7 +93,9 @@ pub struct HistorySpec {
     pub merger: Vec<usize>,
 }
 
-#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(
+    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Schedule {
     Fixed,

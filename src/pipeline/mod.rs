@@ -7,5 +7,6 @@ pub mod hash;
 pub mod lock;
 pub mod plan;
 pub mod run;
+pub mod schema;
 pub mod stage;
 pub mod store;

@@ -127,6 +127,9 @@ pub trait StageKind: Send + Sync {
         &[]
     }
     fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>>;
+    /// The JSON Schema of the kind's parameters, from the type `prepare` decodes
+    /// (`hwcpipe schema` assembles the pipeline's from these).
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema;
 }
 
 pub trait Stage: Send + Sync {

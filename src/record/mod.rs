@@ -1,7 +1,9 @@
 //! Recordings: MCAP files that Foxglove opens. 3D content uses Foxglove's well-known
-//! `foxglove.SceneUpdate` schema; other data goes on JSON-schema channels.
+//! `foxglove.SceneUpdate` schema; other data goes on JSON-schema channels. Training curves
+//! also go to TensorBoard event files (`tfevents`).
 
 pub mod scene;
+pub mod tfevents;
 
 use std::collections::BTreeMap;
 use std::fs::File;

@@ -13,7 +13,9 @@ use super::tree::TreeWorld;
 use crate::robot::spec::Robot;
 
 /// The physics backend.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Physics {
     /// Floating-base tree dynamics in generalized coordinates (`sim::tree`).

@@ -20,6 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use schemars::JsonSchema;
 use serde::Deserialize;
 
 use crate::core::cancel::Interrupted;
@@ -29,12 +30,13 @@ use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, Stag
 
 pub struct CommandKind;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 struct CommandParams {
     run: String,
     #[serde(default)]
     inputs: BTreeMap<String, String>,
     #[serde(default)]
+    #[schemars(with = "BTreeMap<String, serde_json::Value>")]
     params: BTreeMap<String, toml::Value>,
 }
 
@@ -60,6 +62,10 @@ fn env_value(v: &toml::Value) -> String {
 }
 
 impl StageKind for CommandKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<CommandParams>()
+    }
+
     fn name(&self) -> &'static str {
         "command"
     }

@@ -11,6 +11,7 @@
 use std::collections::BTreeMap;
 
 use anyhow::{Result, bail};
+use schemars::JsonSchema;
 use serde::Deserialize;
 
 use crate::artifacts::controller;
@@ -25,7 +26,7 @@ use crate::sim::terrain::{self, Terrain};
 
 pub struct EvaluateKind;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct EvalParams {
     robot: String,
@@ -92,6 +93,10 @@ struct EvaluateStage {
 }
 
 impl StageKind for EvaluateKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<EvalParams>()
+    }
+
     fn name(&self) -> &'static str {
         "evaluate"
     }

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow};
+use schemars::JsonSchema;
 use serde::Deserialize;
 use serde_json::json;
 
@@ -23,7 +24,7 @@ use crate::pipeline::stage::{InputDecl, Params, Stage, StageCtx, StageKind};
 
 pub struct FetchMotionsKind;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 struct FetchParams {
     manifest: String,
     mirror: Option<String>,
@@ -51,6 +52,10 @@ struct FetchMotions {
 }
 
 impl StageKind for FetchMotionsKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<FetchParams>()
+    }
+
     fn name(&self) -> &'static str {
         "fetch_motions"
     }

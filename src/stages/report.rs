@@ -8,6 +8,7 @@
 //! artifact.
 
 use anyhow::Result;
+use schemars::JsonSchema;
 use serde::Deserialize;
 use serde_json::json;
 
@@ -18,7 +19,7 @@ use crate::report::{self, Source};
 
 pub struct ReportKind;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct ReportParams {
     #[serde(default = "default_title")]
@@ -36,6 +37,10 @@ struct ReportStage {
 }
 
 impl StageKind for ReportKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<ReportParams>()
+    }
+
     fn name(&self) -> &'static str {
         "report"
     }

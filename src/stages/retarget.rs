@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 
 use anyhow::{Context, Result, anyhow};
 use rayon::prelude::*;
+use schemars::JsonSchema;
 use serde::Deserialize;
 use serde_json::json;
 
@@ -25,7 +26,7 @@ use crate::robot::spec;
 
 pub struct RetargetKind;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 struct RetargetParams {
     robot: String,
     motions: String,
@@ -49,6 +50,10 @@ struct RetargetStage {
 }
 
 impl StageKind for RetargetKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<RetargetParams>()
+    }
+
     fn name(&self) -> &'static str {
         "retarget"
     }

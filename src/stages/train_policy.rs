@@ -5,9 +5,11 @@
 //! Outputs: `policy/` (the full training state, which `hwcpipe rollout --controller` and
 //! `evaluate` load), `actor.onnx` (deterministic actor, normalizer folded in),
 //! `discriminator/` (with a motion prior), `env.toml` (the env as trained), `curves.csv`
-//! (one row per iteration) and `metrics.json`.
+//! (one row per iteration; the same as TensorBoard events, `events.out.tfevents.curves`,
+//! and live ones beside the stage's log) and `metrics.json`.
 
 use anyhow::Result;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
@@ -19,12 +21,13 @@ use crate::learn::discriminator::DiscriminatorConfig;
 use crate::learn::lagrangian::LagrangianConfig;
 use crate::learn::ppo::PpoConfig;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
+use crate::record::tfevents::LiveEvents;
 use crate::sim::world::{Drive, SimOptions};
 use crate::train::{self, Constraint, CostSignal, CurveRow, Hooks, MotionPrior, TrainSpec};
 
 pub struct TrainPolicyKind;
 
-#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
     GoalTracking,
@@ -32,7 +35,9 @@ pub enum Role {
 }
 
 /// The env and learner presets a stage starts from before its own overrides.
-#[derive(Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[derive(
+    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
     /// HWC-LoCo: A.2 observations and rewards, Table 10 PPO; for `recovery`, the env is
@@ -44,11 +49,14 @@ pub enum Preset {
     Urg,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct TrainParams {
+    /// `goal_tracking` (4.1) or `recovery` (4.2: the uncertainty set's env, ZMP constraint).
     role: Role,
+    /// A robot under robots/.
     robot: String,
+    /// A terrain under terrains/ (the curriculum's levels).
     #[serde(default = "default_terrain")]
     terrain: String,
     /// A `retarget` output: the expert clips of the motion prior. None: no prior.
@@ -58,31 +66,48 @@ struct TrainParams {
     /// extreme states seed `init.from_dataset` of the extreme resets.
     #[serde(default)]
     uncertainty: Option<String>,
+    /// The settings the tables below start from.
     #[serde(default)]
     preset: Preset,
     /// A `train_policy` output to start from: its networks and normalizers, with a fresh
     /// optimizer and this stage's settings (fine-tuning, e.g. recovery from goal tracking).
     #[serde(default)]
     init: Option<String>,
+    /// Parallel envs of the batch.
     #[serde(default = "default_envs")]
+    #[schemars(range(min = 1))]
     envs: usize,
+    /// PPO iterations (each `ppo.steps_per_env` steps of every env).
+    #[schemars(range(min = 1))]
     iterations: u64,
+    /// Iterations between checkpoints (an interrupted run resumes from the newest).
     #[serde(default = "default_checkpoint_every")]
+    #[schemars(range(min = 1))]
     checkpoint_every: u64,
     /// Discriminator steps per PPO iteration.
     #[serde(default = "default_disc_updates")]
     discriminator_updates: usize,
-    /// Overrides of the preset's env, PPO, discriminator and constraint settings, decoded
-    /// against the preset by `Params::decode_over` (declared here so the keys are known).
+    // The four tables below override the preset's settings key by key (decoded against
+    // it by `Params::decode_over`; declared here so the keys are known).
+    /// Env settings over the preset's (observations, rewards, commands, noise,
+    /// randomization, disturbances, initial states, terminations, curriculum).
     #[serde(default)]
+    #[schemars(with = "Option<EnvConfig>")]
     env: Option<toml::Value>,
+    /// PPO settings over the preset's (Table 10, or NFPO Table S1 with `urg`); a `policy`
+    /// table replaces the preset's whole.
     #[serde(default)]
     #[allow(dead_code)]
+    #[schemars(with = "Option<PpoConfig>")]
     ppo: Option<toml::Value>,
+    /// The motion prior's WGAN-GP critic (with `expert`).
     #[serde(default)]
     #[allow(dead_code)]
+    #[schemars(with = "Option<DiscriminatorConfig>")]
     discriminator: Option<toml::Value>,
+    /// The ZMP constraint's Lagrange multiplier (eq. 12; on for `recovery`).
     #[serde(default)]
+    #[schemars(with = "Option<LagrangianConfig>")]
     constraint: Option<toml::Value>,
 }
 
@@ -138,6 +163,10 @@ struct TrainPolicyStage {
 }
 
 impl StageKind for TrainPolicyKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<TrainParams>()
+    }
+
     fn name(&self) -> &'static str {
         "train_policy"
     }
@@ -346,8 +375,12 @@ impl Stage for TrainPolicyStage {
                 .lock()
                 .unwrap_or_else(|poisoned| poisoned.into_inner())
         };
+        // Live curves for `tensorboard --logdir <store>/logs`, beside the stage's log.
+        let live = LiveEvents::start(&ctx.log_path.with_extension(""));
         let progress = |done: u64, total: u64, row: &CurveRow| {
             window().push(row);
+            let (step, values) = crate::train::curves::scalars(row);
+            live.scalars(step, &values);
             ctx.set_progress(
                 done,
                 total,

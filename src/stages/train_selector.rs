@@ -4,10 +4,12 @@
 //!
 //! Outputs a controller that `evaluate` and `hwcpipe rollout --controller` load:
 //! `controller.json`, `selector/` (Q-network and settings), `goal_tracking/` and
-//! `recovery/` (copies of the two policies with their env files), `curves.csv` and
-//! `metrics.json`.
+//! `recovery/` (copies of the two policies with their env files), `curves.csv` (the
+//! same as TensorBoard events, `events.out.tfevents.curves`; live ones go beside the
+//! stage's log) and `metrics.json`.
 
 use anyhow::{Result, anyhow};
+use schemars::JsonSchema;
 use serde::Deserialize;
 use serde_json::json;
 
@@ -16,12 +18,13 @@ use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::learn::dqn::DqnConfig;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
+use crate::record::tfevents::{Clock, EventWriter, LiveEvents};
 use crate::sim::world::{Drive, SimOptions};
 use crate::train::selector::{SELECTOR_ROW_STEPS, SelectorRow, SelectorSpec, train_selector};
 
 pub struct TrainSelectorKind;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct SelectorParams {
     robot: String,
@@ -43,6 +46,7 @@ struct SelectorParams {
     checkpoint_every: u64,
     #[serde(default)]
     #[allow(dead_code)] // decoded against Table 4 by `decode_over`
+    #[schemars(with = "Option<DqnConfig>")]
     dqn: Option<toml::Value>,
 }
 
@@ -68,6 +72,10 @@ struct TrainSelectorStage {
 }
 
 impl StageKind for TrainSelectorKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<SelectorParams>()
+    }
+
     fn name(&self) -> &'static str {
         "train_selector"
     }
@@ -155,8 +163,11 @@ impl Stage for TrainSelectorStage {
             threads: ctx.threads,
             checkpoint_every: self.p.checkpoint_every,
         };
+        let live = LiveEvents::start(&ctx.log_path.with_extension(""));
         let progress = |done: u64, total: u64, row: &SelectorRow| {
             ctx.set_progress(done, total, "selector");
+            let (step, values) = row.scalars();
+            live.scalars(step, &values);
             // A line per tenth of the run (and the last) in the stage log.
             let tenth = (total / 10).max(1);
             if done / tenth != done.saturating_sub(SELECTOR_ROW_STEPS) / tenth || done == total {
@@ -187,6 +198,11 @@ impl Stage for TrainSelectorStage {
             w.serialize(r)?;
         }
         w.flush()?;
+        let mut events = EventWriter::create(out, "curves", Clock::Zero)?;
+        for r in &rows {
+            let (step, values) = r.scalars();
+            events.scalars(step, &values)?;
+        }
         let tail = &rows[rows.len() - (rows.len() / 10).max(1).min(rows.len())..];
         let mean = |f: &dyn Fn(&SelectorRow) -> f64| {
             tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64

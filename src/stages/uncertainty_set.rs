@@ -15,6 +15,7 @@
 use std::collections::VecDeque;
 
 use anyhow::Result;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
@@ -31,7 +32,7 @@ use crate::sim::world::SimOptions;
 
 pub struct UncertaintySetKind;
 
-#[derive(Deserialize)]
+#[derive(Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 struct SetParams {
     robot: String,
@@ -55,6 +56,7 @@ struct SetParams {
     normal_every: u64,
     #[serde(default)]
     #[allow(dead_code)] // decoded over the preset by `decode_over`
+    #[schemars(with = "Option<crate::env::config::EnvConfig>")]
     env: Option<toml::Value>,
 }
 
@@ -91,6 +93,10 @@ struct UncertaintySetStage {
 }
 
 impl StageKind for UncertaintySetKind {
+    fn schema(&self, generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        generator.subschema_for::<SetParams>()
+    }
+
     fn name(&self) -> &'static str {
         "uncertainty_set"
     }

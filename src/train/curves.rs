@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::locomotion::{EpisodeStats, StepInfo};
 use crate::env::vec_env::VecEnv;
 use crate::learn::ppo::{Rollout, UpdateStats};
+use crate::record::tfevents::{Clock, EventWriter};
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct CurveRow {
@@ -126,6 +127,39 @@ pub fn write_csv(path: &Path, rows: &[CurveRow]) -> Result<()> {
         w.serialize(r)?;
     }
     w.flush()?;
+    Ok(())
+}
+
+/// The TensorBoard section of a curve column.
+fn group_of(field: &str) -> &'static str {
+    match field {
+        "style_score" | "wasserstein" | "disc_gradient_penalty" | "disc_grad_norm" => {
+            "motion_prior"
+        }
+        "cost" | "multiplier" => "constraint",
+        "estimator_mse" => "estimator",
+        "policy_loss" | "value_loss" | "entropy" | "kl" | "learning_rate" | "grad_norm"
+        | "nan_trips" => "ppo",
+        _ => "rollout",
+    }
+}
+
+/// A row as TensorBoard scalars at its iteration (the CSV's columns, `group/column`).
+pub fn scalars(row: &CurveRow) -> (u64, Vec<(String, f64)>) {
+    (
+        row.iteration,
+        crate::record::tfevents::row_scalars(row, &["iteration"], &group_of),
+    )
+}
+
+/// Writes the rows as a TensorBoard event file in `dir`, with no wall time so the file
+/// hashes stably (`tensorboard --logdir` on a stage's output shows its curves).
+pub fn write_tfevents(dir: &Path, rows: &[CurveRow]) -> Result<()> {
+    let mut w = EventWriter::create(dir, "curves", Clock::Zero)?;
+    for row in rows {
+        let (step, values) = scalars(row);
+        w.scalars(step, &values)?;
+    }
     Ok(())
 }
 

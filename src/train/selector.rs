@@ -62,6 +62,20 @@ pub struct SelectorRow {
     pub td_loss: Option<f64>,
 }
 
+impl SelectorRow {
+    /// The row as TensorBoard scalars at its batch step.
+    pub fn scalars(&self) -> (u64, Vec<(String, f64)>) {
+        let group = |f: &str| match f {
+            "epsilon" | "td_loss" => "dqn",
+            _ => "rollout",
+        };
+        (
+            self.step,
+            crate::record::tfevents::row_scalars(self, &["step"], &group),
+        )
+    }
+}
+
 /// The selector's input: the actor observation as the goal-tracking policy normalizes it
 /// (raw joint velocities after a hard push reach the hundreds and blew up the Q-values).
 pub fn selector_obs(goal: &Ppo, obs: &[f32]) -> Vec<f32> {
