@@ -99,6 +99,14 @@ pub struct RunArgs<'a> {
     pub json: bool,
     pub grace: Duration,
     pub threads: usize,
+    pub executor: ExecutorChoice,
+}
+
+/// `--executor` and its options, as the command line gives them.
+#[derive(Clone, Debug)]
+pub enum ExecutorChoice {
+    Local,
+    Slurm { retries: u32, poll_max: Duration },
 }
 
 pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32> {
@@ -121,6 +129,27 @@ pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32
     };
     let width = p.stages.keys().map(String::len).max().unwrap_or(0);
     let json_out = args.json;
+    let executor = match args.executor {
+        ExecutorChoice::Local => run::Executor::Local,
+        ExecutorChoice::Slurm { retries, poll_max } => {
+            let exe = std::env::current_exe().context("cannot find the hwcpipe binary")?;
+            let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+            run::Executor::Slurm(crate::pipeline::slurm::SlurmOptions {
+                hwcpipe: vec![
+                    exe.into(),
+                    "--root".into(),
+                    abs(&ws.root).into(),
+                    "--store".into(),
+                    abs(&store.dir).into(),
+                ],
+                pipeline: p.file.clone(),
+                sets: args.sets.to_vec(),
+                root: abs(&ws.root),
+                retries,
+                poll_max,
+            })
+        }
+    };
     let opts = RunOptions {
         jobs: args.jobs,
         only: args.only,
@@ -128,6 +157,7 @@ pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32
         dry_run: args.dry_run,
         grace: args.grace,
         threads: args.threads,
+        executor,
     };
     let report = run::run(&p, &dag, &store, &opts, cancel, |r: &StageReport, mp| {
         if json_out {
@@ -162,6 +192,85 @@ pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32
         return Ok(EXIT_FAILED);
     }
     Ok(0)
+}
+
+/// `hwcpipe stage-job`: what a Slurm job of `hwcpipe run --executor slurm` runs. It keys
+/// the stage again from the workspace and the store (its inputs are committed there),
+/// refuses when that key is not the one it was submitted for, takes the checkpoint's
+/// lock and runs the stage into `out`; the scheduler commits it.
+#[allow(clippy::too_many_arguments)]
+pub fn stage_job(
+    ws: &Workspace,
+    pipeline: &Path,
+    sets: &[String],
+    stage: &str,
+    key: &str,
+    out: &Path,
+    (threads, grace): (usize, Duration),
+    cancel: &AtomicBool,
+) -> Result<i32> {
+    let (p, dag) = ws.load(Some(pipeline), sets)?;
+    let store = Store::existing(ws.store_dir.clone());
+    let Some(def) = p.stages.get(stage) else {
+        bail!(
+            "stage-job: no stage named `{stage}` in {}",
+            p.file.display()
+        );
+    };
+    let planner = Planner::new(&p);
+    let deps = def.dep_ids();
+    let upstream = statuses(&planner, &dag, &store, None, false)
+        .into_iter()
+        .filter(|(id, _)| deps.contains(id))
+        .filter_map(|(id, s)| match s {
+            StageStatus::UpToDate { entry, .. } => Some((id, entry)),
+            _ => None,
+        })
+        .collect();
+    let keyed = planner.key(def, &store, &upstream)?;
+    if keyed.key != key {
+        bail!(
+            "stage `{stage}`: its key is now {} but the job was submitted for {}: the \
+             workspace or the store changed since; run the pipeline again",
+            short(&keyed.key),
+            short(key)
+        );
+    }
+    let writer = store.lock_checkpoint(key, stage)?;
+    let work = store.work_dir(key);
+    let resumed = std::fs::read_dir(&work).is_ok_and(|mut d| d.next().is_some());
+    std::fs::create_dir_all(&work)?;
+    // The CPUs Slurm gave the job, unless told.
+    let threads = if threads > 0 {
+        threads
+    } else {
+        ["SLURM_CPUS_PER_TASK", "SLURM_CPUS_ON_NODE"]
+            .iter()
+            .find_map(|v| std::env::var(v).ok()?.parse().ok())
+            .unwrap_or(0)
+    };
+    let result = run::run_here(
+        def,
+        &keyed,
+        (out, &work),
+        store.log_path(stage, key),
+        resumed,
+        (grace, threads),
+        cancel,
+        indicatif::ProgressBar::hidden(),
+        &writer,
+    );
+    match result {
+        Ok(()) => Ok(0),
+        Err(e)
+            if e.downcast_ref::<crate::core::cancel::Interrupted>()
+                .is_some() =>
+        {
+            eprintln!("stage `{stage}` interrupted; its checkpoint is kept");
+            Ok(EXIT_INTERRUPTED)
+        }
+        Err(e) => Err(e),
+    }
 }
 
 pub fn status(ws: &Workspace, pipeline: Option<&Path>, sets: &[String], json: bool) -> Result<i32> {

@@ -10,7 +10,8 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use clap::{Parser, Subcommand};
 
 use hwcpipe::commands::{
-    self, ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, RunArgs, Workspace,
+    self, ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, ExecutorChoice, RunArgs,
+    Workspace,
 };
 
 #[derive(Parser)]
@@ -45,7 +46,7 @@ enum Cmd {
         /// Run these stages even when cached.
         #[arg(long, value_name = "ID")]
         force: Vec<String>,
-        /// Stages run in parallel at most (default: number of cores).
+        /// Stages run in parallel at most (default: number of cores; with Slurm, 256).
         #[arg(long, short = 'j', value_name = "N", value_parser = at_least_one)]
         jobs: Option<usize>,
         /// Override a value: --set stages.ID.key=VALUE (TOML syntax).
@@ -63,8 +64,37 @@ enum Cmd {
         /// Threads each stage may use (default: one per core); outputs do not depend on it.
         #[arg(long, default_value_t = 0, value_name = "N")]
         threads: usize,
+        /// Where stages run: here, or as Slurm batch jobs on the shared store (each with
+        /// its `resources`; see the README). The lock is the same either way.
+        #[arg(long, value_enum, default_value_t = ExecutorArg::Local)]
+        executor: ExecutorArg,
+        /// Slurm: submit a failed job again this many times (it resumes from its
+        /// checkpoint); jobs are then also submitted with --requeue.
+        #[arg(long, default_value_t = 0, value_name = "N")]
+        slurm_retries: u32,
+        /// Slurm: the longest wait between two polls of a job's state (seconds).
+        #[arg(long, default_value_t = 30.0, value_name = "SECONDS", value_parser = non_negative)]
+        slurm_poll_max: f64,
         #[arg(long)]
         json: bool,
+    },
+    /// Runs one stage of a pipeline into DIR for `hwcpipe run --executor slurm` (the job
+    /// script calls it; not for direct use).
+    #[command(hide = true)]
+    StageJob {
+        pipeline: PathBuf,
+        #[arg(long)]
+        stage: String,
+        #[arg(long)]
+        key: String,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        #[arg(long, default_value_t = 30.0, value_parser = non_negative)]
+        grace: f64,
     },
     /// Per stage: up-to-date, never run, or stale and why.
     Status {
@@ -387,6 +417,26 @@ fn init_tracing(verbose: u8) {
         .try_init();
 }
 
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum ExecutorArg {
+    Local,
+    Slurm,
+}
+
+/// First Ctrl-C / SIGTERM: let running stages checkpoint. Second: leave now.
+fn on_interrupt_checkpoint() {
+    let _ = ctrlc::set_handler(|| {
+        if SIGNALS.fetch_add(1, Ordering::SeqCst) == 0 {
+            CANCEL.store(true, Ordering::SeqCst);
+            eprintln!(
+                "\ninterrupt: stopping running stages so they can checkpoint (again to abort)"
+            );
+        } else {
+            std::process::exit(EXIT_INTERRUPTED);
+        }
+    });
+}
+
 fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     let ws = || Workspace::new(cli.root.clone(), cli.store.clone());
     match cli.command {
@@ -400,21 +450,17 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             wait,
             grace,
             threads,
+            executor,
+            slurm_retries,
+            slurm_poll_max,
             json,
         } => {
-            // First Ctrl-C / SIGTERM: let running stages checkpoint. Second: leave now.
-            let _ = ctrlc::set_handler(|| {
-                if SIGNALS.fetch_add(1, Ordering::SeqCst) == 0 {
-                    CANCEL.store(true, Ordering::SeqCst);
-                    eprintln!(
-                        "\ninterrupt: stopping running stages so they can checkpoint (again to abort)"
-                    );
-                } else {
-                    std::process::exit(EXIT_INTERRUPTED);
-                }
+            on_interrupt_checkpoint();
+            // Locally a stage per core; on Slurm every ready stage (the cluster queues them).
+            let jobs = jobs.unwrap_or_else(|| match executor {
+                ExecutorArg::Local => std::thread::available_parallelism().map_or(1, |n| n.get()),
+                ExecutorArg::Slurm => 256,
             });
-            let jobs =
-                jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             commands::run(
                 &ws()?,
                 RunArgs {
@@ -428,7 +474,35 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                     json,
                     grace: Duration::from_secs_f64(grace),
                     threads,
+                    executor: match executor {
+                        ExecutorArg::Local => ExecutorChoice::Local,
+                        ExecutorArg::Slurm => ExecutorChoice::Slurm {
+                            retries: slurm_retries,
+                            poll_max: Duration::from_secs_f64(slurm_poll_max.max(0.5)),
+                        },
+                    },
                 },
+                &CANCEL,
+            )
+        }
+        Cmd::StageJob {
+            ref pipeline,
+            ref stage,
+            ref key,
+            ref out,
+            ref sets,
+            threads,
+            grace,
+        } => {
+            on_interrupt_checkpoint();
+            commands::stage_job(
+                &ws()?,
+                pipeline,
+                sets,
+                stage,
+                key,
+                out,
+                (threads, Duration::from_secs_f64(grace)),
                 &CANCEL,
             )
         }

@@ -41,6 +41,50 @@ pub struct StageDef {
     pub params: toml::Value,
     pub inputs: Vec<ResolvedInput>,
     pub stage: Box<dyn Stage>,
+    /// What a cluster job of the stage asks for (`[stages.<id>.resources]` over
+    /// `[pipeline.resources]`); where and how it runs, so outside the key.
+    pub resources: Resources,
+}
+
+/// A stage's cluster resources, named as Snakemake's Slurm executor names them; each
+/// becomes the sbatch option beside it. Unset: the cluster's default.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize, serde::Serialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Resources {
+    /// CPUs of the job's task (`--cpus-per-task`); the stage uses that many threads.
+    #[schemars(range(min = 1))]
+    pub cpus_per_task: Option<u32>,
+    /// Memory in MB (`--mem`).
+    #[schemars(range(min = 1))]
+    pub mem_mb: Option<u64>,
+    /// Wall-time limit in minutes (`--time`); a job past it is a failed stage that
+    /// resumes from its checkpoint on the next run.
+    #[schemars(range(min = 1))]
+    pub runtime: Option<u64>,
+    /// `--partition`.
+    pub slurm_partition: Option<String>,
+    /// `--account`.
+    pub slurm_account: Option<String>,
+    /// GPUs (`--gpus`).
+    #[schemars(range(min = 0))]
+    pub gpu: Option<u32>,
+    /// Node features (`--constraint`).
+    pub constraint: Option<String>,
+}
+
+impl Resources {
+    /// These settings, the unset ones taken from `base`.
+    pub fn over(self, base: &Resources) -> Resources {
+        Resources {
+            cpus_per_task: self.cpus_per_task.or(base.cpus_per_task),
+            mem_mb: self.mem_mb.or(base.mem_mb),
+            runtime: self.runtime.or(base.runtime),
+            slurm_partition: self.slurm_partition.or(base.slurm_partition.clone()),
+            slurm_account: self.slurm_account.or(base.slurm_account.clone()),
+            gpu: self.gpu.or(base.gpu),
+            constraint: self.constraint.or(base.constraint.clone()),
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -106,6 +150,9 @@ struct PipelineHeader {
     seed: u64,
     #[serde(default)]
     description: Option<String>,
+    /// Every stage's cluster resources, unless the stage sets them.
+    #[serde(default)]
+    resources: Resources,
 }
 
 pub struct LoadOptions<'a> {
@@ -260,8 +307,13 @@ fn build(
             name: None,
             seed: 0,
             description: None,
+            resources: Resources::default(),
         }),
     };
+    let base_resources = header
+        .as_ref()
+        .map(|h| h.resources.clone())
+        .unwrap_or_default();
 
     let mut stages = BTreeMap::new();
     match table.get("stages") {
@@ -278,7 +330,7 @@ fn build(
             )),
             Some(st) => {
                 for (id, e) in st {
-                    match build_stage(id, e, root, &sources, registry) {
+                    match build_stage(id, e, root, &sources, registry, &base_resources) {
                         Ok(def) => {
                             stages.insert(id.clone(), def);
                         }
@@ -314,6 +366,7 @@ fn build(
         name: None,
         seed: 0,
         description: None,
+        resources: Resources::default(),
     });
     let name = header.name.unwrap_or_else(|| {
         file.file_stem()
@@ -348,6 +401,7 @@ fn build_stage(
     root: &Path,
     sources: &Sources,
     registry: &Registry,
+    base_resources: &Resources,
 ) -> Result<StageDef, Vec<Diagnostic>> {
     let key = format!("stages.{}", path_string(&[Seg::Key(id.into())]));
     if !valid_id(id) {
@@ -440,11 +494,27 @@ fn build_stage(
         }
     }
 
+    let mut resources = base_resources.clone();
+    if let Some(r) = table.get("resources") {
+        match r.value.decode::<Resources>(
+            sources,
+            &[
+                Seg::Key("stages".into()),
+                Seg::Key(id.into()),
+                Seg::Key("resources".into()),
+            ],
+        ) {
+            Ok(own) => resources = own.over(base_resources),
+            Err(mut d) => errors.append(&mut d),
+        }
+    }
+
     let mut rest = entry.value.clone();
     if let Some(t) = rest.as_table_mut() {
         t.remove("kind");
         t.remove("needs");
         t.remove("seed");
+        t.remove("resources");
     }
     let params = Params {
         value: &rest,
@@ -484,6 +554,7 @@ fn build_stage(
         params: keyed,
         inputs,
         stage,
+        resources,
     })
 }
 

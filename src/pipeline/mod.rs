@@ -8,5 +8,6 @@ pub mod lock;
 pub mod plan;
 pub mod run;
 pub mod schema;
+pub mod slurm;
 pub mod stage;
 pub mod store;

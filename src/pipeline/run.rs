@@ -29,6 +29,18 @@ pub struct RunOptions {
     pub grace: Duration,
     /// Threads each stage may use (0: one per core).
     pub threads: usize,
+    /// Where stages run.
+    pub executor: Executor,
+}
+
+/// Where the stages that must run are run.
+#[derive(Clone, Debug, Default)]
+pub enum Executor {
+    /// In this process, a thread per running stage.
+    #[default]
+    Local,
+    /// As Slurm batch jobs on the shared store.
+    Slurm(super::slurm::SlurmOptions),
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -234,13 +246,11 @@ pub fn run(
                     );
                     pb.set_message(id.clone());
                     pb.enable_steady_tick(Duration::from_millis(120));
-                    let grace = opts.grace;
-                    let threads = opts.threads;
                     scope.spawn(move || {
                         let started = Instant::now();
                         let key = keyed.key.clone();
                         let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                            execute(def, &keyed, store, cancel, (grace, threads), pb.clone())
+                            execute(def, &keyed, store, cancel, opts, pb.clone())
                         }))
                         .unwrap_or_else(|panic| {
                             let msg = panic
@@ -337,11 +347,15 @@ fn execute(
     keyed: &Keyed,
     store: &Store,
     cancel: &AtomicBool,
-    (grace, threads): (Duration, usize),
+    opts: &RunOptions,
     progress: ProgressBar,
 ) -> Result<(IndexEntry, bool)> {
     let work = store.work_dir(&keyed.key);
-    let writer = store.lock_checkpoint(&keyed.key, &def.id)?;
+    // A Slurm job takes the checkpoint's lock itself, where it runs.
+    let writer = match opts.executor {
+        Executor::Local => Some(store.lock_checkpoint(&keyed.key, &def.id)?),
+        Executor::Slurm(_) => None,
+    };
     let resumed = std::fs::read_dir(&work).is_ok_and(|mut d| d.next().is_some());
     std::fs::create_dir_all(&work)?;
     let tmp = store.new_tmp_dir(&keyed.key)?;
@@ -360,22 +374,36 @@ fn execute(
             }
         ),
     )?;
-    let ctx = StageCtx {
-        id: &def.id,
-        out_dir: tmp.clone(),
-        checkpoint_dir: work.clone(),
-        resumed,
-        inputs: keyed.input_paths.clone(),
-        seed: keyed.seed,
-        log_path,
-        grace,
-        threads,
-        cancel,
-        progress,
-        writer: &writer,
-    };
     let started = std::time::Instant::now();
-    let result = def.stage.run(&ctx).and_then(|()| {
+    let ran = match (&opts.executor, &writer) {
+        (Executor::Slurm(slurm), _) => super::slurm::run_job(
+            &super::slurm::Job {
+                stage: &def.id,
+                key: &keyed.key,
+                short_key: short(&keyed.key),
+                out_dir: &tmp,
+                resources: &def.resources,
+                threads: opts.threads,
+                store: &store.dir,
+                log_path: &log_path,
+            },
+            slurm,
+            cancel,
+        ),
+        (Executor::Local, Some(writer)) => run_here(
+            def,
+            keyed,
+            (&tmp, &work),
+            log_path,
+            resumed,
+            (opts.grace, opts.threads),
+            cancel,
+            progress,
+            writer,
+        ),
+        (Executor::Local, None) => unreachable!("the local executor holds the lock"),
+    };
+    let result = ran.and_then(|()| {
         let seconds = Some(started.elapsed().as_secs_f64());
         store.commit(&keyed.key, &tmp, keyed.manifest.clone(), seconds)
     });
@@ -394,6 +422,37 @@ fn execute(
             Err(e)
         }
     }
+}
+
+/// Runs a keyed stage in this process into `out` (the local executor, and a Slurm job's
+/// `hwcpipe stage-job`); `writer` is the checkpoint's lock, held.
+#[allow(clippy::too_many_arguments)]
+pub fn run_here(
+    def: &StageDef,
+    keyed: &Keyed,
+    (out, work): (&std::path::Path, &std::path::Path),
+    log_path: std::path::PathBuf,
+    resumed: bool,
+    (grace, threads): (Duration, usize),
+    cancel: &AtomicBool,
+    progress: ProgressBar,
+    writer: &std::fs::File,
+) -> Result<()> {
+    let ctx = StageCtx {
+        id: &def.id,
+        out_dir: out.to_path_buf(),
+        checkpoint_dir: work.to_path_buf(),
+        resumed,
+        inputs: keyed.input_paths.clone(),
+        seed: keyed.seed,
+        log_path,
+        grace,
+        threads,
+        cancel,
+        progress,
+        writer,
+    };
+    def.stage.run(&ctx)
 }
 
 /// Rewrites the lock file: every stage whose current key is in the store gets its entry;

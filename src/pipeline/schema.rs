@@ -15,7 +15,7 @@ use serde_json::{Map, Value, json};
 use super::stage::Registry;
 
 /// Keys every stage table may have besides its kind's parameters.
-fn common_stage_keys(kinds: &[&str]) -> Value {
+fn common_stage_keys(kinds: &[&str], resources: &Value) -> Value {
     json!({
         "kind": {
             "description": "The stage kind (`hwcpipe kinds` lists them).",
@@ -32,6 +32,7 @@ fn common_stage_keys(kinds: &[&str]) -> Value {
             "type": "integer",
             "minimum": 0,
         },
+        "resources": resources.clone(),
         "matrix": {
             "description": "One stage per combination of these values (DVC's matrix), named `<id>_<value>_...`; the values are variables inside the stage.",
             "type": "object",
@@ -49,13 +50,15 @@ pub fn pipeline_schema(registry: &Registry) -> Value {
         let s = k.kind.schema(&mut generator).to_value();
         per_kind.insert(k.kind.name().to_string(), s);
     }
+    generator.subschema_for::<super::config::Resources>();
     let mut definitions: Map<String, Value> = generator
         .take_definitions(true)
         .into_iter()
         .collect::<Map<String, Value>>();
 
     // Each kind's stage table: its parameters and the common keys, with the summary.
-    let common = common_stage_keys(&kinds);
+    let resources = json!({ "$ref": "#/definitions/Resources" });
+    let common = common_stage_keys(&kinds, &resources);
     let mut branches = Vec::new();
     for k in registry.kinds() {
         let name = k.kind.name();
@@ -132,6 +135,7 @@ pub fn pipeline_schema(registry: &Registry) -> Value {
                     "description": { "type": "string" },
                     "extends": { "type": "string",
                                  "description": "A pipeline file (relative to this one) merged under this one." },
+                    "resources": resources,
                 },
             },
             "vars": {
