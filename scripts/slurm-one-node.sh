@@ -17,7 +17,7 @@ if [ "${1:-start}" = "stop" ]; then
   pkill -x slurmctld || true
   pkill -x munged || true
   for _ in $(seq 1 50); do
-    pgrep -x 'slurmd|slurmctld|munged' >/dev/null || exit 0
+    pgrep -x slurmd >/dev/null || pgrep -x slurmctld >/dev/null || pgrep -x munged >/dev/null || exit 0
     sleep 0.2
   done
   echo "slurm-one-node.sh: the daemons did not stop" >&2
