@@ -122,6 +122,20 @@ fn every_pipeline_in_the_repository_validates_against_the_schema() {
 }
 
 #[test]
+fn the_committed_schema_is_the_one_this_build_prints() {
+    let out = Command::new(common::bin())
+        .arg("schema")
+        .output()
+        .expect("hwcpipe schema");
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("pipelines/pipeline.schema.json");
+    let committed = std::fs::read_to_string(&path).expect("pipelines/pipeline.schema.json");
+    assert!(
+        committed == String::from_utf8_lossy(&out.stdout),
+        "pipelines/pipeline.schema.json is stale: `hwcpipe schema > pipelines/pipeline.schema.json`"
+    );
+}
+
+#[test]
 fn unknown_keys_and_wrong_types_fail_the_schema_as_they_fail_the_loader() {
     let s = schema();
     let ok = r#"
