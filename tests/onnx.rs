@@ -2,6 +2,8 @@
 //! so this always runs) and in onnxruntime (Python), which a plain `cargo test` skips with a
 //! message where it is not installed and CI requires (`HWCPIPE_REQUIRE_ONNXRUNTIME=1`).
 
+mod common;
+
 use hwcpipe::learn::estimator::{EstimatorConfig, EstimatorTargets};
 use hwcpipe::learn::policy::{PolicySpec, ScaleBound};
 use hwcpipe::learn::ppo::{HistorySpec, Ppo, PpoConfig};
@@ -26,10 +28,6 @@ fn tract_actions(model: &std::path::Path, obs: &[f32], rows: usize, cols: usize)
     run().unwrap_or_else(|e| panic!("tract cannot run {}: {e:?}", model.display()))
 }
 
-fn require_onnxruntime() -> bool {
-    std::env::var("HWCPIPE_REQUIRE_ONNXRUNTIME").is_ok_and(|v| v == "1")
-}
-
 /// None where onnxruntime is not installed (and not required).
 fn onnxruntime_actions(
     model: &std::path::Path,
@@ -45,16 +43,7 @@ obs = np.array(json.loads(sys.argv[2]), dtype=np.float32).reshape(int(sys.argv[3
 s = ort.InferenceSession(sys.argv[1], providers=["CPUExecutionProvider"])
 print(json.dumps(s.run(["action"], {"obs": obs})[0].reshape(-1).tolist()))
 "#;
-    let available = std::process::Command::new("python3")
-        .args(["-c", "import onnxruntime"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !available {
-        assert!(
-            !require_onnxruntime(),
-            "HWCPIPE_REQUIRE_ONNXRUNTIME=1 but python3 cannot import onnxruntime \
-             (pip install onnxruntime)"
-        );
+    if !common::python_has("onnxruntime", "HWCPIPE_REQUIRE_ONNXRUNTIME") {
         return None;
     }
     let out = std::process::Command::new("python3")

@@ -1,6 +1,6 @@
 //! `hwcpipe schema`: the JSON Schema of the pipeline format, generated from the types the
 //! loader decodes. Every pipeline in pipelines/ validates against it in Python's
-//! `jsonschema` (required where `HWCPIPE_REQUIRE_JSONSCHEMA` is set, as in CI), and
+//! `jsonschema` (required where `HWCPIPE_REQUIRE_JSONSCHEMA=1`, as in CI), and
 //! pipelines the loader refuses for an unknown key or a wrong type fail it too.
 
 mod common;
@@ -24,16 +24,7 @@ fn schema() -> serde_json::Value {
 /// The validator's verdict per TOML document: None where it passes, else its first error.
 /// None for the whole call where `jsonschema` is not installed (and not required).
 fn validate(schema: &serde_json::Value, docs: &[String]) -> Option<Vec<Option<String>>> {
-    let available = Command::new("python3")
-        .args(["-c", "import jsonschema"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !available {
-        assert!(
-            std::env::var_os("HWCPIPE_REQUIRE_JSONSCHEMA").is_none(),
-            "HWCPIPE_REQUIRE_JSONSCHEMA is set but python3 cannot import jsonschema"
-        );
-        eprintln!("skipping the jsonschema checks: pip install jsonschema");
+    if !common::python_has("jsonschema", "HWCPIPE_REQUIRE_JSONSCHEMA") {
         return None;
     }
     let dir = tempfile::tempdir().expect("tmp");

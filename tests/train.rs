@@ -379,7 +379,7 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
 }
 
 /// Reads the event files in `dir` with the Python `tensorboard` package's reader (required
-/// where `HWCPIPE_REQUIRE_TENSORBOARD` is set, as in CI) and checks each scalar series
+/// where `HWCPIPE_REQUIRE_TENSORBOARD=1`, as in CI) and checks each scalar series
 /// against the CSV's column (as f32): all of them, or (`whole` false, a live directory
 /// whose attempts overlap) the last value at each step.
 fn check_tensorboard(dir: &Path, csv: &Path, step_column: &str, whole: bool) {
@@ -393,16 +393,7 @@ for tag in acc.Tags()["scalars"]:
     out[tag] = [[e.step, e.value] for e in acc.Scalars(tag)]
 print(json.dumps(out))
 "#;
-    let available = Command::new("python3")
-        .args(["-c", "import tensorboard"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !available {
-        assert!(
-            std::env::var_os("HWCPIPE_REQUIRE_TENSORBOARD").is_none(),
-            "HWCPIPE_REQUIRE_TENSORBOARD is set but python3 cannot import tensorboard"
-        );
-        eprintln!("skipping the TensorBoard read-back: pip install tensorboard");
+    if !common::python_has("tensorboard", "HWCPIPE_REQUIRE_TENSORBOARD") {
         return;
     }
     let out = Command::new("python3")

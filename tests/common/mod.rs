@@ -60,6 +60,23 @@ pub fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_hwcpipe")
 }
 
+/// Whether `python3` can import `module`. Where it cannot, a test that needs it skips with
+/// a message, unless the variable `require` is set (CI sets it): then that is a failure.
+pub fn python_has(module: &str, require: &str) -> bool {
+    let available = Command::new("python3")
+        .args(["-c", &format!("import {module}")])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !available {
+        assert!(
+            std::env::var_os(require).is_none_or(|v| v != "1"),
+            "{require}=1 but python3 cannot import {module} (pip install {module})"
+        );
+        eprintln!("skipping the {module} check: pip install {module}");
+    }
+    available
+}
+
 impl Ws {
     pub fn new() -> Ws {
         let dir = tempfile::tempdir().expect("tempdir");
