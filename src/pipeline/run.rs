@@ -351,10 +351,14 @@ fn execute(
     progress: ProgressBar,
 ) -> Result<(IndexEntry, bool)> {
     let work = store.work_dir(&keyed.key);
-    // A Slurm job takes the checkpoint's lock itself, where it runs.
-    let writer = match opts.executor {
-        Executor::Local => Some(store.lock_checkpoint(&keyed.key, &def.id)?),
-        Executor::Slurm(_) => None,
+    // Locally this process holds the checkpoint's lock; a Slurm job takes it where it runs.
+    enum Runner<'a> {
+        Here(std::fs::File),
+        Slurm(&'a super::slurm::SlurmOptions),
+    }
+    let runner = match &opts.executor {
+        Executor::Local => Runner::Here(store.lock_checkpoint(&keyed.key, &def.id)?),
+        Executor::Slurm(slurm) => Runner::Slurm(slurm),
     };
     let resumed = std::fs::read_dir(&work).is_ok_and(|mut d| d.next().is_some());
     std::fs::create_dir_all(&work)?;
@@ -375,8 +379,8 @@ fn execute(
         ),
     )?;
     let started = std::time::Instant::now();
-    let ran = match (&opts.executor, &writer) {
-        (Executor::Slurm(slurm), _) => super::slurm::run_job(
+    let ran = match &runner {
+        Runner::Slurm(slurm) => super::slurm::run_job(
             &super::slurm::Job {
                 stage: &def.id,
                 key: &keyed.key,
@@ -390,7 +394,7 @@ fn execute(
             slurm,
             cancel,
         ),
-        (Executor::Local, Some(writer)) => run_here(
+        Runner::Here(writer) => run_here(
             def,
             keyed,
             (&tmp, &work),
@@ -401,7 +405,6 @@ fn execute(
             progress,
             writer,
         ),
-        (Executor::Local, None) => unreachable!("the local executor holds the lock"),
     };
     let result = ran.and_then(|()| {
         let seconds = Some(started.elapsed().as_secs_f64());

@@ -89,15 +89,15 @@ pub fn run_job(job: &Job<'_>, opts: &SlurmOptions, cancel: &AtomicBool) -> Resul
         );
         tracing::info!("stage {}: Slurm job {id}", job.stage);
         match wait(&id, opts, cancel)? {
-            State::Completed => return Ok(()),
-            State::Ended(state) if cancel.load(Ordering::SeqCst) => {
+            None => return Ok(()),
+            Some(state) if cancel.load(Ordering::SeqCst) => {
                 note(
                     job.log_path,
                     &format!("slurm: job {id} ended {state} on interrupt"),
                 );
                 return Err(Interrupted.into());
             }
-            State::Ended(state) => {
+            Some(state) => {
                 let why = match state.as_str() {
                     "CANCELLED" => "was cancelled".to_string(),
                     "TIMEOUT" => "hit its time limit".to_string(),
@@ -129,7 +129,6 @@ pub fn run_job(job: &Job<'_>, opts: &SlurmOptions, cancel: &AtomicBool) -> Resul
                     tail(&log, 20)
                 );
             }
-            State::Active(_) | State::Unknown => unreachable!("wait returns a final state"),
         }
     }
 }
@@ -264,8 +263,9 @@ fn submit(job: &Job<'_>, opts: &SlurmOptions) -> Result<String> {
     Ok(id)
 }
 
-/// Polls until the job ends; on `cancel`, cancels it (SIGTERM, so it checkpoints) once.
-fn wait(id: &str, opts: &SlurmOptions, cancel: &AtomicBool) -> Result<State> {
+/// Polls until the job ends: None when it completed, else the state it ended in. On
+/// `cancel`, cancels it (SIGTERM, so it checkpoints) once.
+fn wait(id: &str, opts: &SlurmOptions, cancel: &AtomicBool) -> Result<Option<String>> {
     let mut delay = Duration::from_millis(500);
     let mut cancelled = false;
     let mut unknown_since: Option<Instant> = None;
@@ -282,10 +282,11 @@ fn wait(id: &str, opts: &SlurmOptions, cancel: &AtomicBool) -> Result<State> {
                 // Just submitted jobs may not show yet; one gone from both for long is lost.
                 let since = *unknown_since.get_or_insert_with(Instant::now);
                 if since.elapsed() > Duration::from_secs(120) {
-                    return Ok(State::Ended("VANISHED".into()));
+                    return Ok(Some("VANISHED".into()));
                 }
             }
-            done => return Ok(done),
+            State::Completed => return Ok(None),
+            State::Ended(state) => return Ok(Some(state)),
         }
         std::thread::sleep(delay);
         delay = (delay.mul_f64(1.5)).min(opts.poll_max);
