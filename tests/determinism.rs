@@ -61,7 +61,7 @@ fn workspace() -> Ws {
 /// Runs the check pipeline through `wrap` (a command line that takes the hwcpipe binary
 /// and its arguments) with `extra` arguments, and returns the lock it wrote.
 fn lock_via(ws: &Ws, wrap: &[&str], extra: &[&str]) -> (Run, String) {
-    let mirror = repo().join("../shared/data/cmu");
+    let mirror = common::cmu_data();
     let mut cmd = match wrap.split_first() {
         None => Command::new(bin()),
         Some((program, rest)) => {

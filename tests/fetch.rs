@@ -9,12 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use common::Ws;
 
-fn mirror() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cmu")
-}
-
 fn sha_of(rel: &str) -> String {
-    let sums = std::fs::read_to_string(mirror().join("SHA256SUMS")).expect("SHA256SUMS");
+    let sums = std::fs::read_to_string(common::cmu_data().join("SHA256SUMS")).expect("SHA256SUMS");
     sums.lines()
         .find_map(|l| {
             l.split_once("  ")
@@ -57,7 +53,7 @@ impl Server {
                     continue;
                 };
                 let rel = rq.url().trim_start_matches('/').to_string();
-                let path = mirror().join(&rel);
+                let path = common::cmu_data().join(&rel);
                 let resp = if rel == missing || rel.contains("..") || !path.is_file() {
                     tiny_http::Response::from_data(b"not found".to_vec()).with_status_code(404)
                 } else {
@@ -180,13 +176,13 @@ fn without_network_or_mirror_the_error_says_what_to_set() {
 #[test]
 fn mirror_from_env_or_param_gives_the_same_key_and_output() {
     let ws = ws_with(&["01", "02"], "");
-    let r = run(&ws, Some(&mirror()));
+    let r = run(&ws, Some(&common::cmu_data()));
     assert_eq!(r.code, 0, "{}", r.stderr);
     let lock_env = ws.read("pipelines/fetch.lock");
 
     let other = ws_with(
         &["01", "02"],
-        &format!("mirror = \"{}\"\n", mirror().display()),
+        &format!("mirror = \"{}\"\n", common::cmu_data().display()),
     );
     let r = run(&other, None);
     assert_eq!(r.code, 0, "{}", r.stderr);
@@ -203,9 +199,10 @@ fn the_shipped_manifest_covers_the_whole_index() {
         "cmu_locomotion.toml",
     )
     .expect("manifest loads");
-    let index: toml::Table =
-        toml::from_str(&std::fs::read_to_string(mirror().join("INDEX.toml")).expect("index"))
-            .expect("toml");
+    let index: toml::Table = toml::from_str(
+        &std::fs::read_to_string(common::cmu_data().join("INDEX.toml")).expect("index"),
+    )
+    .expect("toml");
     let clips = index["clip"].as_array().expect("clips");
     assert_eq!(set.clips.len(), clips.len());
     for c in clips {
@@ -231,8 +228,82 @@ fn a_bad_manifest_is_reported_with_line_and_key() {
         "motions/mini.toml",
         &manifest(&["01"]).replace("label = \"walk\"", "label = \"dance\""),
     );
-    let r = run(&ws, Some(&mirror()));
+    let r = run(&ws, Some(&common::cmu_data()));
     assert_eq!(r.code, 1);
     assert!(r.stderr.contains("motions/mini.toml:11:"), "{}", r.stderr);
     assert!(r.stderr.contains("unknown variant `dance`"), "{}", r.stderr);
+}
+
+/// Copies these files of the repository's `data/cmu` into the workspace's own copy.
+fn ship(ws: &Ws, rels: &[&str]) {
+    for rel in rels {
+        let to = ws.path(&format!("data/cmu/{rel}"));
+        std::fs::create_dir_all(to.parent().expect("parent")).expect("mkdir");
+        std::fs::copy(common::cmu_data().join(rel), to).expect("copy");
+    }
+}
+
+#[test]
+fn the_workspace_copy_comes_first_and_only_what_it_lacks_is_downloaded() {
+    // The server has no 35_01: it must come from data/cmu; 35_02 is not there, so it is
+    // downloaded (verified as always).
+    let server = Server::start("", "subjects/35/35_01.amc");
+    let ws = ws_with(&["01", "02"], &format!("base_url = \"{}\"\n", server.url()));
+    ship(&ws, &["subjects/35/35.asf", "subjects/35/35_01.amc"]);
+    let r = run(&ws, None);
+    assert_eq!(r.code, 0, "{}\n{}", r.stdout, r.stderr);
+
+    // The same key and output as a run that takes everything from a mirror.
+    let mirrored = ws_with(&["01", "02"], "");
+    assert_eq!(run(&mirrored, Some(&common::cmu_data())).code, 0);
+    assert_eq!(
+        ws.read("pipelines/fetch.lock"),
+        mirrored.read("pipelines/fetch.lock")
+    );
+}
+
+#[test]
+fn offline_with_the_shipped_copy_needs_no_variable() {
+    // Nothing listens on port 9 of loopback: every byte must come from data/cmu.
+    let ws = ws_with(&["01", "02"], "base_url = \"http://127.0.0.1:9\"\n");
+    ship(
+        &ws,
+        &[
+            "subjects/35/35.asf",
+            "subjects/35/35_01.amc",
+            "subjects/35/35_02.amc",
+        ],
+    );
+    let r = run(&ws, None);
+    assert_eq!(r.code, 0, "{}\n{}", r.stdout, r.stderr);
+    assert_eq!(r.status_of("motions").as_deref(), Some("ran"));
+}
+
+#[test]
+fn a_changed_shipped_file_is_an_error_naming_it() {
+    let ws = ws_with(&["01"], "base_url = \"http://127.0.0.1:9\"\n");
+    ship(&ws, &["subjects/35/35.asf", "subjects/35/35_01.amc"]);
+    let clip = ws.path("data/cmu/subjects/35/35_01.amc");
+    let mut bytes = std::fs::read(&clip).expect("clip");
+    bytes[100] ^= 0x20;
+    std::fs::write(&clip, bytes).expect("write");
+    let r = run(&ws, None);
+    assert_eq!(r.code, 1);
+    assert!(
+        r.stderr.contains("data/cmu/subjects/35/35_01.amc: sha256 ")
+            && r.stderr.contains("but the manifest pins ")
+            && r.stderr.contains("mini.toml:"),
+        "{}",
+        r.stderr
+    );
+
+    // An explicit `local` that does not exist is a located error.
+    let ws = ws_with(&["01"], "local = \"no/such/dir\"\n");
+    let r = run(&ws, None);
+    assert_eq!(r.code, 1);
+    assert!(
+        r.stderr.contains("fetch.toml:") && r.stderr.contains("local copy not found"),
+        "{}",
+        r.stderr
+    );
 }

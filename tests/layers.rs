@@ -44,7 +44,67 @@ fn allowed() -> BTreeMap<&'static str, Vec<&'static str>> {
     m.insert("bench", top.clone());
     top.push("bench");
     m.insert("commands", top);
+    // The binary parses flags and hands the work to `commands`.
+    m.insert("main", vec!["core", "commands"]);
     m
+}
+
+/// Modules bottom-up: each after everything it may import (then by name).
+fn layer_order(allowed: &BTreeMap<&'static str, Vec<&'static str>>) -> Vec<&'static str> {
+    fn depth(m: &str, allowed: &BTreeMap<&'static str, Vec<&'static str>>) -> usize {
+        allowed[m]
+            .iter()
+            .map(|d| 1 + depth(d, allowed))
+            .max()
+            .unwrap_or(0)
+    }
+    let mut order: Vec<&'static str> = allowed.keys().copied().collect();
+    order.sort_by_key(|m| (depth(m, allowed), *m));
+    order
+}
+
+/// The layer table as docs/architecture.md shows it.
+fn layer_table() -> String {
+    let allowed = allowed();
+    let mut out = String::from("| layer | module | may import |\n|---|---|---|\n");
+    for m in layer_order(&allowed) {
+        let may = &allowed[m];
+        let listed = if may.is_empty() {
+            "(nothing)".to_string()
+        } else {
+            let mut names: Vec<&str> = layer_order(&allowed)
+                .into_iter()
+                .filter(|x| may.contains(x))
+                .collect();
+            names.dedup();
+            names
+                .iter()
+                .map(|n| format!("`{n}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let file = if m == "main" || m == "numerics" || m == "bench" || m == "commands" {
+            format!("`src/{m}.rs`")
+        } else {
+            format!("`src/{m}/`")
+        };
+        out.push_str(&format!("| {m} | {file} | {listed} |\n"));
+    }
+    out
+}
+
+#[test]
+fn the_architecture_page_shows_this_table() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/architecture.md");
+    let text = std::fs::read_to_string(&path).expect("docs/architecture.md");
+    let (begin, end) = ("<!-- layers:begin -->\n", "<!-- layers:end -->");
+    let start = text.find(begin).expect("layers:begin marker") + begin.len();
+    let stop = text[start..].find(end).expect("layers:end marker") + start;
+    let want = layer_table();
+    assert!(
+        text[start..stop] == want,
+        "docs/architecture.md's layer table differs from tests/layers.rs; it should read:\n{want}"
+    );
 }
 
 /// The top-level module a source file belongs to (`src/sim/world.rs` -> `sim`).
@@ -67,9 +127,15 @@ fn imports_point_down_the_layers() {
             continue;
         }
         let module = module_of(&src, path).expect("module");
-        if module == "lib" || module == "main" {
+        if module == "lib" {
             continue;
         }
+        // The binary reaches the library by its crate name.
+        let prefix = if module == "main" {
+            "hwcpipe::"
+        } else {
+            "crate::"
+        };
         files += 1;
         let Some(may) = allowed.get(module.as_str()) else {
             wrong.push(format!(
@@ -81,8 +147,8 @@ fn imports_point_down_the_layers() {
         let text = std::fs::read_to_string(path).expect("read");
         for (n, line) in text.lines().enumerate() {
             let mut rest = line;
-            while let Some(i) = rest.find("crate::") {
-                let after = &rest[i + "crate::".len()..];
+            while let Some(i) = rest.find(prefix) {
+                let after = &rest[i + prefix.len()..];
                 let name: String = after
                     .chars()
                     .take_while(|c| c.is_ascii_alphanumeric() || *c == '_' || *c == '{')
@@ -142,4 +208,79 @@ fn the_layer_check_catches_a_wrong_import() {
             );
         }
     }
+}
+
+/// Files a user reads or runs, and the tests: none may reach beside the repository.
+fn repository_files(exts: &[&str]) -> Vec<std::path::PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = vec![root.join("README.md"), root.join(".ci/run")];
+    for dir in [
+        "src",
+        "tests",
+        "scripts",
+        "pipelines",
+        "docs",
+        "motions",
+        "robots",
+    ] {
+        for entry in walkdir::WalkDir::new(root.join(dir)).into_iter().flatten() {
+            let p = entry.path();
+            if p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| exts.contains(&e))
+            {
+                files.push(p.to_path_buf());
+            }
+        }
+    }
+    files
+}
+
+#[test]
+fn nothing_reads_beside_the_repository() {
+    // Built from parts so this file does not match itself.
+    let needle = ["..", "/shared"].concat();
+    let mut found = Vec::new();
+    for f in repository_files(&["rs", "toml", "md", "py", "sh"]) {
+        let text = std::fs::read_to_string(&f).unwrap_or_default();
+        for (n, line) in text.lines().enumerate() {
+            if line.contains(&needle) {
+                found.push(format!("{}:{}: {}", f.display(), n + 1, line.trim()));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "the repository must run with nothing beside it (data lives in data/):\n{}",
+        found.join("\n")
+    );
+}
+
+#[test]
+fn no_internal_issue_numbers_where_a_user_reads() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut found = Vec::new();
+    let readable = repository_files(&["md", "toml"])
+        .into_iter()
+        .filter(|f| !f.starts_with(root.join("src")) && !f.starts_with(root.join("tests")));
+    for f in readable {
+        let text = std::fs::read_to_string(&f).unwrap_or_default();
+        for (n, line) in text.lines().enumerate() {
+            let lower = line.to_lowercase();
+            let mut rest = lower.as_str();
+            while let Some(i) = rest.find("issue") {
+                let after = rest[i + "issue".len()..].trim_start_matches([' ', '#']);
+                if after.starts_with(|c: char| c.is_ascii_digit()) {
+                    found.push(format!("{}:{}: {}", f.display(), n + 1, line.trim()));
+                    break;
+                }
+                rest = &rest[i + "issue".len()..];
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "internal issue numbers mean nothing to a reader:\n{}",
+        found.join("\n")
+    );
 }

@@ -1,21 +1,15 @@
-//! Real CMU mocap: every clip in the shared mirror parses with the frame counts of its
+//! Real CMU mocap: every clip the repository ships (data/cmu) parses with the frame counts of its
 //! index, forward kinematics gives a human-sized, upright body, and the fetch stage pulls
 //! and verifies files from a mirror and from a real HTTP server.
 
 mod common;
 
-use std::path::PathBuf;
-
 use hwcpipe::motion::skeleton::{Skeleton, mean_root_speed};
 use hwcpipe::motion::{amc, asf};
 
-fn mirror() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cmu")
-}
-
 fn index() -> toml::Table {
-    let text = std::fs::read_to_string(mirror().join("INDEX.toml"))
-        .expect("INDEX.toml in ../shared/data/cmu");
+    let text = std::fs::read_to_string(common::cmu_data().join("INDEX.toml"))
+        .expect("INDEX.toml in data/cmu");
     toml::from_str(&text).expect("index")
 }
 
@@ -30,9 +24,9 @@ fn clips() -> Vec<toml::Table> {
 
 fn load(clip: &toml::Table) -> (asf::Asf, amc::Amc) {
     let s = |k: &str| clip[k].as_str().expect(k).to_string();
-    let asf_text = std::fs::read_to_string(mirror().join(s("skeleton"))).expect("asf");
+    let asf_text = std::fs::read_to_string(common::cmu_data().join(s("skeleton"))).expect("asf");
     let skel = asf::parse(&s("skeleton"), &asf_text).expect("asf parses");
-    let amc_text = std::fs::read_to_string(mirror().join(s("file"))).expect("amc");
+    let amc_text = std::fs::read_to_string(common::cmu_data().join(s("file"))).expect("amc");
     let motion = amc::parse(&s("file"), &amc_text, &skel).expect("amc parses");
     (skel, motion)
 }
@@ -94,7 +88,7 @@ fn forward_kinematics_gives_an_upright_human_in_metres() {
 }
 
 fn mutate_and_parse_amc(from: &str, to: &str) -> String {
-    let dir = mirror().join("subjects/35");
+    let dir = common::cmu_data().join("subjects/35");
     let skel = asf::parse(
         "35.asf",
         &std::fs::read_to_string(dir.join("35.asf")).expect("asf"),
@@ -121,7 +115,7 @@ fn malformed_real_files_fail_with_file_and_line() {
     let e = mutate_and_parse_amc("rtibia 25.6934", "rtibia 25.6934 1.0");
     assert!(e.contains("expected 1 values (1 dof), found 2"), "{e}");
     // Truncated: cut the file in the middle of the last frame.
-    let dir = mirror().join("subjects/35");
+    let dir = common::cmu_data().join("subjects/35");
     let skel = asf::parse(
         "35.asf",
         &std::fs::read_to_string(dir.join("35.asf")).expect("asf"),
@@ -163,7 +157,7 @@ fn malformed_real_files_fail_with_file_and_line() {
 
 #[test]
 fn lf_and_crlf_files_parse_the_same() {
-    let dir = mirror().join("subjects/35");
+    let dir = common::cmu_data().join("subjects/35");
     let asf_text = std::fs::read_to_string(dir.join("35.asf")).expect("asf");
     assert!(asf_text.contains("\r\n"), "35.asf is a CRLF original");
     let a = asf::parse("a", &asf_text).expect("crlf");
@@ -176,7 +170,7 @@ fn lf_and_crlf_files_parse_the_same() {
 /// byte edits of real files must give errors, never panics.
 #[test]
 fn mutated_real_files_never_panic() {
-    let dir = mirror().join("subjects/35");
+    let dir = common::cmu_data().join("subjects/35");
     let asf_text = std::fs::read(dir.join("35.asf")).expect("asf");
     let amc_text = std::fs::read(dir.join("35_01.amc")).expect("amc");
     let amc_head = &amc_text[..6000];
@@ -216,7 +210,7 @@ fn mutated_real_files_never_panic() {
 fn motion_inspect_reports_and_records_a_clip() {
     let dir = tempfile::tempdir().expect("tmp");
     let out = dir.path().join("walk.mcap");
-    let amc_path = mirror().join("subjects/35/35_01.amc");
+    let amc_path = common::cmu_data().join("subjects/35/35_01.amc");
     let r = std::process::Command::new(env!("CARGO_BIN_EXE_hwcpipe"))
         .args(["motion", "inspect"])
         .arg(&amc_path)

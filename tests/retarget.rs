@@ -7,14 +7,6 @@ use std::path::PathBuf;
 
 use common::Ws;
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn mirror() -> PathBuf {
-    repo().join("../shared/data/cmu")
-}
-
 /// A workspace with this repository's robots and motion sets.
 fn workspace(robot: &str, labels: &str) -> Ws {
     let ws = Ws::new();
@@ -32,7 +24,7 @@ fn workspace(robot: &str, labels: &str) -> Ws {
 fn run(ws: &Ws, threads: &str) -> common::Run {
     common::Run::from(
         ws.cmd(&["run", "pipelines/rt.toml", "--threads", threads])
-            .env("HWCPIPE_MOCAP_MIRROR", mirror())
+            .env("HWCPIPE_MOCAP_MIRROR", common::cmu_data())
             .output()
             .expect("run"),
     )

@@ -13,13 +13,9 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn unitree(rel: &str) -> PathBuf {
-    root().join("../shared/data/unitree").join(rel)
-}
-
 #[test]
 fn real_unitree_urdfs_load_with_published_dof_and_mass() {
-    // (file, movable joints, total mass in kg) as listed in shared/data/unitree/README.md.
+    // (file, movable joints, total mass in kg) as listed in data/unitree/README.md.
     let cases = [
         ("h1/unitree_ros/urdf/h1.urdf", 19, 59.338),
         ("h1/unitree_rl_gym/urdf/h1.urdf", 10, 51.650),
@@ -30,7 +26,7 @@ fn real_unitree_urdfs_load_with_published_dof_and_mass() {
         ("g1/unitree_rl_gym/g1_29dof.urdf", 29, 35.115),
     ];
     for (file, dof, mass) in cases {
-        let m = KinematicModel::from_urdf_file(&unitree(file))
+        let m = KinematicModel::from_urdf_file(&common::unitree_data(file))
             .unwrap_or_else(|e| panic!("{file}: {e:#}"));
         assert_eq!(m.dof_count(), dof, "{file}");
         assert!(
@@ -81,23 +77,27 @@ fn same_kinematics(ours: &KinematicModel, theirs: &KinematicModel, mass: f64) {
 #[test]
 fn our_g1_matches_the_published_figures() {
     let ours = spec::load(&root(), "g1").expect("robots/g1");
-    let theirs = KinematicModel::from_urdf_file(&unitree("g1/unitree_ros/g1_23dof_rev_1_0.urdf"))
-        .expect("unitree g1");
+    let theirs = KinematicModel::from_urdf_file(&common::unitree_data(
+        "g1/unitree_ros/g1_23dof_rev_1_0.urdf",
+    ))
+    .expect("unitree g1");
     same_kinematics(&ours.model, &theirs, 32.107);
     let ctl = ours.control.expect("control");
     assert_eq!((ctl.keypoints.len(), ctl.feet.len()), (12, 2));
     let lower = spec::load(&root(), "g1_lower").expect("robots/g1_lower");
     assert_eq!(lower.model.dof_count(), 12);
-    let gym = KinematicModel::from_urdf_file(&unitree("g1/unitree_rl_gym/g1_12dof.urdf"))
-        .expect("g1_12dof");
+    let gym =
+        KinematicModel::from_urdf_file(&common::unitree_data("g1/unitree_rl_gym/g1_12dof.urdf"))
+            .expect("g1_12dof");
     assert_eq!(lower.model.dof_names(), gym.dof_names());
 }
 
 #[test]
 fn our_h1_matches_the_published_figures() {
     let ours = spec::load(&root(), "h1").expect("robots/h1");
-    let theirs = KinematicModel::from_urdf_file(&unitree("h1/unitree_ros/urdf/h1.urdf"))
-        .expect("unitree h1");
+    let theirs =
+        KinematicModel::from_urdf_file(&common::unitree_data("h1/unitree_ros/urdf/h1.urdf"))
+            .expect("unitree h1");
     same_kinematics(&ours.model, &theirs, 59.338);
     let ctl = ours.control.expect("control settings");
     assert_eq!(ctl.keypoints.len(), 12);
@@ -159,7 +159,7 @@ fn robot_show_prints_text_and_json() {
     let r = ws.hw(&[
         "robot",
         "show",
-        unitree("g1/unitree_ros/g1_23dof_rev_1_0.urdf")
+        common::unitree_data("g1/unitree_ros/g1_23dof_rev_1_0.urdf")
             .to_str()
             .expect("utf8"),
     ]);

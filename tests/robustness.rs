@@ -492,7 +492,7 @@ fn a_file_size_limit_error_names_the_file_and_loses_nothing() {
         "pipelines/fs.toml",
         "[pipeline]\nname = \"fs\"\n\n[stages.motions]\nkind = \"fetch_motions\"\nmanifest = \"cmu_locomotion\"\n",
     );
-    let mirror = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cmu");
+    let mirror = common::cmu_data();
     let limited = std::process::Command::new("bash")
         .arg("-c")
         // 1,500 KiB: below the largest clip of the set (131_09.amc, 1.8 MB).

@@ -6,15 +6,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::Ws;
-
-fn mirror() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cmu")
-}
 
 /// Whether a cluster answers here (an idle or busy node in `sinfo`).
 fn cluster() -> bool {
@@ -101,7 +97,7 @@ fn run(ws: &Ws, extra: &[&str]) -> common::Run {
     args.extend_from_slice(extra);
     common::Run::from(
         ws.cmd(&args)
-            .env("HWCPIPE_MOCAP_MIRROR", mirror())
+            .env("HWCPIPE_MOCAP_MIRROR", common::cmu_data())
             .output()
             .expect("run"),
     )
@@ -189,7 +185,7 @@ fn stages_run_as_slurm_jobs_to_the_local_lock_and_a_cancelled_job_resumes() {
             "--slurm-poll-max",
             "1",
         ])
-        .env("HWCPIPE_MOCAP_MIRROR", mirror())
+        .env("HWCPIPE_MOCAP_MIRROR", common::cmu_data())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

@@ -4,6 +4,9 @@
 //! thread count), and the evaluation reports the scripted stand controller as the
 //! acceptance asks.
 
+// The end-to-end scenarios read top to bottom, as a user runs them.
+#![allow(clippy::too_many_lines)]
+
 mod common;
 
 use std::os::unix::process::CommandExt;
@@ -12,14 +15,6 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::Ws;
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn mirror() -> PathBuf {
-    repo().join("../shared/data/cmu")
-}
 
 const PIPELINE: &str = r#"
 [pipeline]
@@ -135,7 +130,7 @@ fn run(ws: &Ws, extra: &[&str]) -> common::Run {
     args.extend_from_slice(extra);
     let r = common::Run::from(
         ws.cmd(&args)
-            .env("HWCPIPE_MOCAP_MIRROR", mirror())
+            .env("HWCPIPE_MOCAP_MIRROR", common::cmu_data())
             .output()
             .expect("run"),
     );
@@ -162,7 +157,7 @@ fn find_file(dir: &Path, name: &str) -> Option<PathBuf> {
 fn kill_at_checkpoint(ws: &Ws, threads: &str, marker: &str) {
     let mut child = ws
         .cmd(&["run", "pipelines/tiny.toml", "--threads", threads])
-        .env("HWCPIPE_MOCAP_MIRROR", mirror())
+        .env("HWCPIPE_MOCAP_MIRROR", common::cmu_data())
         .process_group(0)
         .stdout(Stdio::null())
         .stderr(Stdio::null())

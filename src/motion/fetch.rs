@@ -1,5 +1,5 @@
-//! Getting mocap files: from a local mirror directory or over HTTP, always verified
-//! against the sha256 pinned in the manifest before anything is kept.
+//! Getting mocap files: from the workspace's own copy, a local mirror directory or over
+//! HTTP, always verified against the sha256 pinned in the manifest before anything is kept.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -62,21 +62,61 @@ pub fn fetch_verified(
             timeout,
         } => http_get(base, rel, *retries, *timeout, sha256)?,
     };
-    let got = sha256_hex(&bytes);
-    if got != sha256 {
-        let pinned = pinned_at
-            .map(|at| format!(" (pinned at {at})"))
-            .unwrap_or_default();
+    if let Some((got, pinned)) = mismatch(&bytes, sha256, pinned_at) {
         bail!(
             "{rel}: checksum mismatch from {}: expected sha256 {sha256}{pinned}, got {got}",
             source.describe()
         );
     }
+    write_verified(dest, &bytes)
+}
+
+/// `(actual sha256, " (pinned at ...)")` when `bytes` are not the pinned content.
+fn mismatch(bytes: &[u8], sha256: &str, pinned_at: Option<&str>) -> Option<(String, String)> {
+    let got = sha256_hex(bytes);
+    (got != sha256).then(|| {
+        let pinned = pinned_at
+            .map(|at| format!(" (pinned at {at})"))
+            .unwrap_or_default();
+        (got, pinned)
+    })
+}
+
+fn write_verified(dest: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(parent) = dest.parent() {
         std::fs::create_dir_all(parent)?;
     }
-    crate::core::files::write(dest, &bytes)?;
+    crate::core::files::write(dest, bytes)?;
     Ok(())
+}
+
+/// Copies `rel` from the workspace's own copy `local` to `dest` when that copy has it, after
+/// checking its sha256; `false` when there is no copy or no such file (the caller fetches it).
+/// A file there with other content is an error: the repository's data was changed.
+pub fn copy_local_verified(
+    local: Option<&Path>,
+    rel: &str,
+    sha256: &str,
+    pinned_at: Option<&str>,
+    dest: &Path,
+) -> Result<bool> {
+    let Some(dir) = local else {
+        return Ok(false);
+    };
+    let p = dir.join(rel);
+    if !p.is_file() {
+        return Ok(false);
+    }
+    let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    if let Some((got, pinned)) = mismatch(&bytes, sha256, pinned_at) {
+        bail!(
+            "{}: sha256 {got}, but the manifest pins {sha256}{pinned}. Restore the file \
+             (git checkout) or delete it to download it.",
+            p.display()
+        );
+    }
+    write_verified(dest, &bytes)?;
+    Ok(true)
 }
 
 /// GET with retries on transport errors, server errors and corrupted transfers; a 404 or

@@ -1,8 +1,10 @@
 //! `kind = "fetch_motions"`: the mocap files of a motion set, verified against the
 //! manifest's sha256, plus a summary of every clip (frames, duration, root speed).
 //!
-//! Where the files come from (`mirror`, `HWCPIPE_MOCAP_MIRROR`, `base_url`) is not part of
-//! the cache key: the checksums already pin the content.
+//! Each file is taken from the workspace's own copy first (`local`, default `data/cmu`, the
+//! clips the repository ships), then from the mirror (`mirror` or `HWCPIPE_MOCAP_MIRROR`) or
+//! CMU's server for what that copy lacks. Where the files come from is not part of the cache
+//! key: the checksums already pin the content.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -16,7 +18,9 @@ use serde_json::json;
 use crate::core::cancel::Interrupted;
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
-use crate::motion::fetch::{CMU_BASE_URL, MIRROR_ENV, Source, fetch_verified, sha256_hex};
+use crate::motion::fetch::{
+    CMU_BASE_URL, MIRROR_ENV, Source, copy_local_verified, fetch_verified, sha256_hex,
+};
 use crate::motion::manifest::{self, asf_path};
 use crate::motion::skeleton::{Skeleton, mean_root_speed};
 use crate::motion::{amc, asf};
@@ -27,6 +31,8 @@ pub struct FetchMotionsKind;
 #[derive(Deserialize, JsonSchema)]
 struct FetchParams {
     manifest: String,
+    /// The workspace's own copy in CMU's layout, read first (default `data/cmu`).
+    local: Option<String>,
     mirror: Option<String>,
     base_url: Option<String>,
     #[serde(default = "default_retries")]
@@ -43,8 +49,13 @@ fn default_timeout() -> f64 {
     60.0
 }
 
+/// Where the repository keeps the clips it ships.
+const DEFAULT_LOCAL: &str = "data/cmu";
+
 struct FetchMotions {
     manifest: String,
+    /// `None` when the default folder is absent (a workspace that ships no clips).
+    local: Option<PathBuf>,
     mirror: Option<PathBuf>,
     base_url: String,
     retries: u32,
@@ -65,7 +76,7 @@ impl StageKind for FetchMotionsKind {
     }
 
     fn key_exempt(&self) -> &'static [&'static str] {
-        &["mirror", "base_url", "retries", "timeout_s"]
+        &["local", "mirror", "base_url", "retries", "timeout_s"]
     }
 
     fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
@@ -85,8 +96,22 @@ impl StageKind for FetchMotionsKind {
                 format!("mirror directory not found: {}", m.display()),
             )]);
         }
+        let local = match p.local {
+            Some(l) => {
+                let dir = params.root.join(l);
+                if !dir.is_dir() {
+                    return Err(vec![params.error(
+                        &[Seg::Key("local".into())],
+                        format!("local copy not found: {}", dir.display()),
+                    )]);
+                }
+                Some(dir)
+            }
+            None => Some(params.root.join(DEFAULT_LOCAL)).filter(|d| d.is_dir()),
+        };
         Ok(Box::new(FetchMotions {
             manifest: p.manifest,
+            local,
             mirror,
             base_url: p.base_url.unwrap_or_else(|| CMU_BASE_URL.to_string()),
             retries: p.retries,
@@ -126,8 +151,12 @@ impl Stage for FetchMotions {
             .map_err(|d| anyhow!("{d}"))?;
         let source = self.source();
         tracing::info!(
-            "fetching {} clips from {}",
+            "fetching {} clips from {}{}",
             set.clips.len(),
+            self.local
+                .as_ref()
+                .map(|l| format!("{} and, for what it lacks, ", l.display()))
+                .unwrap_or_default(),
             source.describe()
         );
 
@@ -150,7 +179,10 @@ impl Stage for FetchMotions {
             let have = std::fs::read(&staged).is_ok_and(|b| &sha256_hex(&b) == sha);
             if !have {
                 let pinned = set.pinned_at.get(rel).map(String::as_str);
-                fetch_verified(&source, rel, sha, pinned, &staged)?;
+                let local = self.local.as_deref();
+                if !copy_local_verified(local, rel, sha, pinned, &staged)? {
+                    fetch_verified(&source, rel, sha, pinned, &staged)?;
+                }
             }
             let dest = ctx.out_dir.join(rel);
             if let Some(parent) = dest.parent() {

@@ -56,6 +56,21 @@ impl Run {
     }
 }
 
+/// This repository's root.
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The CMU clips the repository ships, in CMU's layout (`subjects/NN/...`).
+pub fn cmu_data() -> PathBuf {
+    repo().join("data/cmu")
+}
+
+/// A Unitree reference file the repository ships (`data/unitree/<rel>`).
+pub fn unitree_data(rel: &str) -> PathBuf {
+    repo().join("data/unitree").join(rel)
+}
+
 pub fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_hwcpipe")
 }
