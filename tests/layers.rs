@@ -66,7 +66,7 @@ fn layer_order(allowed: &BTreeMap<&'static str, Vec<&'static str>>) -> Vec<&'sta
 /// The layer table as docs/architecture.md shows it.
 fn layer_table() -> String {
     let allowed = allowed();
-    let mut out = String::from("| layer | module | may import |\n|---|---|---|\n");
+    let mut out = String::from("| module | source | may import |\n|---|---|---|\n");
     for m in layer_order(&allowed) {
         let may = &allowed[m];
         let listed = if may.is_empty() {
@@ -83,7 +83,8 @@ fn layer_table() -> String {
                 .collect::<Vec<_>>()
                 .join(", ")
         };
-        let file = if m == "main" || m == "numerics" || m == "bench" || m == "commands" {
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+        let file = if src.join(format!("{m}.rs")).is_file() {
             format!("`src/{m}.rs`")
         } else {
             format!("`src/{m}/`")

@@ -149,6 +149,16 @@ impl Stage for FetchMotions {
         let manifest_path = ctx.input("manifest")?;
         let set = manifest::load(manifest_path, &manifest_path.display().to_string())
             .map_err(|d| anyhow!("{d}"))?;
+        self.fetch_files(&set, ctx)?;
+        let skeletons = parse_skeletons(&set, ctx)?;
+        write_summary(&set, &skeletons, ctx)
+    }
+}
+
+impl FetchMotions {
+    /// Every skeleton and clip of the set into the output, each verified. Verified files
+    /// land in the checkpoint first, so an interrupted fetch resumes with what it has.
+    fn fetch_files(&self, set: &manifest::MotionSet, ctx: &StageCtx<'_>) -> Result<()> {
         let source = self.source();
         tracing::info!(
             "fetching {} clips from {}{}",
@@ -159,9 +169,6 @@ impl Stage for FetchMotions {
                 .unwrap_or_default(),
             source.describe()
         );
-
-        // Verified files land in the checkpoint first, so an interrupted fetch resumes
-        // with what it already has.
         let mut wanted: Vec<(String, String)> = set
             .skeletons
             .iter()
@@ -191,69 +198,86 @@ impl Stage for FetchMotions {
             std::fs::copy(&staged, &dest)
                 .with_context(|| format!("cannot write {}", dest.display()))?;
         }
-
-        // Parse every clip: a file that does not parse must fail here, not in training.
-        let mut skeletons = BTreeMap::new();
-        for subject in set.clips.iter().map(|c| c.subject.clone()) {
-            if skeletons.contains_key(&subject) {
-                continue;
-            }
-            let rel = asf_path(&subject);
-            let text = read_text(&ctx.out_dir.join(&rel))?;
-            skeletons.insert(subject, asf::parse(&rel, &text)?);
-        }
-        let mut clips = Vec::new();
-        let mut per_label: BTreeMap<&str, (usize, f64)> = BTreeMap::new();
-        let (mut total_frames, mut total_s) = (0usize, 0.0);
-        for c in &set.clips {
-            let skel = &skeletons[&c.subject];
-            let rel = c.amc_path();
-            let motion = amc::parse(&rel, &read_text(&ctx.out_dir.join(&rel))?, skel)?;
-            let all = motion.frames();
-            let [a, b] = c.frames.unwrap_or([0, all]);
-            if b > all {
-                return Err(anyhow!(
-                    "{}: frames = [{a}, {b}] but {rel} has {all} frames",
-                    set.name
-                ));
-            }
-            let poses = Skeleton::new(skel).poses(&motion);
-            let used = b - a;
-            let duration = used as f64 / set.frame_rate_hz;
-            let speed = mean_root_speed(&poses[a..b], set.frame_rate_hz);
-            total_frames += used;
-            total_s += duration;
-            let e = per_label.entry(c.label.as_str()).or_default();
-            e.0 += 1;
-            e.1 += duration;
-            clips.push(json!({
-                "name": c.name(), "subject": c.subject, "trial": c.trial,
-                "label": c.label.as_str(), "asf": c.asf_path(), "amc": rel,
-                "frames_in_file": all, "frames": [a, b], "duration_s": duration,
-                "mean_root_speed_mps": speed, "description": c.description,
-            }));
-        }
-        let summary = json!({
-            "name": set.name, "frame_rate_hz": set.frame_rate_hz, "clips": clips,
-        });
-        crate::core::files::write(
-            ctx.out_dir.join("motions.json"),
-            serde_json::to_string_pretty(&summary)?,
-        )?;
-        let mut metrics = json!({
-            "clips": set.clips.len(), "skeletons": skeletons.len(),
-            "frames": total_frames, "duration_s": total_s,
-        });
-        for (label, (n, s)) in per_label {
-            metrics[format!("{label}_clips")] = json!(n);
-            metrics[format!("{label}_duration_s")] = json!(s);
-        }
-        crate::core::files::write(
-            ctx.out_dir.join("metrics.json"),
-            serde_json::to_string_pretty(&metrics)?,
-        )?;
         Ok(())
     }
+}
+
+/// The skeleton of every subject with a clip: a file that does not parse must fail here,
+/// not in training.
+fn parse_skeletons(
+    set: &manifest::MotionSet,
+    ctx: &StageCtx<'_>,
+) -> Result<BTreeMap<String, asf::Asf>> {
+    let mut skeletons = BTreeMap::new();
+    for subject in set.clips.iter().map(|c| c.subject.clone()) {
+        if skeletons.contains_key(&subject) {
+            continue;
+        }
+        let rel = asf_path(&subject);
+        let text = read_text(&ctx.out_dir.join(&rel))?;
+        skeletons.insert(subject, asf::parse(&rel, &text)?);
+    }
+    Ok(skeletons)
+}
+
+/// Parses every clip and writes `motions.json` (one entry per clip) and `metrics.json`
+/// (totals and per-label counts and durations).
+fn write_summary(
+    set: &manifest::MotionSet,
+    skeletons: &BTreeMap<String, asf::Asf>,
+    ctx: &StageCtx<'_>,
+) -> Result<()> {
+    let mut clips = Vec::new();
+    let mut per_label: BTreeMap<&str, (usize, f64)> = BTreeMap::new();
+    let (mut total_frames, mut total_s) = (0usize, 0.0);
+    for c in &set.clips {
+        let skel = &skeletons[&c.subject];
+        let rel = c.amc_path();
+        let motion = amc::parse(&rel, &read_text(&ctx.out_dir.join(&rel))?, skel)?;
+        let all = motion.frames();
+        let [a, b] = c.frames.unwrap_or([0, all]);
+        if b > all {
+            return Err(anyhow!(
+                "{}: frames = [{a}, {b}] but {rel} has {all} frames",
+                set.name
+            ));
+        }
+        let poses = Skeleton::new(skel).poses(&motion);
+        let used = b - a;
+        let duration = used as f64 / set.frame_rate_hz;
+        let speed = mean_root_speed(&poses[a..b], set.frame_rate_hz);
+        total_frames += used;
+        total_s += duration;
+        let e = per_label.entry(c.label.as_str()).or_default();
+        e.0 += 1;
+        e.1 += duration;
+        clips.push(json!({
+            "name": c.name(), "subject": c.subject, "trial": c.trial,
+            "label": c.label.as_str(), "asf": c.asf_path(), "amc": rel,
+            "frames_in_file": all, "frames": [a, b], "duration_s": duration,
+            "mean_root_speed_mps": speed, "description": c.description,
+        }));
+    }
+    let summary = json!({
+        "name": set.name, "frame_rate_hz": set.frame_rate_hz, "clips": clips,
+    });
+    crate::core::files::write(
+        ctx.out_dir.join("motions.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
+    let mut metrics = json!({
+        "clips": set.clips.len(), "skeletons": skeletons.len(),
+        "frames": total_frames, "duration_s": total_s,
+    });
+    for (label, (n, s)) in per_label {
+        metrics[format!("{label}_clips")] = json!(n);
+        metrics[format!("{label}_duration_s")] = json!(s);
+    }
+    crate::core::files::write(
+        ctx.out_dir.join("metrics.json"),
+        serde_json::to_string_pretty(&metrics)?,
+    )?;
+    Ok(())
 }
 
 fn read_text(path: &std::path::Path) -> Result<String> {
