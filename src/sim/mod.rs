@@ -5,5 +5,6 @@
 pub mod rapier;
 pub mod terrain;
 pub mod tree;
+pub mod types;
 pub mod world;
 pub mod zmp;

@@ -12,7 +12,7 @@ use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
 use super::terrain::Terrain;
-use super::world::{Drive, Dynamics, SimOptions};
+use super::types::{Drive, Dynamics, SimOptions};
 use crate::robot::model::{JointKind, KinematicModel, Shape};
 use crate::robot::spec::{Control, Robot};
 

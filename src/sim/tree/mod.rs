@@ -33,7 +33,7 @@ use spatial::{Force, Inertia, M3, Motion, V3, Xform};
 use crate::robot::model::KinematicModel;
 use crate::robot::spec::Robot;
 use crate::sim::terrain::Terrain;
-use crate::sim::world::{Drive, Dynamics, SimOptions};
+use crate::sim::types::{Drive, Dynamics, SimOptions};
 
 /// Constraint rows the Delassus buffer is sized for up front (two soles on the ground
 /// and a few limits); more grow it once.

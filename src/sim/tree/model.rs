@@ -8,7 +8,7 @@ use nalgebra::{Isometry3, Point3};
 
 use super::spatial::{Inertia, M3, V3, Xform};
 use crate::robot::model::{JointKind, KinematicModel, Shape};
-use crate::sim::world::Dynamics;
+use crate::sim::types::Dynamics;
 
 /// One rigid body of the tree.
 #[derive(Clone, Debug)]
