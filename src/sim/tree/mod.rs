@@ -581,10 +581,40 @@ impl TreeWorld {
     /// Gauss-Seidel on the velocities (warm-started), recording the contact forces.
     fn solve_constraints(&mut self) {
         let nv = self.model.nv();
+        self.find_contacts();
+        self.find_limits();
+        self.contact_force.iter_mut().for_each(|f| *f = V3::zeros());
+        let rows = 3 * self.contacts.len() + self.limits.len();
+        if rows == 0 {
+            return;
+        }
+        // The row buffers leave `self` for the solve, so each phase can borrow them beside
+        // `self`; they come back at the end with their capacity (no allocation per step).
+        let mut jac = std::mem::take(&mut self.jac);
+        let mut half = std::mem::take(&mut self.half);
+        let mut a = std::mem::take(&mut self.delassus);
+        zeroed(&mut jac, rows * nv);
+        zeroed(&mut half, rows * nv);
+        zeroed(&mut a, rows * rows);
+        self.build_constraints(&mut jac);
+        self.delassus_operator(&jac, &mut half, &mut a, rows);
+        self.free_velocities(&jac, rows);
+        self.warm_row_velocities(&a, rows);
+        self.row_compliance(&a, rows);
+        self.projected_gauss_seidel(&a, rows);
+        self.apply_impulses(&jac, rows);
+        self.record_impulses();
+        self.jac = jac;
+        self.half = half;
+        self.delassus = a;
+    }
+
+    /// The contact points that may touch the ground within this step (closer than the
+    /// margin once their approach speed is counted); the others lose their warm start.
+    fn find_contacts(&mut self) {
         let dt = self.dt;
         let p = self.params;
         self.contacts.clear();
-        self.limits.clear();
         for (i, cp) in self.model.contact_points.iter().enumerate() {
             let x = self.pos[cp.body] + self.rot[cp.body] * cp.point;
             let (d, n) = self.ground.distance(&x);
@@ -605,6 +635,14 @@ impl TreeWorld {
                 self.warm[i] = V3::zeros();
             }
         }
+    }
+
+    /// The joints that may reach a limit within this step (the lower one checked first);
+    /// the others lose their warm start.
+    fn find_limits(&mut self) {
+        let dt = self.dt;
+        let p = self.params;
+        self.limits.clear();
         for b in 1..self.model.bodies.len() {
             let body = &self.model.bodies[b];
             let (q, qd) = (self.q[b], self.v[TreeModel::dof_index(b)]);
@@ -628,33 +666,26 @@ impl TreeWorld {
                 self.warm_limit[b] = 0.0;
             }
         }
-        self.contact_force.iter_mut().for_each(|f| *f = V3::zeros());
-        let rows = 3 * self.contacts.len() + self.limits.len();
-        if rows == 0 {
-            return;
-        }
-        // Rows are stored compactly along their ancestor chain (stride nv): entry t of
-        // row r belongs to velocity index chain[start + t].
-        let mut jac = std::mem::take(&mut self.jac);
-        let mut half = std::mem::take(&mut self.half);
-        let mut a = std::mem::take(&mut self.delassus);
-        jac.clear();
-        jac.resize(rows * nv, 0.0);
-        half.clear();
-        half.resize(rows * nv, 0.0);
-        a.clear();
-        a.resize(rows * rows, 0.0);
+    }
+
+    /// The constraint build: per contact a normal and two tangent rows, then one row per
+    /// limit, each with its Jacobian, its warm-start impulse and its target velocity.
+    /// Rows are stored compactly along their ancestor chain (stride nv): entry t of row r
+    /// belongs to velocity index chain[start + t].
+    fn build_constraints(&mut self, jac: &mut [f64]) {
         self.chain.clear();
         self.row_chain.clear();
         self.target.clear();
         self.impulse.clear();
-        let target_of = |distance: f64| {
-            if distance >= 0.0 {
-                -distance / dt
-            } else {
-                p.erp * (-distance - p.slop).max(0.0) / dt
-            }
-        };
+        self.contact_rows(jac);
+        self.limit_rows(jac);
+    }
+
+    /// The three rows of each contact (normal, then the tangents), warm-started from last
+    /// step's impulse projected back into the friction cone.
+    fn contact_rows(&mut self, jac: &mut [f64]) {
+        let nv = self.model.nv();
+        let (dt, p) = (self.dt, self.params);
         let mut dense = std::mem::take(&mut self.scaled);
         for (c, ct) in self.contacts.iter().enumerate() {
             let (start, len) = push_chain(
@@ -675,9 +706,16 @@ impl TreeWorld {
             let (l1, l2) = into_cone(warm.dot(&ct.t1), warm.dot(&ct.t2), self.friction * ln);
             self.impulse.extend_from_slice(&[ln, l1, l2]);
             self.target
-                .extend_from_slice(&[target_of(ct.distance), 0.0, 0.0]);
+                .extend_from_slice(&[target_velocity(ct.distance, dt, &p), 0.0, 0.0]);
         }
         self.scaled = dense;
+    }
+
+    /// One row per joint near a limit, after the contact rows: the joint's own rate,
+    /// signed so that a positive impulse pushes away from the limit.
+    fn limit_rows(&mut self, jac: &mut [f64]) {
+        let nv = self.model.nv();
+        let (dt, p) = (self.dt, self.params);
         let base = 3 * self.contacts.len();
         for (l, lim) in self.limits.iter().enumerate() {
             let row = base + l;
@@ -686,12 +724,22 @@ impl TreeWorld {
             jac[row * nv] = lim.sign;
             self.row_chain.push(chain);
             self.impulse.push(self.warm_limit[lim.body].max(0.0));
-            self.target.push(target_of(lim.distance));
+            self.target.push(target_velocity(lim.distance, dt, &p));
         }
-        // The Delassus operator A = J M^-1 Jᵀ = (L^-ᵀ Jᵀ)ᵀ D^-1 (L^-ᵀ Jᵀ), with M = Lᵀ D L.
-        // L^-ᵀ Jᵀ stays on each row's chain, and a chain is a dof's whole ancestor path,
-        // so the back-substitution is a dense triangle on it.
-        half.copy_from_slice(&jac);
+    }
+
+    /// The Delassus operator A = J M^-1 Jᵀ = (L^-ᵀ Jᵀ)ᵀ D^-1 (L^-ᵀ Jᵀ), with M = Lᵀ D L,
+    /// into `a` (rows x rows), with L^-ᵀ Jᵀ into `half`.
+    fn delassus_operator(&mut self, jac: &[f64], half: &mut [f64], a: &mut [f64], rows: usize) {
+        half.copy_from_slice(jac);
+        self.chain_back_substitution(half, rows);
+        self.delassus_products(half, a, rows);
+    }
+
+    /// `half` becomes L^-ᵀ Jᵀ. It stays on each row's chain, and a chain is a dof's whole
+    /// ancestor path, so the back-substitution is a dense triangle on it.
+    fn chain_back_substitution(&self, half: &mut [f64], rows: usize) {
+        let nv = self.model.nv();
         for r in 0..rows {
             let (start, len) = self.row_chain[r];
             let chain = &self.chain[start..start + len];
@@ -707,6 +755,12 @@ impl TreeWorld {
                 }
             }
         }
+    }
+
+    /// The entries of A (both triangles), each a dot product of two rows of `half`, one
+    /// scaled by D^-1, over the part of their chains they share.
+    fn delassus_products(&mut self, half: &[f64], a: &mut [f64], rows: usize) {
+        let nv = self.model.nv();
         for k in 0..nv {
             self.inv_d[k] = 1.0 / self.mass[k * nv + k];
         }
@@ -736,7 +790,11 @@ impl TreeWorld {
                 a[s * rows + r] = sum;
             }
         }
-        // Each row's velocity before any impulse.
+    }
+
+    /// Each row's velocity before any impulse: J v_free.
+    fn free_velocities(&mut self, jac: &[f64], rows: usize) {
+        let nv = self.model.nv();
         self.free_velocity.clear();
         for r in 0..rows {
             let (start, len) = self.row_chain[r];
@@ -747,8 +805,11 @@ impl TreeWorld {
                 .sum();
             self.free_velocity.push(v);
         }
-        // Row velocities w = J v_free + A lambda, kept current as impulses change (an
-        // update is one column of A, a dot product never).
+    }
+
+    /// Row velocities w = J v_free + A lambda at the warm start, kept current as impulses
+    /// change (an update is one column of A, a dot product never).
+    fn warm_row_velocities(&mut self, a: &[f64], rows: usize) {
         self.row_velocity.clear();
         self.row_velocity.extend_from_slice(&self.free_velocity);
         for r in 0..rows {
@@ -757,7 +818,13 @@ impl TreeWorld {
                 add_column(&mut self.row_velocity, &a[r * rows..(r + 1) * rows], l);
             }
         }
-        // Per row: its compliance and the Gauss-Seidel step's denominator.
+    }
+
+    /// Per row: its compliance (soft contact normals, near-rigid everything else) and the
+    /// Gauss-Seidel step's denominator.
+    fn row_compliance(&mut self, a: &[f64], rows: usize) {
+        let p = self.params;
+        let base = 3 * self.contacts.len();
         self.compliance.clear();
         self.inv_den.clear();
         for r in 0..rows {
@@ -771,47 +838,68 @@ impl TreeWorld {
             self.compliance.push(reg);
             self.inv_den.push(1.0 / (diag + reg));
         }
+    }
+
+    /// Projected Gauss-Seidel sweeps over the rows, until the largest impulse change of a
+    /// sweep is within the tolerance or the iteration count is spent.
+    fn projected_gauss_seidel(&mut self, a: &[f64], rows: usize) {
+        let p = self.params;
         for _ in 0..p.iterations {
-            // The largest impulse change of this sweep: converged sweeps end the solve.
-            let mut change = 0.0f64;
-            for c in 0..self.contacts.len() {
-                let (rn, r1, r2) = (3 * c, 3 * c + 1, 3 * c + 2);
-                // Normal: a non-negative impulse.
-                let old = self.impulse[rn];
-                let new = self.unilateral(&a, rows, rn);
-                // Friction: inside the cone mu * normal.
-                let (o1, o2) = (self.impulse[r1], self.impulse[r2]);
-                let n1 = o1 - (self.row_velocity[r1] + self.compliance[r1] * o1) * self.inv_den[r1];
-                let n2 = o2 - (self.row_velocity[r2] + self.compliance[r2] * o2) * self.inv_den[r2];
-                let (n1, n2) = into_cone(n1, n2, self.friction * new);
-                add_column(
-                    &mut self.row_velocity,
-                    &a[r1 * rows..(r1 + 1) * rows],
-                    n1 - o1,
-                );
-                add_column(
-                    &mut self.row_velocity,
-                    &a[r2 * rows..(r2 + 1) * rows],
-                    n2 - o2,
-                );
-                self.impulse[r1] = n1;
-                self.impulse[r2] = n2;
-                change = change
-                    .max((new - old).abs())
-                    .max((n1 - o1).abs())
-                    .max((n2 - o2).abs());
-            }
-            for l in 0..self.limits.len() {
-                let r = base + l;
-                let old = self.impulse[r];
-                let new = self.unilateral(&a, rows, r);
-                change = change.max((new - old).abs());
-            }
-            if change <= p.tolerance {
+            if self.pgs_sweep(a, rows) <= p.tolerance {
                 break;
             }
         }
-        // The velocity change of the impulses: M^-1 Jᵀ lambda, one solve.
+    }
+
+    /// One Gauss-Seidel sweep: every contact (normal, then friction in its cone), then
+    /// every limit. Returns the largest impulse change.
+    fn pgs_sweep(&mut self, a: &[f64], rows: usize) -> f64 {
+        let base = 3 * self.contacts.len();
+        let mut change = 0.0f64;
+        for c in 0..self.contacts.len() {
+            let (dn, d1, d2) = self.contact_step(a, rows, c);
+            change = change.max(dn).max(d1).max(d2);
+        }
+        for l in 0..self.limits.len() {
+            let r = base + l;
+            let old = self.impulse[r];
+            let new = self.unilateral(a, rows, r);
+            change = change.max((new - old).abs());
+        }
+        change
+    }
+
+    /// One Gauss-Seidel step of contact `c`: its normal (a non-negative impulse), then its
+    /// friction pair (inside the cone mu * normal). Returns the three impulse changes.
+    #[inline]
+    fn contact_step(&mut self, a: &[f64], rows: usize, c: usize) -> (f64, f64, f64) {
+        let (rn, r1, r2) = (3 * c, 3 * c + 1, 3 * c + 2);
+        // Normal: a non-negative impulse.
+        let old = self.impulse[rn];
+        let new = self.unilateral(a, rows, rn);
+        // Friction: inside the cone mu * normal.
+        let (o1, o2) = (self.impulse[r1], self.impulse[r2]);
+        let n1 = o1 - (self.row_velocity[r1] + self.compliance[r1] * o1) * self.inv_den[r1];
+        let n2 = o2 - (self.row_velocity[r2] + self.compliance[r2] * o2) * self.inv_den[r2];
+        let (n1, n2) = into_cone(n1, n2, self.friction * new);
+        add_column(
+            &mut self.row_velocity,
+            &a[r1 * rows..(r1 + 1) * rows],
+            n1 - o1,
+        );
+        add_column(
+            &mut self.row_velocity,
+            &a[r2 * rows..(r2 + 1) * rows],
+            n2 - o2,
+        );
+        self.impulse[r1] = n1;
+        self.impulse[r2] = n2;
+        ((new - old).abs(), (n1 - o1).abs(), (n2 - o2).abs())
+    }
+
+    /// The velocity change of the impulses: M^-1 Jᵀ lambda, one solve.
+    fn apply_impulses(&mut self, jac: &[f64], rows: usize) {
+        let nv = self.model.nv();
         self.rhs.iter_mut().for_each(|x| *x = 0.0);
         for r in 0..rows {
             let (start, len) = self.row_chain[r];
@@ -823,6 +911,12 @@ impl TreeWorld {
         for (v, dv) in self.v.iter_mut().zip(&self.rhs) {
             *v += dv;
         }
+    }
+
+    /// The impulses kept as next step's warm start, and the contact forces they give.
+    fn record_impulses(&mut self) {
+        let dt = self.dt;
+        let base = 3 * self.contacts.len();
         for (c, ct) in self.contacts.iter().enumerate() {
             let world = ct.normal * self.impulse[3 * c]
                 + ct.t1 * self.impulse[3 * c + 1]
@@ -833,13 +927,11 @@ impl TreeWorld {
         for (l, lim) in self.limits.iter().enumerate() {
             self.warm_limit[lim.body] = self.impulse[base + l];
         }
-        self.jac = jac;
-        self.half = half;
-        self.delassus = a;
     }
 
     /// One Gauss-Seidel step of unilateral row `r` (a contact normal or a joint limit):
     /// its soft target velocity, a non-negative impulse; returns the new impulse.
+    #[inline]
     fn unilateral(&mut self, a: &[f64], rows: usize, r: usize) -> f64 {
         let old = self.impulse[r];
         let residual = self.row_velocity[r] + self.compliance[r] * old - self.target[r];
@@ -1116,6 +1208,7 @@ fn push_chain(chain: &mut Vec<usize>, lambda: &[usize], k: usize) -> (usize, usi
 }
 
 /// `w += column * d` (elementwise, so it vectorizes without reordering any sum).
+#[inline]
 fn add_column(w: &mut [f64], column: &[f64], d: f64) {
     for (wi, ai) in w.iter_mut().zip(column) {
         *wi += ai * d;
@@ -1124,6 +1217,7 @@ fn add_column(w: &mut [f64], column: &[f64], d: f64) {
 
 /// Friction impulses `(l1, l2)` projected onto the disc of radius `cap` (mu times the
 /// normal impulse): the Coulomb cone.
+#[inline]
 fn into_cone(l1: f64, l2: f64, cap: f64) -> (f64, f64) {
     let norm = (l1 * l1 + l2 * l2).sqrt();
     if norm > cap {
@@ -1132,4 +1226,21 @@ fn into_cone(l1: f64, l2: f64, cap: f64) -> (f64, f64) {
     } else {
         (l1, l2)
     }
+}
+
+/// The velocity a unilateral row aims for: close a gap `distance` in one step, or push
+/// out the part of an overlap deeper than `slop`, `erp` of it per step.
+#[inline]
+fn target_velocity(distance: f64, dt: f64, p: &ContactParams) -> f64 {
+    if distance >= 0.0 {
+        -distance / dt
+    } else {
+        p.erp * (-distance - p.slop).max(0.0) / dt
+    }
+}
+
+/// Empties `buf` and fills it with `n` zeros (within its capacity once it has grown).
+fn zeroed(buf: &mut Vec<f64>, n: usize) {
+    buf.clear();
+    buf.resize(n, 0.0);
 }
