@@ -90,16 +90,7 @@ impl RapierWorld {
                 m.dof_count()
             );
         }
-        let params = IntegrationParameters {
-            dt: (1.0 / ctl.physics_hz) as f32,
-            num_solver_iterations: opts.solver_iterations.max(1),
-            num_internal_pgs_iterations: opts.pgs_iterations.max(1),
-            // Clustering merges heightfield manifolds for the solver but leaves their
-            // impulses double-counted in the pair readout (1.33x body weight on a flat
-            // heightfield); contact forces feed rewards, ZMP and terminations.
-            contact_clustering: false,
-            ..Default::default()
-        };
+        let params = integration_parameters(ctl, opts);
         let substeps = (ctl.physics_hz / ctl.control_hz).round().max(1.0) as usize;
 
         let mut bodies = RigidBodySet::new();
@@ -125,42 +116,15 @@ impl RapierWorld {
             owner: &owner,
             world: &world,
         };
-        let mut handles = vec![None; m.links.len()];
-        for &l in &m.order {
-            if owner[l] != l {
-                continue;
-            }
-            let body = RigidBodyBuilder::dynamic()
-                .pose(to_pose(&world[l]))
-                .additional_mass_properties(merged_mass(m, &owner, l, &world, dynamics))
-                .can_sleep(false)
-                .build();
-            let h = bodies.insert(body);
-            handles[l] = Some(h);
-            layout.attach_colliders(l, h, (friction, robot_groups), &mut colliders, &mut bodies);
-        }
+        let handles = layout.add_bodies(
+            dynamics,
+            (friction, robot_groups),
+            &mut bodies,
+            &mut colliders,
+        );
         let root = handles[m.root].ok_or_else(|| anyhow!("the root link has no body"))?;
-        // Body indices: the root first, then the other bodies in tree order.
-        let mut link_bodies = vec![root];
-        let mut body_index = vec![usize::MAX; m.links.len()];
-        body_index[m.root] = 0;
-        for &l in &m.order {
-            if l != m.root
-                && let Some(h) = handles[l]
-            {
-                body_index[l] = link_bodies.len();
-                link_bodies.push(h);
-            }
-        }
-        let link_owner: Vec<usize> = (0..m.links.len()).map(|k| body_index[owner[k]]).collect();
-        let mut feet = Vec::with_capacity(ctl.feet.len());
-        for &f in &ctl.feet {
-            let sole = Isometry3::from_parts(
-                Translation3::from(ctl.sole_centre().coords),
-                UnitQuaternion::identity(),
-            );
-            feet.push((link_owner[f], world[owner[f]].inverse() * world[f] * sole));
-        }
+        let (link_bodies, link_owner) = body_order(m, &owner, &handles, root);
+        let feet = layout.sole_frames(ctl, &link_owner);
         let (multibody_joints, dof_joints) = add_joints(m, ctl, &owner, &handles, &world)?;
 
         let mut world_ = RapierWorld {
@@ -546,6 +510,43 @@ fn add_ground(
     )
 }
 
+/// The solver settings: the physics rate and the iteration counts of `opts`.
+fn integration_parameters(ctl: &Control, opts: &SimOptions) -> IntegrationParameters {
+    IntegrationParameters {
+        dt: (1.0 / ctl.physics_hz) as f32,
+        num_solver_iterations: opts.solver_iterations.max(1),
+        num_internal_pgs_iterations: opts.pgs_iterations.max(1),
+        // Clustering merges heightfield manifolds for the solver but leaves their
+        // impulses double-counted in the pair readout (1.33x body weight on a flat
+        // heightfield); contact forces feed rewards, ZMP and terminations.
+        contact_clustering: false,
+        ..Default::default()
+    }
+}
+
+/// Body indices: the root first, then the other bodies in tree order. Returns the
+/// handles in that order and, per URDF link, the index of the body it was merged into.
+fn body_order(
+    m: &KinematicModel,
+    owner: &[usize],
+    handles: &[Option<RigidBodyHandle>],
+    root: RigidBodyHandle,
+) -> (Vec<RigidBodyHandle>, Vec<usize>) {
+    let mut link_bodies = vec![root];
+    let mut body_index = vec![usize::MAX; m.links.len()];
+    body_index[m.root] = 0;
+    for &l in &m.order {
+        if l != m.root
+            && let Some(h) = handles[l]
+        {
+            body_index[l] = link_bodies.len();
+            link_bodies.push(h);
+        }
+    }
+    let link_owner: Vec<usize> = (0..m.links.len()).map(|k| body_index[owner[k]]).collect();
+    (link_bodies, link_owner)
+}
+
 /// Mass of every link merged into body `l`, in that body's frame, with the randomized
 /// link-mass scales, base CoM offset and added base mass of `dynamics`.
 fn merged_mass(
@@ -608,6 +609,49 @@ struct Layout<'a> {
 }
 
 impl Layout<'_> {
+    /// One dynamic body per body-owning link, in tree order, with the merged mass of its
+    /// links and their colliders; per link, the handle of the body it owns (None for a
+    /// link merged into another's).
+    fn add_bodies(
+        &self,
+        dynamics: &Dynamics,
+        collision: (f32, InteractionGroups),
+        bodies: &mut RigidBodySet,
+        colliders: &mut ColliderSet,
+    ) -> Vec<Option<RigidBodyHandle>> {
+        let (m, owner, world) = (self.m, self.owner, self.world);
+        let mut handles = vec![None; m.links.len()];
+        for &l in &m.order {
+            if owner[l] != l {
+                continue;
+            }
+            let body = RigidBodyBuilder::dynamic()
+                .pose(to_pose(&world[l]))
+                .additional_mass_properties(merged_mass(m, owner, l, world, dynamics))
+                .can_sleep(false)
+                .build();
+            let h = bodies.insert(body);
+            handles[l] = Some(h);
+            self.attach_colliders(l, h, collision, colliders, bodies);
+        }
+        handles
+    }
+
+    /// Per foot: the index of the body carrying it (`link_owner`) and the sole centre in
+    /// that body's frame.
+    fn sole_frames(&self, ctl: &Control, link_owner: &[usize]) -> Vec<(usize, Isometry3<f64>)> {
+        let (owner, world) = (self.owner, self.world);
+        let mut feet = Vec::with_capacity(ctl.feet.len());
+        for &f in &ctl.feet {
+            let sole = Isometry3::from_parts(
+                Translation3::from(ctl.sole_centre().coords),
+                UnitQuaternion::identity(),
+            );
+            feet.push((link_owner[f], world[owner[f]].inverse() * world[f] * sole));
+        }
+        feet
+    }
+
     /// The collision shapes of every link merged into body `l` (handle `h`), massless.
     fn attach_colliders(
         &self,
