@@ -96,6 +96,234 @@ fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
     )
 }
 
+/// The joints of a URDF as read: in URDF order, by name, and the movable ones in
+/// coordinate order.
+struct JointTable {
+    joints: Vec<Joint>,
+    joint_index: BTreeMap<String, usize>,
+    dofs: Vec<usize>,
+}
+
+/// Every link in URDF order, and its index by name (a name may appear once).
+fn read_links(robot: &urdf_rs::Robot) -> Result<(Vec<Link>, BTreeMap<String, usize>)> {
+    let mut link_index = BTreeMap::new();
+    let mut links = Vec::new();
+    for l in &robot.links {
+        if link_index.insert(l.name.clone(), links.len()).is_some() {
+            bail!("link `{}` is defined twice", l.name);
+        }
+        links.push(read_link(l)?);
+    }
+    Ok((links, link_index))
+}
+
+/// One link: its mass properties (the inertia rotated from the inertial frame into the
+/// link frame) and collision shapes; its parent joint comes with the joints.
+fn read_link(l: &urdf_rs::Link) -> Result<Link> {
+    let i = &l.inertial;
+    let rot = pose(&i.origin).rotation.to_rotation_matrix();
+    let t = &i.inertia;
+    let local = Matrix3::new(
+        t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
+    );
+    let collisions = l
+        .collision
+        .iter()
+        .map(|c| Collision {
+            origin: pose(&c.origin),
+            shape: shape_of(&c.geometry),
+        })
+        .collect();
+    if !(i.mass.value >= 0.0 && i.mass.value.is_finite()) {
+        bail!("link `{}`: mass must be a non-negative number", l.name);
+    }
+    Ok(Link {
+        name: l.name.clone(),
+        mass: i.mass.value,
+        com: Vector3::from(i.origin.xyz.0),
+        inertia: rot.matrix() * local * rot.matrix().transpose(),
+        collisions,
+        parent_joint: None,
+    })
+}
+
+fn shape_of(geometry: &urdf_rs::Geometry) -> Shape {
+    match geometry {
+        urdf_rs::Geometry::Box { size } => Shape::Box {
+            size: Vector3::from(size.0),
+        },
+        urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
+            radius: *radius,
+            length: *length,
+        },
+        urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
+            radius: *radius,
+            length: *length,
+        },
+        urdf_rs::Geometry::Sphere { radius } => Shape::Sphere { radius: *radius },
+        urdf_rs::Geometry::Mesh { filename, .. } => Shape::Mesh {
+            filename: filename.clone(),
+        },
+    }
+}
+
+/// Every joint to lock must exist: a misspelt name would silently lock nothing.
+fn check_locks(robot: &urdf_rs::Robot, lock: &[String]) -> Result<()> {
+    for name in lock {
+        if !robot.joints.iter().any(|j| &j.name == name) {
+            bail!("joint `{name}` to lock is not in the URDF");
+        }
+    }
+    Ok(())
+}
+
+/// Every joint in URDF order, linking each child link to it; a movable one gets the
+/// next coordinate.
+fn read_joints(
+    robot: &urdf_rs::Robot,
+    lock: &[String],
+    link_index: &BTreeMap<String, usize>,
+    links: &mut [Link],
+) -> Result<JointTable> {
+    let mut joints = Vec::new();
+    let mut joint_index = BTreeMap::new();
+    let mut dofs = Vec::new();
+    for j in &robot.joints {
+        if joint_index.contains_key(&j.name) {
+            bail!("joint `{}` is defined twice", j.name);
+        }
+        let (parent, child) = joint_links(j, link_index)?;
+        let kind = joint_kind(j, lock)?;
+        let axis = joint_axis(j, kind)?;
+        if links[child].parent_joint.is_some() {
+            bail!("link `{}` has two parent joints", j.child.link);
+        }
+        let index = joints.len();
+        links[child].parent_joint = Some(index);
+        let dof = (kind != JointKind::Fixed).then(|| {
+            dofs.push(index);
+            dofs.len() - 1
+        });
+        let (lower, upper) = joint_limits(j, kind)?;
+        joint_index.insert(j.name.clone(), index);
+        joints.push(Joint {
+            name: j.name.clone(),
+            kind,
+            parent,
+            child,
+            origin: pose(&j.origin),
+            axis,
+            lower,
+            upper,
+            effort: j.limit.effort,
+            velocity: j.limit.velocity,
+            dof,
+        });
+    }
+    Ok(JointTable {
+        joints,
+        joint_index,
+        dofs,
+    })
+}
+
+/// The parent and child link indices of joint `j`.
+fn joint_links(j: &urdf_rs::Joint, link_index: &BTreeMap<String, usize>) -> Result<(usize, usize)> {
+    let parent = *link_index.get(&j.parent.link).with_context(|| {
+        format!(
+            "joint `{}`: unknown parent link `{}`",
+            j.name, j.parent.link
+        )
+    })?;
+    let child = *link_index
+        .get(&j.child.link)
+        .with_context(|| format!("joint `{}`: unknown child link `{}`", j.name, j.child.link))?;
+    Ok((parent, child))
+}
+
+/// The joint's kind: fixed if locked, else its URDF type where supported.
+fn joint_kind(j: &urdf_rs::Joint, lock: &[String]) -> Result<JointKind> {
+    Ok(match j.joint_type {
+        _ if lock.contains(&j.name) => JointKind::Fixed,
+        urdf_rs::JointType::Revolute => JointKind::Revolute,
+        urdf_rs::JointType::Continuous => JointKind::Continuous,
+        urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+        urdf_rs::JointType::Fixed => JointKind::Fixed,
+        ref other => bail!("joint `{}`: type {other:?} is not supported", j.name),
+    })
+}
+
+/// The unit axis; a movable joint needs a non-zero one (a fixed joint's is unused).
+fn joint_axis(j: &urdf_rs::Joint, kind: JointKind) -> Result<Unit<Vector3<f64>>> {
+    let axis_v = Vector3::from(j.axis.xyz.0);
+    if kind != JointKind::Fixed && axis_v.norm() < 1e-9 {
+        bail!("joint `{}`: zero axis", j.name);
+    }
+    Ok(Unit::try_new(axis_v, 1e-12).unwrap_or(Vector3::x_axis()))
+}
+
+/// The position limits (unbounded for a continuous joint), checked with the effort and
+/// velocity limits of a movable joint.
+fn joint_limits(j: &urdf_rs::Joint, kind: JointKind) -> Result<(f64, f64)> {
+    let (lower, upper) = match kind {
+        JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
+        _ => (j.limit.lower, j.limit.upper),
+    };
+    if matches!(kind, JointKind::Revolute | JointKind::Prismatic)
+        && !(lower.is_finite() && upper.is_finite() && lower <= upper)
+    {
+        bail!(
+            "joint `{}`: limit lower {lower} and upper {upper} must be numbers with \
+             lower <= upper",
+            j.name
+        );
+    }
+    for (what, v) in [("effort", j.limit.effort), ("velocity", j.limit.velocity)] {
+        if kind != JointKind::Fixed && !(v.is_finite() && v >= 0.0) {
+            bail!("joint `{}`: limit {what} {v} must be a number >= 0", j.name);
+        }
+    }
+    Ok((lower, upper))
+}
+
+/// The one link no joint has as its child.
+fn single_root(links: &[Link]) -> Result<usize> {
+    let roots: Vec<usize> = (0..links.len())
+        .filter(|&i| links[i].parent_joint.is_none())
+        .collect();
+    let [root] = roots[..] else {
+        let names: Vec<&str> = roots.iter().map(|&i| links[i].name.as_str()).collect();
+        bail!(
+            "a URDF tree needs exactly one root link, found {}: {}",
+            names.len(),
+            names.join(", ")
+        );
+    };
+    Ok(root)
+}
+
+/// The links depth-first from the root (parents before children, children in URDF
+/// order); fails unless the joints form one tree over every link.
+fn tree_order(links: &[Link], joints: &[Joint], root: usize) -> Result<Vec<usize>> {
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
+    for j in joints {
+        children[j.parent].push(j.child);
+    }
+    let mut order = Vec::with_capacity(links.len());
+    let mut stack = vec![root];
+    while let Some(l) = stack.pop() {
+        if order.len() > links.len() {
+            bail!("the joint graph has a cycle");
+        }
+        order.push(l);
+        stack.extend(children[l].iter().rev());
+    }
+    if order.len() != links.len() {
+        bail!("the joint graph is not a tree");
+    }
+    Ok(order)
+}
+
 impl KinematicModel {
     pub fn from_urdf_file(path: &Path) -> Result<KinematicModel> {
         let text = std::fs::read_to_string(path)
@@ -111,157 +339,15 @@ impl KinematicModel {
     /// Builds the tree; joints named in `lock` become fixed (e.g. the upper body of
     /// `h1_lower`), at their zero position.
     pub fn from_urdf(robot: &urdf_rs::Robot, lock: &[String]) -> Result<KinematicModel> {
-        let mut link_index = BTreeMap::new();
-        let mut links = Vec::new();
-        for l in &robot.links {
-            if link_index.insert(l.name.clone(), links.len()).is_some() {
-                bail!("link `{}` is defined twice", l.name);
-            }
-            let i = &l.inertial;
-            let rot = pose(&i.origin).rotation.to_rotation_matrix();
-            let t = &i.inertia;
-            let local = Matrix3::new(
-                t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
-            );
-            let collisions = l
-                .collision
-                .iter()
-                .map(|c| Collision {
-                    origin: pose(&c.origin),
-                    shape: match &c.geometry {
-                        urdf_rs::Geometry::Box { size } => Shape::Box {
-                            size: Vector3::from(size.0),
-                        },
-                        urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
-                            radius: *radius,
-                            length: *length,
-                        },
-                        urdf_rs::Geometry::Capsule { radius, length } => Shape::Capsule {
-                            radius: *radius,
-                            length: *length,
-                        },
-                        urdf_rs::Geometry::Sphere { radius } => Shape::Sphere { radius: *radius },
-                        urdf_rs::Geometry::Mesh { filename, .. } => Shape::Mesh {
-                            filename: filename.clone(),
-                        },
-                    },
-                })
-                .collect();
-            if !(i.mass.value >= 0.0 && i.mass.value.is_finite()) {
-                bail!("link `{}`: mass must be a non-negative number", l.name);
-            }
-            links.push(Link {
-                name: l.name.clone(),
-                mass: i.mass.value,
-                com: Vector3::from(i.origin.xyz.0),
-                inertia: rot.matrix() * local * rot.matrix().transpose(),
-                collisions,
-                parent_joint: None,
-            });
-        }
-        for name in lock {
-            if !robot.joints.iter().any(|j| &j.name == name) {
-                bail!("joint `{name}` to lock is not in the URDF");
-            }
-        }
-        let mut joints = Vec::new();
-        let mut joint_index = BTreeMap::new();
-        let mut dofs = Vec::new();
-        for j in &robot.joints {
-            if joint_index.contains_key(&j.name) {
-                bail!("joint `{}` is defined twice", j.name);
-            }
-            let parent = *link_index.get(&j.parent.link).with_context(|| {
-                format!(
-                    "joint `{}`: unknown parent link `{}`",
-                    j.name, j.parent.link
-                )
-            })?;
-            let child = *link_index.get(&j.child.link).with_context(|| {
-                format!("joint `{}`: unknown child link `{}`", j.name, j.child.link)
-            })?;
-            let kind = match j.joint_type {
-                _ if lock.contains(&j.name) => JointKind::Fixed,
-                urdf_rs::JointType::Revolute => JointKind::Revolute,
-                urdf_rs::JointType::Continuous => JointKind::Continuous,
-                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
-                urdf_rs::JointType::Fixed => JointKind::Fixed,
-                ref other => bail!("joint `{}`: type {other:?} is not supported", j.name),
-            };
-            let axis_v = Vector3::from(j.axis.xyz.0);
-            if kind != JointKind::Fixed && axis_v.norm() < 1e-9 {
-                bail!("joint `{}`: zero axis", j.name);
-            }
-            let axis = Unit::try_new(axis_v, 1e-12).unwrap_or(Vector3::x_axis());
-            if links[child].parent_joint.is_some() {
-                bail!("link `{}` has two parent joints", j.child.link);
-            }
-            let index = joints.len();
-            links[child].parent_joint = Some(index);
-            let dof = (kind != JointKind::Fixed).then(|| {
-                dofs.push(index);
-                dofs.len() - 1
-            });
-            let (lower, upper) = match kind {
-                JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
-                _ => (j.limit.lower, j.limit.upper),
-            };
-            if matches!(kind, JointKind::Revolute | JointKind::Prismatic)
-                && !(lower.is_finite() && upper.is_finite() && lower <= upper)
-            {
-                bail!(
-                    "joint `{}`: limit lower {lower} and upper {upper} must be numbers with \
-                     lower <= upper",
-                    j.name
-                );
-            }
-            for (what, v) in [("effort", j.limit.effort), ("velocity", j.limit.velocity)] {
-                if kind != JointKind::Fixed && !(v.is_finite() && v >= 0.0) {
-                    bail!("joint `{}`: limit {what} {v} must be a number >= 0", j.name);
-                }
-            }
-            joint_index.insert(j.name.clone(), index);
-            joints.push(Joint {
-                name: j.name.clone(),
-                kind,
-                parent,
-                child,
-                origin: pose(&j.origin),
-                axis,
-                lower,
-                upper,
-                effort: j.limit.effort,
-                velocity: j.limit.velocity,
-                dof,
-            });
-        }
-        let roots: Vec<usize> = (0..links.len())
-            .filter(|&i| links[i].parent_joint.is_none())
-            .collect();
-        let [root] = roots[..] else {
-            let names: Vec<&str> = roots.iter().map(|&i| links[i].name.as_str()).collect();
-            bail!(
-                "a URDF tree needs exactly one root link, found {}: {}",
-                names.len(),
-                names.join(", ")
-            );
-        };
-        let mut children: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
-        for j in &joints {
-            children[j.parent].push(j.child);
-        }
-        let mut order = Vec::with_capacity(links.len());
-        let mut stack = vec![root];
-        while let Some(l) = stack.pop() {
-            if order.len() > links.len() {
-                bail!("the joint graph has a cycle");
-            }
-            order.push(l);
-            stack.extend(children[l].iter().rev());
-        }
-        if order.len() != links.len() {
-            bail!("the joint graph is not a tree");
-        }
+        let (mut links, link_index) = read_links(robot)?;
+        check_locks(robot, lock)?;
+        let JointTable {
+            joints,
+            joint_index,
+            dofs,
+        } = read_joints(robot, lock, &link_index, &mut links)?;
+        let root = single_root(&links)?;
+        let order = tree_order(&links, &joints, root)?;
         Ok(KinematicModel {
             name: robot.name.clone(),
             links,
