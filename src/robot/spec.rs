@@ -387,32 +387,7 @@ fn build(
     sources: &Sources,
     raw: RawSpec,
 ) -> Result<Robot, Vec<Diagnostic>> {
-    let located = |p: &[Seg], msg: String| {
-        Diagnostic::at(sources, doc.origin_of(p, false), &path_string(p), msg)
-    };
-    let urdf = path
-        .parent()
-        .unwrap_or(Path::new("."))
-        .join(&raw.robot.urdf);
-    let urdf_text = std::fs::read_to_string(&urdf).map_err(|e| {
-        vec![located(
-            &key(&["robot", "urdf"]),
-            format!("cannot read {}: {e}", urdf.display()),
-        )]
-    })?;
-    let parsed = urdf_rs::read_from_string(&urdf_text).map_err(|e| {
-        vec![located(
-            &key(&["robot", "urdf"]),
-            format!("{}: invalid URDF: {e}", urdf.display()),
-        )]
-    })?;
-    let model = KinematicModel::from_urdf(&parsed, &raw.robot.lock_joints).map_err(|e| {
-        vec![located(
-            &key(&["robot"]),
-            format!("{}: {e:#}", urdf.display()),
-        )]
-    })?;
-
+    let (urdf, model) = read_model(path, doc, sources, &raw.robot)?;
     let mut c = SpecCheck {
         doc,
         sources,
@@ -427,47 +402,10 @@ fn build(
     let armature = c.armature(&raw.pd);
     let stand_gains = raw.stand.as_ref().map(|s| c.gains(&s.pd, "stand.pd"));
     if let Some(stand) = &raw.stand {
-        for (i, r) in stand.pd.iter().enumerate() {
-            if r.armature.is_some() {
-                c.error(
-                    &[
-                        Seg::Key("stand".into()),
-                        Seg::Key("pd".into()),
-                        Seg::Index(i),
-                        Seg::Key("armature".into()),
-                    ],
-                    "armature is the motor's: set it in the walking [[pd]] rules".into(),
-                );
-            }
-        }
+        c.no_stand_armature(stand);
     }
-    if raw.feet.links.is_empty() {
-        c.error(
-            &key(&["feet", "links"]),
-            "list at least one foot link".into(),
-        );
-    }
-    let feet = c.links(&key(&["feet", "links"]), &raw.feet.links);
-    let keypoints: Vec<Keypoint> = raw
-        .keypoints
-        .iter()
-        .enumerate()
-        .filter_map(|(i, k)| {
-            let l = c.link(
-                vec![
-                    Seg::Key("keypoints".into()),
-                    Seg::Index(i),
-                    Seg::Key("link".into()),
-                ],
-                &k.link,
-            )?;
-            Some(Keypoint {
-                name: k.name.clone(),
-                link: l,
-                offset: k.offset,
-            })
-        })
-        .collect();
+    let feet = c.feet(&raw.feet);
+    let keypoints = c.keypoints(&raw.keypoints);
     let termination_contacts = c.links(
         &key(&["termination", "contacts"]),
         &raw.termination.contacts,
@@ -502,6 +440,39 @@ fn build(
     })
 }
 
+/// The URDF that `header` names (relative to the robot.toml at `path`), read and built
+/// with its locked joints; a failure is located at the `[robot]` keys.
+fn read_model(
+    path: &Path,
+    doc: &SVal,
+    sources: &Sources,
+    header: &RawHeader,
+) -> Result<(PathBuf, KinematicModel), Vec<Diagnostic>> {
+    let located = |p: &[Seg], msg: String| {
+        Diagnostic::at(sources, doc.origin_of(p, false), &path_string(p), msg)
+    };
+    let urdf = path.parent().unwrap_or(Path::new(".")).join(&header.urdf);
+    let urdf_text = std::fs::read_to_string(&urdf).map_err(|e| {
+        vec![located(
+            &key(&["robot", "urdf"]),
+            format!("cannot read {}: {e}", urdf.display()),
+        )]
+    })?;
+    let parsed = urdf_rs::read_from_string(&urdf_text).map_err(|e| {
+        vec![located(
+            &key(&["robot", "urdf"]),
+            format!("{}: invalid URDF: {e}", urdf.display()),
+        )]
+    })?;
+    let model = KinematicModel::from_urdf(&parsed, &header.lock_joints).map_err(|e| {
+        vec![located(
+            &key(&["robot"]),
+            format!("{}: {e:#}", urdf.display()),
+        )]
+    })?;
+    Ok((urdf, model))
+}
+
 /// A key path from its parts.
 fn key(parts: &[&str]) -> Vec<Seg> {
     parts.iter().map(|s| Seg::Key(s.to_string())).collect()
@@ -524,6 +495,56 @@ impl SpecCheck<'_> {
             &path_string(p),
             msg,
         ));
+    }
+
+    /// Armature belongs to the motor, so the stand gains may not set it.
+    fn no_stand_armature(&mut self, stand: &RawStand) {
+        for (i, r) in stand.pd.iter().enumerate() {
+            if r.armature.is_some() {
+                self.error(
+                    &[
+                        Seg::Key("stand".into()),
+                        Seg::Key("pd".into()),
+                        Seg::Index(i),
+                        Seg::Key("armature".into()),
+                    ],
+                    "armature is the motor's: set it in the walking [[pd]] rules".into(),
+                );
+            }
+        }
+    }
+
+    /// The foot links: at least one, each a link of the URDF.
+    fn feet(&mut self, feet: &RawFeet) -> Vec<usize> {
+        if feet.links.is_empty() {
+            self.error(
+                &key(&["feet", "links"]),
+                "list at least one foot link".into(),
+            );
+        }
+        self.links(&key(&["feet", "links"]), &feet.links)
+    }
+
+    /// The keypoints whose link is in the URDF (the others are reported).
+    fn keypoints(&mut self, raw: &[RawKeypoint]) -> Vec<Keypoint> {
+        raw.iter()
+            .enumerate()
+            .filter_map(|(i, k)| {
+                let l = self.link(
+                    vec![
+                        Seg::Key("keypoints".into()),
+                        Seg::Index(i),
+                        Seg::Key("link".into()),
+                    ],
+                    &k.link,
+                )?;
+                Some(Keypoint {
+                    name: k.name.clone(),
+                    link: l,
+                    offset: k.offset,
+                })
+            })
+            .collect()
     }
 
     fn check_rates(&mut self, h: &RawHeader) {
