@@ -10,10 +10,10 @@ use anyhow::{Result, bail};
 use burn::module::Module;
 use prost::Message;
 
-use super::estimator::band_frequency;
+use super::estimator::{EstimatorConfig, EstimatorNet, EstimatorTargets, band_frequency};
 use super::nn::{Mlp, values};
-use super::policy::{Actor, ScaleBound};
-use super::ppo::Ppo;
+use super::policy::{Actor, FlowActor, ScaleBound};
+use super::ppo::{HistoryNet, Ppo};
 
 #[derive(Clone, PartialEq, Message)]
 struct ModelProto {
@@ -244,7 +244,38 @@ fn value_info(name: &str, cols: usize) -> ValueInfoProto {
 pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
     let (od, ad) = (ppo.obs_norm.dim(), ppo.act_dim);
     let mut g = Builder::default();
-    // The running normalizer, folded in: clip((x - mean) / std, -5, 5).
+    // The graph is built in the order the actor computes; value names number the nodes
+    // in that order.
+    let mut x = normalizer_nodes(&mut g, ppo, od);
+    let model = ppo.model.valid();
+    let normalized = x.clone();
+    let mut feat_dim = od;
+    if let Some(h) = &model.history {
+        (x, feat_dim) = history_nodes(&mut g, h, &x, od);
+    }
+    if let (Some(net), Some(t), Some(cfg)) =
+        (&model.estimator, &ppo.estimator_targets, &ppo.cfg.estimator)
+    {
+        x = estimator_nodes(&mut g, net, t, cfg, &x, &normalized);
+        feat_dim += t.feature_dim(cfg);
+    }
+    let out = match &model.actor {
+        Actor::Gaussian(a) => g.mlp(&a.mean, &x),
+        Actor::Flow(f) => flow_nodes(&mut g, f, &x, feat_dim, ad),
+    };
+    let last = g.op("Identity", &[&out], vec![]);
+    if let Some(n) = g.nodes.last_mut() {
+        n.output = vec!["action".into()];
+    } else {
+        bail!("empty graph");
+    }
+    let _ = last;
+    crate::core::files::write(path, actor_model(g, od, ad).encode_to_vec())
+}
+
+/// The running normalizer, folded in: clip((x - mean) / std, -5, 5), when the actor
+/// normalizes and the statistics exist; returns the normalized value's name.
+fn normalizer_nodes(g: &mut Builder, ppo: &Ppo, od: usize) -> String {
     let mut x = "obs".to_string();
     if ppo.cfg.normalize_obs && ppo.obs_norm.count >= 2.0 {
         let n = &ppo.obs_norm;
@@ -261,140 +292,130 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
         let c = g.op("Mul", &[&c, &k], vec![]);
         x = g.op("Clip", &[&c, &lo, &hi], vec![]);
     }
-    let model = ppo.model.valid();
-    let normalized = x.clone();
-    // HWC-LoCo A.5's history encoder and merger, when the actor has one.
-    let mut feat_dim = od;
-    if let Some(h) = &model.history {
-        let frame = od / h.frames.max(1);
-        let enc_out = h
-            .encoder
-            .layers
-            .last()
-            .map_or(0, |l| l.weight.val().dims()[1]);
-        let merged_out = h
-            .merger
-            .layers
-            .last()
-            .map_or(0, |l| l.weight.val().dims()[1]);
-        let per = g.ints("shape", vec![-1, frame as i64]);
-        let frames = g.op("Reshape", &[&x, &per], vec![]);
-        let enc = g.mlp(&h.encoder, &frames);
-        let all = g.ints("shape", vec![-1, (h.frames * enc_out) as i64]);
-        let flat = g.op("Reshape", &[&enc, &all], vec![]);
-        let merged = g.mlp(&h.merger, &flat);
-        let current = g.columns(&x, 0, frame);
-        x = g.op(
-            "Concat",
-            &[&current, &merged],
-            vec![AttributeProto {
-                name: "axis".into(),
-                f: 0.0,
-                i: 1,
-                r#type: 2,
-            }],
-        );
-        feat_dim = frame + merged_out;
-    }
-    // HWC-LoCo 4.3's estimator: [plain estimates, sin and cos of the ZMP estimates'
-    // bands, latent mean] after the observation features (`EstimatorNet::policy_features`).
-    if let (Some(net), Some(t), Some(cfg)) =
-        (&model.estimator, &ppo.estimator_targets, &ppo.cfg.estimator)
-    {
-        let (e, l, bands) = (t.columns.len(), cfg.latent, cfg.fourier_bands);
-        let split = t.encoded_from.min(e);
-        let enc = g.mlp(&net.encoder, &normalized);
-        let mut parts = vec![x.clone(), g.columns(&enc, 0, split)];
-        if split < e && bands > 0 {
-            let m = e - split;
-            // angles = zmp_estimates @ F, F[i, i * bands + k] = 2^k pi.
-            let mut f = vec![0.0f32; m * m * bands];
-            for i in 0..m {
-                for k in 0..bands {
-                    f[i * m * bands + i * bands + k] = band_frequency(k);
-                }
+    x
+}
+
+/// HWC-LoCo A.5's history encoder and merger: [current frame, merged history] and its
+/// width.
+fn history_nodes(g: &mut Builder, h: &HistoryNet, x: &str, od: usize) -> (String, usize) {
+    let frame = od / h.frames.max(1);
+    let enc_out = h
+        .encoder
+        .layers
+        .last()
+        .map_or(0, |l| l.weight.val().dims()[1]);
+    let merged_out = h
+        .merger
+        .layers
+        .last()
+        .map_or(0, |l| l.weight.val().dims()[1]);
+    let per = g.ints("shape", vec![-1, frame as i64]);
+    let frames = g.op("Reshape", &[x, &per], vec![]);
+    let enc = g.mlp(&h.encoder, &frames);
+    let all = g.ints("shape", vec![-1, (h.frames * enc_out) as i64]);
+    let flat = g.op("Reshape", &[&enc, &all], vec![]);
+    let merged = g.mlp(&h.merger, &flat);
+    let current = g.columns(x, 0, frame);
+    let x = g.op("Concat", &[&current, &merged], concat_columns());
+    (x, frame + merged_out)
+}
+
+/// HWC-LoCo 4.3's estimator: [plain estimates, sin and cos of the ZMP estimates'
+/// bands, latent mean] after the observation features `x`
+/// (`EstimatorNet::policy_features`); the estimator reads the normalized observation.
+fn estimator_nodes(
+    g: &mut Builder,
+    net: &EstimatorNet,
+    t: &EstimatorTargets,
+    cfg: &EstimatorConfig,
+    x: &str,
+    normalized: &str,
+) -> String {
+    let (e, l, bands) = (t.columns.len(), cfg.latent, cfg.fourier_bands);
+    let split = t.encoded_from.min(e);
+    let enc = g.mlp(&net.encoder, normalized);
+    let mut parts = vec![x.to_string(), g.columns(&enc, 0, split)];
+    if split < e && bands > 0 {
+        let m = e - split;
+        // angles = zmp_estimates @ F, F[i, i * bands + k] = 2^k pi.
+        let mut f = vec![0.0f32; m * m * bands];
+        for i in 0..m {
+            for k in 0..bands {
+                f[i * m * bands + i * bands + k] = band_frequency(k);
             }
-            let fm = g.constant("bands", &[m, m * bands], f);
-            let zmp = g.columns(&enc, split, m);
-            let angles = g.op("MatMul", &[&zmp, &fm], vec![]);
-            parts.push(g.op("Sin", &[&angles], vec![]));
-            parts.push(g.op("Cos", &[&angles], vec![]));
         }
-        parts.push(g.columns(&enc, e, l));
-        let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
-        x = g.op(
-            "Concat",
-            &refs,
-            vec![AttributeProto {
-                name: "axis".into(),
-                f: 0.0,
-                i: 1,
-                r#type: 2,
-            }],
-        );
-        feat_dim += t.feature_dim(cfg);
+        let fm = g.constant("bands", &[m, m * bands], f);
+        let zmp = g.columns(&enc, split, m);
+        let angles = g.op("MatMul", &[&zmp, &fm], vec![]);
+        parts.push(g.op("Sin", &[&angles], vec![]));
+        parts.push(g.op("Cos", &[&angles], vec![]));
     }
-    let out = match &model.actor {
-        Actor::Gaussian(a) => g.mlp(&a.mean, &x),
-        Actor::Flow(f) => {
-            // z = 0, then the couplings inverted in reverse order.
-            let zeros = g.constant("zeros", &[feat_dim, ad], vec![0.0; feat_dim * ad]);
-            let mut a = g.op("MatMul", &[&x, &zeros], vec![]);
-            for c in f.couplings.iter().rev() {
-                let mask = values(c.mask.clone());
-                let free: Vec<f32> = mask.iter().map(|m| 1.0 - m).collect();
-                let mn = g.constant("mask", &[ad], mask);
-                let fr = g.constant("free", &[ad], free);
-                let kept = g.op("Mul", &[&a, &mn], vec![]);
-                let inp = g.op(
-                    "Concat",
-                    &[&kept, &x],
-                    vec![AttributeProto {
-                        name: "axis".into(),
-                        f: 0.0,
-                        i: 1,
-                        r#type: 2,
-                    }],
-                );
-                let o = g.mlp(&c.net, &inp);
-                let s = g.columns(&o, 0, ad);
-                let t = g.columns(&o, ad, ad);
-                let l = f.limit as f32;
-                let s = match f.bound {
-                    ScaleBound::None => s,
-                    ScaleBound::Clip => {
-                        let lo = g.constant("lo", &[], vec![-l]);
-                        let hi = g.constant("hi", &[], vec![l]);
-                        g.op("Clip", &[&s, &lo, &hi], vec![])
-                    }
-                    ScaleBound::Tanh => {
-                        let th = g.op("Tanh", &[&s], vec![]);
-                        let k = g.constant("limit", &[], vec![l]);
-                        g.op("Mul", &[&th, &k], vec![])
-                    }
-                    ScaleBound::NoScale => {
-                        let z = g.constant("zero", &[], vec![0.0]);
-                        g.op("Mul", &[&s, &z], vec![])
-                    }
-                };
-                let s = g.op("Mul", &[&s, &fr], vec![]);
-                let t = g.op("Mul", &[&t, &fr], vec![]);
-                let d = g.op("Sub", &[&a, &t], vec![]);
-                let ns = g.op("Neg", &[&s], vec![]);
-                let e = g.op("Exp", &[&ns], vec![]);
-                a = g.op("Mul", &[&d, &e], vec![]);
-            }
-            a
+    parts.push(g.columns(&enc, e, l));
+    let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
+    g.op("Concat", &refs, concat_columns())
+}
+
+/// The flow actor's deterministic action: z = 0, then the couplings inverted in
+/// reverse order.
+fn flow_nodes(g: &mut Builder, f: &FlowActor, x: &str, feat_dim: usize, ad: usize) -> String {
+    let zeros = g.constant("zeros", &[feat_dim, ad], vec![0.0; feat_dim * ad]);
+    let mut a = g.op("MatMul", &[x, &zeros], vec![]);
+    for c in f.couplings.iter().rev() {
+        let mask = values(c.mask.clone());
+        let free: Vec<f32> = mask.iter().map(|m| 1.0 - m).collect();
+        let mn = g.constant("mask", &[ad], mask);
+        let fr = g.constant("free", &[ad], free);
+        let kept = g.op("Mul", &[&a, &mn], vec![]);
+        let inp = g.op("Concat", &[&kept, x], concat_columns());
+        let o = g.mlp(&c.net, &inp);
+        let s = g.columns(&o, 0, ad);
+        let t = g.columns(&o, ad, ad);
+        let s = bounded_scale(g, f, s);
+        let s = g.op("Mul", &[&s, &fr], vec![]);
+        let t = g.op("Mul", &[&t, &fr], vec![]);
+        let d = g.op("Sub", &[&a, &t], vec![]);
+        let ns = g.op("Neg", &[&s], vec![]);
+        let e = g.op("Exp", &[&ns], vec![]);
+        a = g.op("Mul", &[&d, &e], vec![]);
+    }
+    a
+}
+
+/// A coupling's log-scale `s` under the flow's bound (as `FlowActor` applies it).
+fn bounded_scale(g: &mut Builder, f: &FlowActor, s: String) -> String {
+    let l = f.limit as f32;
+    match f.bound {
+        ScaleBound::None => s,
+        ScaleBound::Clip => {
+            let lo = g.constant("lo", &[], vec![-l]);
+            let hi = g.constant("hi", &[], vec![l]);
+            g.op("Clip", &[&s, &lo, &hi], vec![])
         }
-    };
-    let last = g.op("Identity", &[&out], vec![]);
-    if let Some(n) = g.nodes.last_mut() {
-        n.output = vec!["action".into()];
-    } else {
-        bail!("empty graph");
+        ScaleBound::Tanh => {
+            let th = g.op("Tanh", &[&s], vec![]);
+            let k = g.constant("limit", &[], vec![l]);
+            g.op("Mul", &[&th, &k], vec![])
+        }
+        ScaleBound::NoScale => {
+            let z = g.constant("zero", &[], vec![0.0]);
+            g.op("Mul", &[&s, &z], vec![])
+        }
     }
-    let _ = last;
-    let model = ModelProto {
+}
+
+/// The attributes of a Concat along the columns (axis 1).
+fn concat_columns() -> Vec<AttributeProto> {
+    vec![AttributeProto {
+        name: "axis".into(),
+        f: 0.0,
+        i: 1,
+        r#type: 2,
+    }]
+}
+
+/// The finished graph as a model: opset 17, IR version 8.
+fn actor_model(g: Builder, od: usize, ad: usize) -> ModelProto {
+    ModelProto {
         ir_version: 8,
         producer_name: "hwcpipe".into(),
         graph: Some(GraphProto {
@@ -408,6 +429,5 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
             domain: String::new(),
             version: 17,
         }],
-    };
-    crate::core::files::write(path, model.encode_to_vec())
+    }
 }
