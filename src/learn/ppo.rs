@@ -331,6 +331,37 @@ pub struct Ppo {
     pub mirror: Option<(SignedPermutation, SignedPermutation)>,
 }
 
+/// The advantages standardized over the batch (mean 0, std 1, in f64).
+fn normalized_advantages(adv: &[f32]) -> Vec<f32> {
+    let b = adv.len();
+    let mean_adv = adv.iter().map(|v| *v as f64).sum::<f64>() / b.max(1) as f64;
+    let std_adv = (adv
+        .iter()
+        .map(|v| (*v as f64 - mean_adv).powi(2))
+        .sum::<f64>()
+        / b.max(1) as f64)
+        .sqrt()
+        + 1e-8;
+    adv.iter()
+        .map(|v| ((*v as f64 - mean_adv) / std_adv) as f32)
+        .collect()
+}
+
+/// The summed minibatch losses of `stats` (and the estimator's MSE, when it trained)
+/// as means over the `n_mb` minibatches stepped.
+fn average_over_minibatches(stats: &mut UpdateStats, est_mse: f64, n_mb: f64, estimator: bool) {
+    if n_mb > 0.0 {
+        stats.policy_loss /= n_mb;
+        stats.value_loss /= n_mb;
+        stats.entropy /= n_mb;
+        stats.kl /= n_mb;
+        stats.grad_norm /= n_mb;
+        if estimator {
+            stats.estimator_mse = Some(est_mse / n_mb);
+        }
+    }
+}
+
 /// Adam with PyTorch's epsilon (burn defaults to 1e-5).
 fn new_optim() -> ModuleOptimizer {
     AdamConfig::new().with_epsilon(1e-8).init()
@@ -786,19 +817,40 @@ impl Ppo {
     pub fn update(&mut self, r: &Rollout, last_values: &[f32]) -> Result<UpdateStats> {
         let (adv, ret) = self.advantages(r, last_values);
         let b = adv.len();
+        let adv = normalized_advantages(&adv);
+        let data = self.update_data(r, adv, ret)?;
+        let mut stats = UpdateStats {
+            iteration: self.iteration,
+            mean_reward: r.rewards.iter().map(|v| *v as f64).sum::<f64>() / b.max(1) as f64,
+            ..Default::default()
+        };
+        // The NaN guard's restore point: the weights and optimizer before this update.
+        let last_good = (self.model.clone(), self.optim.into_bytes()?);
+        let (est_mse, n_mb) = self.run_epochs(&data, &mut stats, &last_good)?;
+        if !stats.skipped && !params_finite(&self.model) {
+            self.trip(&mut stats, &last_good)?;
+        }
+        if !stats.skipped {
+            self.consecutive_trips = 0;
+        }
+        average_over_minibatches(&mut stats, est_mse, n_mb, data.est_batch.is_some());
+        stats.learning_rate = self.lr;
+        stats.nan_trips = self.nan_trips_total;
+        self.observe_rollout(r);
+        self.iteration += 1;
+        Ok(stats)
+    }
+
+    /// The update's inputs: the rollout's observations normalized, the estimator's
+    /// features as the rollout acted on them, the estimator's batch and the mirror's.
+    fn update_data<'a>(
+        &self,
+        r: &'a Rollout,
+        adv: Vec<f32>,
+        ret: Vec<f32>,
+    ) -> Result<UpdateData<'a>> {
+        let b = adv.len();
         let (od, cd, ad) = (self.obs_norm.dim(), self.critic_norm.dim(), self.act_dim);
-        let mean_adv = adv.iter().map(|v| *v as f64).sum::<f64>() / b.max(1) as f64;
-        let std_adv = (adv
-            .iter()
-            .map(|v| (*v as f64 - mean_adv).powi(2))
-            .sum::<f64>()
-            / b.max(1) as f64)
-            .sqrt()
-            + 1e-8;
-        let adv: Vec<f32> = adv
-            .iter()
-            .map(|v| ((*v as f64 - mean_adv) / std_adv) as f32)
-            .collect();
         let obs_all = self.normalized(&self.obs_norm, &r.actor_obs);
         let cobs_all = self.normalized(&self.critic_norm, &r.critic_obs);
         // The estimator's features as the rollout acted on them (the estimator trains
@@ -812,7 +864,30 @@ impl Ppo {
             .map(values);
         let est_w = est_all.as_ref().map_or(0, |e| e.len() / b.max(1));
         let est_batch = self.estimator_batch(r, &obs_all);
-        let mirror = match &self.mirror {
+        let mirror = self.mirror_data(r, od, ad)?;
+        Ok(UpdateData {
+            r,
+            obs: obs_all,
+            cobs: cobs_all,
+            adv,
+            ret,
+            est: est_all,
+            est_w,
+            est_batch,
+            dims: (od, cd, ad),
+            mirror,
+        })
+    }
+
+    /// With the mirror loss on: the rollout's observations mirrored and normalized, and
+    /// the action mirror as a matrix; the env's mirror must match the policy's sizes.
+    fn mirror_data(
+        &self,
+        r: &Rollout,
+        od: usize,
+        ad: usize,
+    ) -> Result<Option<(Vec<f32>, Vec<f32>)>> {
+        Ok(match &self.mirror {
             Some((om, am)) if self.cfg.mirror_loss > 0.0 => {
                 if om.len() != od || am.len() != ad {
                     bail!(
@@ -832,35 +907,25 @@ impl Ppo {
                 bail!("ppo.mirror_loss is on but the env gave no mirror")
             }
             _ => None,
-        };
-        let data = UpdateData {
-            r,
-            obs: obs_all,
-            cobs: cobs_all,
-            adv,
-            ret,
-            est: est_all,
-            est_w,
-            est_batch,
-            dims: (od, cd, ad),
-            mirror,
-        };
+        })
+    }
+
+    /// `cfg.epochs` passes over the rollout in shuffled minibatches, one optimizer step
+    /// each; a non-finite minibatch trips the NaN guard and ends the update. The losses
+    /// are summed into `stats`; returns the summed estimator MSE and the minibatches
+    /// stepped.
+    fn run_epochs(
+        &mut self,
+        data: &UpdateData,
+        stats: &mut UpdateStats,
+        last_good: &(ActorCritic, burn::tensor::Bytes),
+    ) -> Result<(f64, f64)> {
+        let b = data.adv.len();
         let mut est_mse = 0.0;
         let mb = (b / self.cfg.minibatches.max(1)).max(1);
-        let mut stats = UpdateStats {
-            iteration: self.iteration,
-            mean_reward: r.rewards.iter().map(|v| *v as f64).sum::<f64>() / b.max(1) as f64,
-            ..Default::default()
-        };
         let mut n_mb = 0.0;
-        let last_good = (self.model.clone(), self.optim.into_bytes()?);
-        'epochs: for _ in 0..self.cfg.epochs {
-            // Fisher-Yates from our stream: the same permutation on every machine.
-            let mut perm: Vec<usize> = (0..b).collect();
-            for i in (1..b).rev() {
-                let j = (self.rng.next_u64() % (i as u64 + 1)) as usize;
-                perm.swap(i, j);
-            }
+        for _ in 0..self.cfg.epochs {
+            let perm = self.shuffled(b);
             for chunk in perm.chunks(mb) {
                 // The estimator's reparameterisation noise for the whole minibatch, drawn
                 // before the slices split it: the stream does not depend on `slices`.
@@ -870,7 +935,7 @@ impl Ppo {
                     .as_ref()
                     .filter(|_| data.est_batch.is_some())
                     .map(|ec| normals(&mut self.rng, chunk.len() * ec.latent));
-                let pass = self.minibatch_pass(&data, chunk, eps.as_deref())?;
+                let pass = self.minibatch_pass(data, chunk, eps.as_deref())?;
                 let MinibatchPass {
                     mut grads,
                     loss: loss_v,
@@ -882,16 +947,10 @@ impl Ppo {
                 } = pass;
                 let grad_norm = clip_grad_norm(&self.model, &mut grads, self.cfg.max_grad_norm);
                 if !loss_v.is_finite() || !grad_norm.is_finite() || !kl.is_finite() {
-                    self.trip(&mut stats, &last_good)?;
-                    break 'epochs;
+                    self.trip(stats, last_good)?;
+                    return Ok((est_mse, n_mb));
                 }
-                if self.cfg.schedule == Schedule::Adaptive && self.cfg.desired_kl > 0.0 {
-                    if kl > 2.0 * self.cfg.desired_kl {
-                        self.lr = (self.lr / 1.5).max(1e-5);
-                    } else if kl < self.cfg.desired_kl / 2.0 && kl > 0.0 {
-                        self.lr = (self.lr * 1.5).min(1e-2);
-                    }
-                }
+                self.adapt_learning_rate(kl);
                 // Module clones share their tensors: this moves no weights.
                 self.model = self.optim.step(self.lr, self.model.clone(), grads);
                 est_mse += estimator_mse;
@@ -903,27 +962,30 @@ impl Ppo {
                 n_mb += 1.0;
             }
         }
-        if !stats.skipped && !params_finite(&self.model) {
-            self.trip(&mut stats, &last_good)?;
+        Ok((est_mse, n_mb))
+    }
+
+    /// 0..b shuffled by Fisher-Yates from our stream: the same permutation on every
+    /// machine.
+    fn shuffled(&mut self, b: usize) -> Vec<usize> {
+        let mut perm: Vec<usize> = (0..b).collect();
+        for i in (1..b).rev() {
+            let j = (self.rng.next_u64() % (i as u64 + 1)) as usize;
+            perm.swap(i, j);
         }
-        if !stats.skipped {
-            self.consecutive_trips = 0;
-        }
-        if n_mb > 0.0 {
-            stats.policy_loss /= n_mb;
-            stats.value_loss /= n_mb;
-            stats.entropy /= n_mb;
-            stats.kl /= n_mb;
-            stats.grad_norm /= n_mb;
-            if data.est_batch.is_some() {
-                stats.estimator_mse = Some(est_mse / n_mb);
+        perm
+    }
+
+    /// The adaptive schedule: the learning rate follows the minibatch's KL towards
+    /// `desired_kl`, within [1e-5, 1e-2].
+    fn adapt_learning_rate(&mut self, kl: f64) {
+        if self.cfg.schedule == Schedule::Adaptive && self.cfg.desired_kl > 0.0 {
+            if kl > 2.0 * self.cfg.desired_kl {
+                self.lr = (self.lr / 1.5).max(1e-5);
+            } else if kl < self.cfg.desired_kl / 2.0 && kl > 0.0 {
+                self.lr = (self.lr * 1.5).min(1e-2);
             }
         }
-        stats.learning_rate = self.lr;
-        stats.nan_trips = self.nan_trips_total;
-        self.observe_rollout(r);
-        self.iteration += 1;
-        Ok(stats)
     }
 
     /// One minibatch's gradient and losses, summed over `cfg.slices` equal slices computed
