@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 
-use super::{ParseError, content_lines};
+use super::{Cursor, ParseError, content_lines};
 
 /// A rotation or translation degree of freedom, as named in ASF/AMC.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -112,46 +112,6 @@ fn parse_axis_order(s: &str) -> Option<AxisOrder> {
     (sorted == [0, 1, 2]).then_some(out)
 }
 
-struct Cursor<'a> {
-    file: &'a str,
-}
-
-impl Cursor<'_> {
-    fn err(&self, line: usize, message: impl Into<String>) -> ParseError {
-        ParseError {
-            file: self.file.to_string(),
-            line,
-            message: message.into(),
-        }
-    }
-
-    fn num(&self, line: usize, tok: &str, what: &str) -> Result<f64, ParseError> {
-        tok.parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| self.err(line, format!("{what}: `{tok}` is not a number")))
-    }
-
-    fn nums<const N: usize>(
-        &self,
-        line: usize,
-        toks: &[&str],
-        what: &str,
-    ) -> Result<[f64; N], ParseError> {
-        if toks.len() < N {
-            return Err(self.err(
-                line,
-                format!("{what}: expected {N} numbers, found {}", toks.len()),
-            ));
-        }
-        let mut out = [0.0; N];
-        for (i, t) in toks.iter().take(N).enumerate() {
-            out[i] = self.num(line, t, what)?;
-        }
-        Ok(out)
-    }
-}
-
 #[derive(PartialEq)]
 enum Section {
     None,
@@ -163,313 +123,426 @@ enum Section {
     Other,
 }
 
+/// A `begin` ... `end` block of `:bonedata` being read.
+struct OpenBone {
+    /// The line of its `begin`, named when the block has no `name`.
+    begin_line: usize,
+    /// Axis and limits stay in file angle units until the whole file is read: `:units
+    /// angle` may come after `:bonedata`.
+    bone: Bone,
+    /// The last line was part of `limits`: a line starting with `(` continues it.
+    in_limits: bool,
+}
+
+/// A `:hierarchy` line: a parent and its children, by name (bones may be declared later).
+struct HierarchyLine {
+    line: usize,
+    parent: String,
+    children: Vec<String>,
+}
+
 /// Parses ASF text. `file` is only used in error messages.
 pub fn parse(file: &str, text: &str) -> Result<Asf, ParseError> {
-    let cur = Cursor { file };
-    let mut asf = Asf {
-        name: String::new(),
-        length_per_inch: 1.0,
-        mass: 1.0,
-        degrees: true,
-        root: Root {
-            order: vec![Dof::Tx, Dof::Ty, Dof::Tz, Dof::Rx, Dof::Ry, Dof::Rz],
-            axis_order: [0, 1, 2],
-            position: [0.0; 3],
-            orientation: [0.0; 3],
-            children: Vec::new(),
-        },
-        bones: Vec::new(),
-        by_name: BTreeMap::new(),
-    };
-    let mut section = Section::None;
-    let mut bone: Option<(usize, Bone)> = None;
-    let mut in_limits = false;
-    let mut hierarchy: Vec<(usize, String, Vec<String>)> = Vec::new();
-    let mut raw_axis: Vec<(usize, [f64; 3])> = Vec::new();
-    let mut raw_limits: Vec<Vec<(f64, f64)>> = Vec::new();
-    let mut last_line = 0;
-    let mut saw_bonedata = false;
-
+    let mut p = AsfParser::new(file);
     for (ln, line) in content_lines(text) {
-        last_line = ln;
+        p.cur.line = ln;
+        p.read_line(line)?;
+    }
+    p.finish()
+}
+
+/// The parse so far: the file is read line by line, each line by its section's reader;
+/// what needs the whole file (angle units, the hierarchy's names) is done in `finish`.
+struct AsfParser<'a> {
+    cur: Cursor<'a>,
+    asf: Asf,
+    section: Section,
+    bone: Option<OpenBone>,
+    hierarchy: Vec<HierarchyLine>,
+    saw_bonedata: bool,
+}
+
+impl<'a> AsfParser<'a> {
+    fn new(file: &'a str) -> AsfParser<'a> {
+        AsfParser {
+            cur: Cursor::new(file),
+            asf: Asf {
+                name: String::new(),
+                length_per_inch: 1.0,
+                mass: 1.0,
+                degrees: true,
+                root: Root {
+                    order: vec![Dof::Tx, Dof::Ty, Dof::Tz, Dof::Rx, Dof::Ry, Dof::Rz],
+                    axis_order: [0, 1, 2],
+                    position: [0.0; 3],
+                    orientation: [0.0; 3],
+                    children: Vec::new(),
+                },
+                bones: Vec::new(),
+                by_name: BTreeMap::new(),
+            },
+            section: Section::None,
+            bone: None,
+            hierarchy: Vec::new(),
+            saw_bonedata: false,
+        }
+    }
+
+    /// One content line (never empty): a `:keyword` opens a section, anything else
+    /// belongs to the section open.
+    fn read_line(&mut self, line: &str) -> Result<(), ParseError> {
         let toks: Vec<&str> = line.split_whitespace().collect();
         if let Some(kw) = toks[0].strip_prefix(':') {
-            if bone.is_some() {
-                return Err(cur.err(ln, "bone block not closed with `end`"));
-            }
-            section = match kw.to_ascii_lowercase().as_str() {
-                "version" => Section::Other,
-                "name" => {
-                    asf.name = toks[1..].join(" ");
-                    Section::Other
-                }
-                "units" => Section::Units,
-                "documentation" => Section::Documentation,
-                "root" => Section::Root,
-                "bonedata" => {
-                    saw_bonedata = true;
-                    Section::BoneData
-                }
-                "hierarchy" => Section::Hierarchy,
-                _ => Section::Other,
-            };
-            continue;
+            return self.open_section(kw, &toks);
         }
-        match section {
-            Section::None => {
-                return Err(cur.err(ln, format!("unexpected `{line}` before the first section")));
-            }
-            Section::Documentation | Section::Other => {}
-            Section::Units => match toks[0].to_ascii_lowercase().as_str() {
-                "length" => {
-                    let v = cur.nums::<1>(ln, &toks[1..], "units length")?[0];
-                    if v <= 0.0 {
-                        return Err(cur.err(ln, "units length must be positive"));
-                    }
-                    asf.length_per_inch = v;
-                }
-                "mass" => asf.mass = cur.nums::<1>(ln, &toks[1..], "units mass")?[0],
-                "angle" => match toks.get(1).map(|s| s.to_ascii_lowercase()) {
-                    Some(a) if a == "deg" => asf.degrees = true,
-                    Some(a) if a == "rad" => asf.degrees = false,
-                    _ => return Err(cur.err(ln, "units angle must be `deg` or `rad`")),
-                },
-                _ => {}
-            },
-            Section::Root => match toks[0].to_ascii_lowercase().as_str() {
-                "order" => {
-                    asf.root.order = toks[1..]
-                        .iter()
-                        .map(|t| {
-                            Dof::parse(t).ok_or_else(|| {
-                                cur.err(ln, format!("root order: unknown channel `{t}`"))
-                            })
-                        })
-                        .collect::<Result<_, _>>()?;
-                }
-                "axis" => {
-                    asf.root.axis_order = toks
-                        .get(1)
-                        .and_then(|s| parse_axis_order(s))
-                        .ok_or_else(|| cur.err(ln, "root axis: expected an order such as XYZ"))?;
-                }
-                "position" => asf.root.position = cur.nums::<3>(ln, &toks[1..], "root position")?,
-                "orientation" => {
-                    asf.root.orientation = cur.nums::<3>(ln, &toks[1..], "root orientation")?
-                }
-                other => return Err(cur.err(ln, format!("unknown root field `{other}`"))),
-            },
-            Section::BoneData => {
-                let key = toks[0].to_ascii_lowercase();
-                if key == "begin" {
-                    if bone.is_some() {
-                        return Err(cur.err(ln, "`begin` inside a bone block"));
-                    }
-                    bone = Some((
-                        ln,
-                        Bone {
-                            id: None,
-                            name: String::new(),
-                            direction: [0.0; 3],
-                            length: 0.0,
-                            axis: [0.0; 3],
-                            axis_order: [0, 1, 2],
-                            dofs: Vec::new(),
-                            limits: Vec::new(),
-                            parent: None,
-                            children: Vec::new(),
-                        },
-                    ));
-                    raw_axis.push((ln, [0.0; 3]));
-                    raw_limits.push(Vec::new());
-                    in_limits = false;
-                    continue;
-                }
-                let Some((start, b)) = bone.as_mut() else {
-                    return Err(cur.err(ln, format!("`{line}` outside a begin/end bone block")));
-                };
-                let limits = raw_limits
-                    .last_mut()
-                    .ok_or_else(|| cur.err(ln, "internal: no limits"))?;
-                if key == "end" {
-                    if b.name.is_empty() {
-                        return Err(cur.err(*start, "bone without a name"));
-                    }
-                    if limits.len() != b.dofs.len() && !limits.is_empty() {
-                        return Err(cur.err(
-                            ln,
-                            format!(
-                                "bone {}: {} dof but {} limits",
-                                b.name,
-                                b.dofs.len(),
-                                limits.len()
-                            ),
-                        ));
-                    }
-                    let norm = b.direction.iter().map(|v| v * v).sum::<f64>().sqrt();
-                    if norm > 0.0 {
-                        b.direction = b.direction.map(|v| v / norm);
-                    }
-                    let Some((_, b)) = bone.take() else { continue };
-                    if asf.by_name.contains_key(&b.name) {
-                        return Err(cur.err(ln, format!("bone `{}` defined twice", b.name)));
-                    }
-                    asf.by_name.insert(b.name.clone(), asf.bones.len());
-                    asf.bones.push(b);
-                    continue;
-                }
-                if key == "limits" || (in_limits && toks[0].starts_with('(')) {
-                    in_limits = true;
-                    let rest = if key == "limits" { &line[6..] } else { line };
-                    let cleaned = rest.replace(['(', ')'], " ");
-                    let vals: Vec<&str> = cleaned.split_whitespace().collect();
-                    if !vals.len().is_multiple_of(2) || vals.is_empty() {
-                        return Err(cur.err(ln, "limits: expected (min max) pairs"));
-                    }
-                    for pair in vals.chunks(2) {
-                        let parse_lim = |t: &str| -> Result<f64, ParseError> {
-                            match t.to_ascii_lowercase().as_str() {
-                                "-inf" => Ok(f64::NEG_INFINITY),
-                                "inf" | "+inf" => Ok(f64::INFINITY),
-                                _ => cur.num(ln, t, "limits"),
-                            }
-                        };
-                        limits.push((parse_lim(pair[0])?, parse_lim(pair[1])?));
-                    }
-                    continue;
-                }
-                in_limits = false;
-                match key.as_str() {
-                    "id" => b.id = Some(cur.num(ln, toks.get(1).unwrap_or(&""), "id")? as i64),
-                    "name" => {
-                        b.name = toks
-                            .get(1)
-                            .ok_or_else(|| cur.err(ln, "name: missing"))?
-                            .to_string();
-                    }
-                    "direction" => b.direction = cur.nums::<3>(ln, &toks[1..], "direction")?,
-                    "length" => {
-                        b.length = cur.nums::<1>(ln, &toks[1..], "length")?[0];
-                        if b.length < 0.0 {
-                            return Err(cur.err(ln, "length must not be negative"));
-                        }
-                    }
-                    "axis" => {
-                        let a = cur.nums::<3>(ln, &toks[1..], "axis")?;
-                        if let Some(last) = raw_axis.last_mut() {
-                            *last = (ln, a);
-                        }
-                        b.axis_order = match toks.get(4) {
-                            Some(o) => parse_axis_order(o).ok_or_else(|| {
-                                cur.err(ln, format!("axis: `{o}` is not an order such as XYZ"))
-                            })?,
-                            None => [0, 1, 2],
-                        };
-                    }
-                    "dof" => {
-                        b.dofs = toks[1..]
-                            .iter()
-                            .map(|t| {
-                                Dof::parse(t).ok_or_else(|| {
-                                    cur.err(ln, format!("dof: unknown channel `{t}`"))
-                                })
-                            })
-                            .collect::<Result<_, _>>()?;
-                    }
-                    "bodymass" | "cofmass" => {}
-                    other => return Err(cur.err(ln, format!("unknown bone field `{other}`"))),
-                }
-            }
+        match self.section {
+            Section::None => Err(self
+                .cur
+                .err(format!("unexpected `{line}` before the first section"))),
+            Section::Documentation | Section::Other => Ok(()),
+            Section::Units => self.units_line(&toks),
+            Section::Root => self.root_line(&toks),
+            Section::BoneData => self.bonedata_line(line, &toks),
             Section::Hierarchy => {
-                let key = toks[0].to_ascii_lowercase();
-                if key == "begin" || key == "end" {
-                    continue;
-                }
-                hierarchy.push((
-                    ln,
-                    toks[0].to_string(),
-                    toks[1..].iter().map(|s| s.to_string()).collect(),
-                ));
+                self.hierarchy_line(&toks);
+                Ok(())
             }
         }
     }
-    if bone.is_some() {
-        return Err(cur.err(last_line, "file ends inside a bone block (missing `end`)"));
-    }
-    if !saw_bonedata {
-        return Err(cur.err(last_line.max(1), "no :bonedata section"));
-    }
 
-    let to_rad = if asf.degrees {
-        std::f64::consts::PI / 180.0
-    } else {
-        1.0
-    };
-    for (b, ((_, axis), lim)) in asf.bones.iter_mut().zip(raw_axis.iter().zip(raw_limits)) {
-        b.axis = axis.map(|v| v * to_rad);
-        b.limits = lim
-            .into_iter()
-            .zip(&b.dofs)
-            .map(|((lo, hi), d)| {
-                if d.is_rotation() {
-                    (lo * to_rad, hi * to_rad)
-                } else {
-                    (lo, hi)
-                }
-            })
-            .collect();
-    }
-    asf.root.orientation = asf.root.orientation.map(|v| v * to_rad);
-
-    for (ln, parent, children) in hierarchy {
-        let p = if parent.eq_ignore_ascii_case("root") {
-            None
-        } else {
-            Some(
-                *asf.by_name
-                    .get(&parent)
-                    .ok_or_else(|| cur.err(ln, format!("hierarchy: unknown bone `{parent}`")))?,
-            )
+    /// `:name` carries its value on the keyword line; the other keywords only switch.
+    fn open_section(&mut self, kw: &str, toks: &[&str]) -> Result<(), ParseError> {
+        if self.bone.is_some() {
+            return Err(self.cur.err("bone block not closed with `end`"));
+        }
+        self.section = match kw.to_ascii_lowercase().as_str() {
+            "version" => Section::Other,
+            "name" => {
+                self.asf.name = toks[1..].join(" ");
+                Section::Other
+            }
+            "units" => Section::Units,
+            "documentation" => Section::Documentation,
+            "root" => Section::Root,
+            "bonedata" => {
+                self.saw_bonedata = true;
+                Section::BoneData
+            }
+            "hierarchy" => Section::Hierarchy,
+            _ => Section::Other,
         };
-        for c in children {
-            let ci = *asf
-                .by_name
-                .get(&c)
-                .ok_or_else(|| cur.err(ln, format!("hierarchy: unknown bone `{c}`")))?;
-            if asf.bones[ci].parent.is_some() || asf.root.children.contains(&ci) {
-                return Err(cur.err(ln, format!("hierarchy: bone `{c}` has two parents")));
+        Ok(())
+    }
+
+    /// `:units`: length per inch, mass, angle unit; other units are ignored.
+    fn units_line(&mut self, toks: &[&str]) -> Result<(), ParseError> {
+        let cur = &self.cur;
+        match toks[0].to_ascii_lowercase().as_str() {
+            "length" => {
+                let v = cur.nums::<1>(&toks[1..], "units length")?[0];
+                if v <= 0.0 {
+                    return Err(cur.err("units length must be positive"));
+                }
+                self.asf.length_per_inch = v;
             }
-            if Some(ci) == p {
-                return Err(cur.err(ln, format!("hierarchy: bone `{c}` is its own parent")));
+            "mass" => self.asf.mass = cur.nums::<1>(&toks[1..], "units mass")?[0],
+            "angle" => match toks.get(1).map(|s| s.to_ascii_lowercase()) {
+                Some(a) if a == "deg" => self.asf.degrees = true,
+                Some(a) if a == "rad" => self.asf.degrees = false,
+                _ => return Err(cur.err("units angle must be `deg` or `rad`")),
+            },
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// `:root`: the AMC channel order, axis order, rest position and orientation.
+    fn root_line(&mut self, toks: &[&str]) -> Result<(), ParseError> {
+        let (cur, root) = (&self.cur, &mut self.asf.root);
+        match toks[0].to_ascii_lowercase().as_str() {
+            "order" => {
+                root.order = toks[1..]
+                    .iter()
+                    .map(|t| {
+                        Dof::parse(t)
+                            .ok_or_else(|| cur.err(format!("root order: unknown channel `{t}`")))
+                    })
+                    .collect::<Result<_, _>>()?;
             }
-            match p {
-                None => asf.root.children.push(ci),
-                Some(pi) => {
-                    asf.bones[ci].parent = Some(pi);
-                    asf.bones[pi].children.push(ci);
+            "axis" => {
+                root.axis_order = toks
+                    .get(1)
+                    .and_then(|s| parse_axis_order(s))
+                    .ok_or_else(|| cur.err("root axis: expected an order such as XYZ"))?;
+            }
+            "position" => root.position = cur.nums::<3>(&toks[1..], "root position")?,
+            "orientation" => root.orientation = cur.nums::<3>(&toks[1..], "root orientation")?,
+            other => return Err(cur.err(format!("unknown root field `{other}`"))),
+        }
+        Ok(())
+    }
+
+    /// `:bonedata`: `begin` and `end` delimit a bone; the lines between are its fields.
+    fn bonedata_line(&mut self, line: &str, toks: &[&str]) -> Result<(), ParseError> {
+        let key = toks[0].to_ascii_lowercase();
+        match (key.as_str(), self.bone.take()) {
+            ("begin", None) => {
+                self.bone = Some(OpenBone::new(self.cur.line));
+                Ok(())
+            }
+            ("begin", Some(_)) => Err(self.cur.err("`begin` inside a bone block")),
+            (_, None) => Err(self
+                .cur
+                .err(format!("`{line}` outside a begin/end bone block"))),
+            ("end", Some(open)) => self.close_bone(open),
+            (_, Some(open)) => self
+                .bone
+                .insert(open)
+                .read_line(&self.cur, &key, line, toks),
+        }
+    }
+
+    /// `end`: the bone is checked (named, limits for every dof or none), its direction
+    /// made a unit vector, and it joins the skeleton.
+    fn close_bone(&mut self, open: OpenBone) -> Result<(), ParseError> {
+        let OpenBone {
+            begin_line,
+            bone: mut b,
+            ..
+        } = open;
+        if b.name.is_empty() {
+            return Err(self.cur.err_at(begin_line, "bone without a name"));
+        }
+        if b.limits.len() != b.dofs.len() && !b.limits.is_empty() {
+            return Err(self.cur.err(format!(
+                "bone {}: {} dof but {} limits",
+                b.name,
+                b.dofs.len(),
+                b.limits.len()
+            )));
+        }
+        let norm = b.direction.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if norm > 0.0 {
+            b.direction = b.direction.map(|v| v / norm);
+        }
+        if self.asf.by_name.contains_key(&b.name) {
+            return Err(self.cur.err(format!("bone `{}` defined twice", b.name)));
+        }
+        self.asf
+            .by_name
+            .insert(b.name.clone(), self.asf.bones.len());
+        self.asf.bones.push(b);
+        Ok(())
+    }
+
+    /// `:hierarchy`: kept by name until every bone is known (`finish` links them).
+    fn hierarchy_line(&mut self, toks: &[&str]) {
+        let key = toks[0].to_ascii_lowercase();
+        if key == "begin" || key == "end" {
+            return;
+        }
+        self.hierarchy.push(HierarchyLine {
+            line: self.cur.line,
+            parent: toks[0].to_string(),
+            children: toks[1..].iter().map(|s| s.to_string()).collect(),
+        });
+    }
+
+    /// After the last line: blocks closed, angles in radians, the tree linked and whole.
+    fn finish(mut self) -> Result<Asf, ParseError> {
+        if self.bone.is_some() {
+            return Err(self
+                .cur
+                .err("file ends inside a bone block (missing `end`)"));
+        }
+        if !self.saw_bonedata {
+            return Err(self.cur.err_at_end("no :bonedata section"));
+        }
+        self.angles_to_radians();
+        self.link_hierarchy()?;
+        self.check_connected()?;
+        Ok(self.asf)
+    }
+
+    /// Bone axes, rotation limits and the root orientation were read in the file's angle
+    /// unit; translation limits stay in length units.
+    fn angles_to_radians(&mut self) {
+        let asf = &mut self.asf;
+        let to_rad = if asf.degrees {
+            std::f64::consts::PI / 180.0
+        } else {
+            1.0
+        };
+        for b in &mut asf.bones {
+            b.axis = b.axis.map(|v| v * to_rad);
+            for ((lo, hi), d) in b.limits.iter_mut().zip(&b.dofs) {
+                if d.is_rotation() {
+                    (*lo, *hi) = (*lo * to_rad, *hi * to_rad);
                 }
             }
         }
+        asf.root.orientation = asf.root.orientation.map(|v| v * to_rad);
     }
-    // Every bone must hang off the root, without cycles.
-    let mut reached = vec![false; asf.bones.len()];
-    let mut stack = asf.root.children.clone();
-    while let Some(i) = stack.pop() {
-        if !reached[i] {
-            reached[i] = true;
-            stack.extend(asf.bones[i].children.iter().copied());
+
+    /// Parents and children from the `:hierarchy` lines, in file order; each bone gets
+    /// one parent (the root or a bone), never itself.
+    fn link_hierarchy(&mut self) -> Result<(), ParseError> {
+        let (cur, asf) = (&self.cur, &mut self.asf);
+        for h in std::mem::take(&mut self.hierarchy) {
+            let err = |msg: String| cur.err_at(h.line, msg);
+            let p = if h.parent.eq_ignore_ascii_case("root") {
+                None
+            } else {
+                Some(
+                    *asf.by_name
+                        .get(&h.parent)
+                        .ok_or_else(|| err(format!("hierarchy: unknown bone `{}`", h.parent)))?,
+                )
+            };
+            for c in &h.children {
+                let ci = *asf
+                    .by_name
+                    .get(c)
+                    .ok_or_else(|| err(format!("hierarchy: unknown bone `{c}`")))?;
+                if asf.bones[ci].parent.is_some() || asf.root.children.contains(&ci) {
+                    return Err(err(format!("hierarchy: bone `{c}` has two parents")));
+                }
+                if Some(ci) == p {
+                    return Err(err(format!("hierarchy: bone `{c}` is its own parent")));
+                }
+                match p {
+                    None => asf.root.children.push(ci),
+                    Some(pi) => {
+                        asf.bones[ci].parent = Some(pi);
+                        asf.bones[pi].children.push(ci);
+                    }
+                }
+            }
         }
+        Ok(())
     }
-    if let Some(i) = reached.iter().position(|r| !r) {
-        return Err(cur.err(
-            last_line.max(1),
-            format!(
+
+    /// Every bone must hang off the root, without cycles.
+    fn check_connected(&self) -> Result<(), ParseError> {
+        let asf = &self.asf;
+        let mut reached = vec![false; asf.bones.len()];
+        let mut stack = asf.root.children.clone();
+        while let Some(i) = stack.pop() {
+            if !reached[i] {
+                reached[i] = true;
+                stack.extend(asf.bones[i].children.iter().copied());
+            }
+        }
+        match reached.iter().position(|r| !r) {
+            Some(i) => Err(self.cur.err_at_end(format!(
                 "bone `{}` is not connected to the root in :hierarchy",
                 asf.bones[i].name
-            ),
-        ));
+            ))),
+            None => Ok(()),
+        }
     }
-    Ok(asf)
+}
+
+impl OpenBone {
+    fn new(begin_line: usize) -> OpenBone {
+        OpenBone {
+            begin_line,
+            bone: Bone {
+                id: None,
+                name: String::new(),
+                direction: [0.0; 3],
+                length: 0.0,
+                axis: [0.0; 3],
+                axis_order: [0, 1, 2],
+                dofs: Vec::new(),
+                limits: Vec::new(),
+                parent: None,
+                children: Vec::new(),
+            },
+            in_limits: false,
+        }
+    }
+
+    /// A line inside the block other than `begin`/`end`: `limits` (which may go on over
+    /// the following `(`-lines) or one field.
+    fn read_line(
+        &mut self,
+        cur: &Cursor<'_>,
+        key: &str,
+        line: &str,
+        toks: &[&str],
+    ) -> Result<(), ParseError> {
+        if key == "limits" || (self.in_limits && toks[0].starts_with('(')) {
+            self.in_limits = true;
+            let rest = if key == "limits" { &line[6..] } else { line };
+            return self.read_limits(cur, rest);
+        }
+        self.in_limits = false;
+        self.read_field(cur, key, toks)
+    }
+
+    /// `(min max)` pairs, one per dof; `inf`/`-inf` stand for no limit.
+    fn read_limits(&mut self, cur: &Cursor<'_>, rest: &str) -> Result<(), ParseError> {
+        let cleaned = rest.replace(['(', ')'], " ");
+        let vals: Vec<&str> = cleaned.split_whitespace().collect();
+        if !vals.len().is_multiple_of(2) || vals.is_empty() {
+            return Err(cur.err("limits: expected (min max) pairs"));
+        }
+        let parse_lim = |t: &str| -> Result<f64, ParseError> {
+            match t.to_ascii_lowercase().as_str() {
+                "-inf" => Ok(f64::NEG_INFINITY),
+                "inf" | "+inf" => Ok(f64::INFINITY),
+                _ => cur.num(t, "limits"),
+            }
+        };
+        for pair in vals.chunks(2) {
+            self.bone
+                .limits
+                .push((parse_lim(pair[0])?, parse_lim(pair[1])?));
+        }
+        Ok(())
+    }
+
+    /// One bone field; `bodymass` and `cofmass` are accepted and ignored.
+    fn read_field(&mut self, cur: &Cursor<'_>, key: &str, toks: &[&str]) -> Result<(), ParseError> {
+        let b = &mut self.bone;
+        match key {
+            "id" => b.id = Some(cur.num(toks.get(1).unwrap_or(&""), "id")? as i64),
+            "name" => {
+                b.name = toks
+                    .get(1)
+                    .ok_or_else(|| cur.err("name: missing"))?
+                    .to_string();
+            }
+            "direction" => b.direction = cur.nums::<3>(&toks[1..], "direction")?,
+            "length" => {
+                b.length = cur.nums::<1>(&toks[1..], "length")?[0];
+                if b.length < 0.0 {
+                    return Err(cur.err("length must not be negative"));
+                }
+            }
+            "axis" => {
+                b.axis = cur.nums::<3>(&toks[1..], "axis")?;
+                b.axis_order = match toks.get(4) {
+                    Some(o) => parse_axis_order(o).ok_or_else(|| {
+                        cur.err(format!("axis: `{o}` is not an order such as XYZ"))
+                    })?,
+                    None => [0, 1, 2],
+                };
+            }
+            "dof" => {
+                b.dofs = toks[1..]
+                    .iter()
+                    .map(|t| {
+                        Dof::parse(t).ok_or_else(|| cur.err(format!("dof: unknown channel `{t}`")))
+                    })
+                    .collect::<Result<_, _>>()?;
+            }
+            "bodymass" | "cofmass" => {}
+            other => return Err(cur.err(format!("unknown bone field `{other}`"))),
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
