@@ -2,7 +2,7 @@
 //! the skeleton (every bone with dofs, the right number of values, in every frame).
 
 use super::asf::{Asf, Dof};
-use super::{ParseError, content_lines};
+use super::{Cursor, ParseError, content_lines};
 
 /// A motion: `values[frame][bone]` holds that bone's dof values in ASF order (angles in
 /// radians, translations in file units). The root is `root[frame]` in root order.
@@ -20,95 +20,100 @@ impl Amc {
 }
 
 /// A frame being read: the line it started on, the root values, each bone's values.
-type PartialFrame = (usize, Option<Vec<f64>>, Vec<Option<Vec<f64>>>);
+struct PartialFrame {
+    start: usize,
+    root: Option<Vec<f64>>,
+    bones: Vec<Option<Vec<f64>>>,
+}
 
 pub fn parse(file: &str, text: &str, asf: &Asf) -> Result<Amc, ParseError> {
-    let err = |line: usize, message: String| ParseError {
-        file: file.to_string(),
-        line,
-        message,
+    let mut p = AmcParser {
+        cur: Cursor::new(file),
+        asf,
+        degrees: asf.degrees,
+        amc: Amc {
+            frame_numbers: Vec::new(),
+            root: Vec::new(),
+            values: Vec::new(),
+        },
+        current: None,
     };
-    let mut degrees = asf.degrees;
-    let mut amc = Amc {
-        frame_numbers: Vec::new(),
-        root: Vec::new(),
-        values: Vec::new(),
-    };
-    let mut current: Option<PartialFrame> = None;
-    let mut last_line = 0;
-
-    let finish = |frame: PartialFrame, amc: &mut Amc, at_line: usize| -> Result<(), ParseError> {
-        let (start, root, bones) = frame;
-        let root = root.ok_or_else(|| {
-            err(
-                at_line,
-                format!("frame starting at line {start} has no root values (truncated frame?)"),
-            )
-        })?;
-        let mut vals = Vec::with_capacity(bones.len());
-        for (i, b) in bones.into_iter().enumerate() {
-            match b {
-                Some(v) => vals.push(v),
-                None if asf.bones[i].dofs.is_empty() => vals.push(Vec::new()),
-                None => {
-                    return Err(err(
-                        at_line,
-                        format!(
-                            "frame starting at line {start} has no values for bone `{}` (truncated frame?)",
-                            asf.bones[i].name
-                        ),
-                    ));
-                }
-            }
-        }
-        amc.root.push(root);
-        amc.values.push(vals);
-        Ok(())
-    };
-
     for (ln, line) in content_lines(text) {
-        last_line = ln;
+        p.cur.line = ln;
+        p.read_line(line)?;
+    }
+    p.finish()
+}
+
+/// The parse so far: header lines, then frames, each a frame number followed by one line
+/// per bone (`root` included); a frame is checked complete when the next one starts.
+struct AmcParser<'a> {
+    cur: Cursor<'a>,
+    asf: &'a Asf,
+    /// Angle unit of the values: the skeleton's, unless the header says otherwise.
+    degrees: bool,
+    amc: Amc,
+    current: Option<PartialFrame>,
+}
+
+impl AmcParser<'_> {
+    fn read_line(&mut self, line: &str) -> Result<(), ParseError> {
         if let Some(kw) = line.strip_prefix(':') {
-            match kw.trim().to_ascii_uppercase().as_str() {
-                "DEGREES" => degrees = true,
-                "RADIANS" => degrees = false,
-                _ => {}
-            }
-            if !amc.root.is_empty() || current.is_some() {
-                return Err(err(
-                    ln,
-                    format!("header line `{line}` after the first frame"),
-                ));
-            }
-            continue;
+            return self.header_line(kw, line);
         }
         let toks: Vec<&str> = line.split_whitespace().collect();
         if toks.len() == 1 && toks[0].chars().all(|c| c.is_ascii_digit()) {
-            if let Some(frame) = current.take() {
-                finish(frame, &mut amc, ln)?;
-            }
-            let n: i64 = toks[0]
-                .parse()
-                .map_err(|_| err(ln, format!("bad frame number `{}`", toks[0])))?;
-            // Frames are consecutive: a gap or a repeat would silently shift the clip's
-            // timing (every later frame would play at the wrong time).
-            if let Some(&prev) = amc.frame_numbers.last()
-                && n != prev + 1
-            {
-                return Err(err(
-                    ln,
-                    format!("frame number {n} after {prev}: frames must be consecutive"),
-                ));
-            }
-            amc.frame_numbers.push(n);
-            current = Some((ln, None, vec![None; asf.bones.len()]));
-            continue;
+            return self.start_frame(toks[0]);
         }
-        let Some((_, root, bones)) = current.as_mut() else {
-            return Err(err(
-                ln,
-                format!("`{}` before the first frame number", toks[0]),
-            ));
+        self.values_line(&toks)
+    }
+
+    /// `:DEGREES` / `:RADIANS` set the angle unit; other keywords are ignored. Headers
+    /// come before the first frame only.
+    fn header_line(&mut self, kw: &str, line: &str) -> Result<(), ParseError> {
+        match kw.trim().to_ascii_uppercase().as_str() {
+            "DEGREES" => self.degrees = true,
+            "RADIANS" => self.degrees = false,
+            _ => {}
+        }
+        if !self.amc.root.is_empty() || self.current.is_some() {
+            return Err(self
+                .cur
+                .err(format!("header line `{line}` after the first frame")));
+        }
+        Ok(())
+    }
+
+    /// A frame number: the frame before it is complete, and numbers go up by one.
+    fn start_frame(&mut self, tok: &str) -> Result<(), ParseError> {
+        self.close_frame()?;
+        let n: i64 = tok
+            .parse()
+            .map_err(|_| self.cur.err(format!("bad frame number `{tok}`")))?;
+        // Frames are consecutive: a gap or a repeat would silently shift the clip's
+        // timing (every later frame would play at the wrong time).
+        if let Some(&prev) = self.amc.frame_numbers.last()
+            && n != prev + 1
+        {
+            return Err(self.cur.err(format!(
+                "frame number {n} after {prev}: frames must be consecutive"
+            )));
+        }
+        self.amc.frame_numbers.push(n);
+        self.current = Some(PartialFrame {
+            start: self.cur.line,
+            root: None,
+            bones: vec![None; self.asf.bones.len()],
+        });
+        Ok(())
+    }
+
+    /// `root v...` or `bone v...`: one value per channel of the skeleton, once per frame;
+    /// rotations are stored in radians.
+    fn values_line(&mut self, toks: &[&str]) -> Result<(), ParseError> {
+        let (cur, asf, degrees) = (&self.cur, self.asf, self.degrees);
+        let Some(frame) = self.current.as_mut() else {
+            return Err(cur.err(format!("`{}` before the first frame number", toks[0])));
         };
         let name = toks[0];
         let nums = toks[1..]
@@ -117,70 +122,97 @@ pub fn parse(file: &str, text: &str, asf: &Asf) -> Result<Amc, ParseError> {
                 t.parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite())
-                    .ok_or_else(|| err(ln, format!("bone `{name}`: `{t}` is not a number")))
+                    .ok_or_else(|| cur.err(format!("bone `{name}`: `{t}` is not a number")))
             })
             .collect::<Result<Vec<f64>, _>>()?;
-        let scale = |d: Dof, v: f64| {
+        if name.eq_ignore_ascii_case("root") {
+            let order = &asf.root.order;
+            if nums.len() != order.len() {
+                return Err(cur.err(format!(
+                    "root: expected {} values, found {}",
+                    order.len(),
+                    nums.len()
+                )));
+            }
+            if frame.root.is_some() {
+                return Err(cur.err("root given twice in one frame"));
+            }
+            frame.root = Some(in_radians(order, nums, degrees));
+            return Ok(());
+        }
+        let Some(&bi) = asf.by_name.get(name) else {
+            return Err(cur.err(format!("unknown bone `{name}` (not in the skeleton)")));
+        };
+        let dofs = &asf.bones[bi].dofs;
+        if nums.len() != dofs.len() {
+            return Err(cur.err(format!(
+                "bone `{name}`: expected {} values ({} dof), found {}",
+                dofs.len(),
+                dofs.len(),
+                nums.len()
+            )));
+        }
+        if frame.bones[bi].is_some() {
+            return Err(cur.err(format!("bone `{name}` given twice in one frame")));
+        }
+        frame.bones[bi] = Some(in_radians(dofs, nums, degrees));
+        Ok(())
+    }
+
+    /// The frame being read, if any, must have the root and every bone with dofs; an
+    /// error names the current line and the line the frame started on.
+    fn close_frame(&mut self) -> Result<(), ParseError> {
+        let Some(PartialFrame { start, root, bones }) = self.current.take() else {
+            return Ok(());
+        };
+        let (cur, asf) = (&self.cur, self.asf);
+        let root = root.ok_or_else(|| {
+            cur.err(format!(
+                "frame starting at line {start} has no root values (truncated frame?)"
+            ))
+        })?;
+        let mut vals = Vec::with_capacity(bones.len());
+        for (i, b) in bones.into_iter().enumerate() {
+            match b {
+                Some(v) => vals.push(v),
+                None if asf.bones[i].dofs.is_empty() => vals.push(Vec::new()),
+                None => {
+                    return Err(cur.err(format!(
+                        "frame starting at line {start} has no values for bone `{}` (truncated frame?)",
+                        asf.bones[i].name
+                    )));
+                }
+            }
+        }
+        self.amc.root.push(root);
+        self.amc.values.push(vals);
+        Ok(())
+    }
+
+    /// After the last line: the last frame is complete, and there is at least one.
+    fn finish(mut self) -> Result<Amc, ParseError> {
+        self.close_frame()?;
+        if self.amc.root.is_empty() {
+            return Err(self.cur.err_at_end("no frames"));
+        }
+        Ok(self.amc)
+    }
+}
+
+/// Values in the order of their channels, rotations converted to radians when the file
+/// gives degrees.
+fn in_radians(channels: &[Dof], nums: Vec<f64>, degrees: bool) -> Vec<f64> {
+    channels
+        .iter()
+        .zip(nums)
+        .map(|(&d, v)| {
             if d.is_rotation() && degrees {
                 v.to_radians()
             } else {
                 v
             }
-        };
-        if name.eq_ignore_ascii_case("root") {
-            if nums.len() != asf.root.order.len() {
-                return Err(err(
-                    ln,
-                    format!(
-                        "root: expected {} values, found {}",
-                        asf.root.order.len(),
-                        nums.len()
-                    ),
-                ));
-            }
-            if root.is_some() {
-                return Err(err(ln, "root given twice in one frame".into()));
-            }
-            *root = Some(
-                asf.root
-                    .order
-                    .iter()
-                    .zip(nums)
-                    .map(|(&d, v)| scale(d, v))
-                    .collect(),
-            );
-            continue;
-        }
-        let Some(&bi) = asf.by_name.get(name) else {
-            return Err(err(
-                ln,
-                format!("unknown bone `{name}` (not in the skeleton)"),
-            ));
-        };
-        let dofs = &asf.bones[bi].dofs;
-        if nums.len() != dofs.len() {
-            return Err(err(
-                ln,
-                format!(
-                    "bone `{name}`: expected {} values ({} dof), found {}",
-                    dofs.len(),
-                    dofs.len(),
-                    nums.len()
-                ),
-            ));
-        }
-        if bones[bi].is_some() {
-            return Err(err(ln, format!("bone `{name}` given twice in one frame")));
-        }
-        bones[bi] = Some(dofs.iter().zip(nums).map(|(&d, v)| scale(d, v)).collect());
-    }
-    if let Some(frame) = current.take() {
-        finish(frame, &mut amc, last_line)?;
-    }
-    if amc.root.is_empty() {
-        return Err(err(last_line.max(1), "no frames".into()));
-    }
-    Ok(amc)
+        })
+        .collect()
 }
 
 #[cfg(test)]
