@@ -156,123 +156,28 @@ pub fn load(path: &Path, shown: &str) -> Result<MotionSet, Diagnostics> {
 pub fn parse(shown: &str, text: &str) -> Result<MotionSet, Diagnostics> {
     let mut sources = Sources::default();
     let src = sources.add(shown, text);
-    let at = |span: std::ops::Range<usize>, key: &str, msg: String| {
-        Diagnostic::at(&sources, &Origin { source: src, span }, key, msg)
+    let mut check = Checker {
+        shown,
+        text,
+        sources: &sources,
+        src,
+        errors: Vec::new(),
+        pinned_at: BTreeMap::new(),
     };
     let raw: RawSet = toml::from_str(text).map_err(|e| {
         let span = e.span().unwrap_or(0..0);
-        at(span, "", e.message().trim().to_string())
+        check.at(span, "", e.message().trim().to_string())
     })?;
-    let mut errors = Vec::new();
-    if !(raw.motion_set.frame_rate_hz > 0.0 && raw.motion_set.frame_rate_hz.is_finite()) {
-        errors.push(Diagnostic::new(format!(
-            "{shown}: motion_set.frame_rate_hz must be positive"
-        )));
-    }
-    let line_of = |span: std::ops::Range<usize>| {
-        let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
-        format!("{shown}:{line}")
-    };
-    let mut pinned_at = BTreeMap::new();
-    let mut skeletons = BTreeMap::new();
-    for (i, s) in raw.skeleton.iter().enumerate() {
-        pinned_at.insert(asf_path(s.subject.get_ref()), line_of(s.sha256.span()));
-        if !is_number_id(s.subject.get_ref()) {
-            errors.push(at(
-                s.subject.span(),
-                &format!("skeleton[{i}].subject"),
-                "expected a CMU subject number such as \"35\"".into(),
-            ));
-        }
-        if !is_sha256(s.sha256.get_ref()) {
-            errors.push(at(
-                s.sha256.span(),
-                &format!("skeleton[{i}].sha256"),
-                "expected 64 lowercase hex digits".into(),
-            ));
-        }
-        if skeletons
-            .insert(s.subject.get_ref().clone(), s.sha256.get_ref().clone())
-            .is_some()
-        {
-            errors.push(at(
-                s.subject.span(),
-                &format!("skeleton[{i}].subject"),
-                format!("subject {} listed twice", s.subject.get_ref()),
-            ));
-        }
-    }
-    let mut seen = BTreeSet::new();
-    let mut clips = Vec::new();
-    for (i, c) in raw.clip.into_iter().enumerate() {
-        let key = |f: &str| format!("clip[{i}].{f}");
-        if !is_number_id(c.subject.get_ref()) {
-            errors.push(at(
-                c.subject.span(),
-                &key("subject"),
-                "expected a CMU subject number such as \"35\"".into(),
-            ));
-        } else if !skeletons.contains_key(c.subject.get_ref()) {
-            errors.push(at(
-                c.subject.span(),
-                &key("subject"),
-                format!(
-                    "no [[skeleton]] entry pins subject {}'s ASF",
-                    c.subject.get_ref()
-                ),
-            ));
-        }
-        if !is_number_id(c.trial.get_ref()) {
-            errors.push(at(
-                c.trial.span(),
-                &key("trial"),
-                "expected a CMU trial number such as \"01\"".into(),
-            ));
-        }
-        if !is_sha256(c.sha256.get_ref()) {
-            errors.push(at(
-                c.sha256.span(),
-                &key("sha256"),
-                "expected 64 lowercase hex digits".into(),
-            ));
-        }
-        if let Some(f) = &c.frames {
-            let [a, b] = *f.get_ref();
-            if a >= b {
-                errors.push(at(
-                    f.span(),
-                    &key("frames"),
-                    format!("empty frame range [{a}, {b})"),
-                ));
-            }
-        }
-        let name = format!("{}_{}", c.subject.get_ref(), c.trial.get_ref());
-        if !seen.insert(name.clone()) {
-            errors.push(at(
-                c.trial.span(),
-                &key("trial"),
-                format!("clip {name} listed twice"),
-            ));
-        }
-        let pinned = line_of(c.sha256.span());
-        let clip = ClipSpec {
-            subject: c.subject.into_inner(),
-            trial: c.trial.into_inner(),
-            label: c.label,
-            sha256: c.sha256.into_inner(),
-            frames: c.frames.map(Spanned::into_inner),
-            description: c.description,
-        };
-        pinned_at.insert(clip.amc_path(), pinned);
-        clips.push(clip);
-    }
+    check.header(&raw.motion_set);
+    let skeletons = check.skeletons(&raw.skeleton);
+    let clips = check.clips(raw.clip, &skeletons);
     if clips.is_empty() {
-        errors.push(Diagnostic::new(format!(
+        check.errors.push(Diagnostic::new(format!(
             "{shown}: the motion set lists no [[clip]]"
         )));
     }
-    if !errors.is_empty() {
-        return Err(Diagnostics(errors));
+    if !check.errors.is_empty() {
+        return Err(Diagnostics(check.errors));
     }
     Ok(MotionSet {
         name: raw.motion_set.name,
@@ -280,8 +185,166 @@ pub fn parse(shown: &str, text: &str) -> Result<MotionSet, Diagnostics> {
         description: raw.motion_set.description,
         skeletons,
         clips,
-        pinned_at,
+        pinned_at: check.pinned_at,
     })
+}
+
+/// Checks a parsed manifest, collecting every error (all are reported, in file order)
+/// and where each file's sha256 is pinned.
+struct Checker<'a> {
+    shown: &'a str,
+    text: &'a str,
+    sources: &'a Sources,
+    src: usize,
+    errors: Vec<Diagnostic>,
+    pinned_at: BTreeMap<String, String>,
+}
+
+impl Checker<'_> {
+    /// A diagnostic at a span of the manifest, for `key`.
+    fn at(&self, span: std::ops::Range<usize>, key: &str, msg: String) -> Diagnostic {
+        Diagnostic::at(
+            self.sources,
+            &Origin {
+                source: self.src,
+                span,
+            },
+            key,
+            msg,
+        )
+    }
+
+    fn error_at(&mut self, span: std::ops::Range<usize>, key: &str, msg: String) {
+        let d = self.at(span, key, msg);
+        self.errors.push(d);
+    }
+
+    /// `manifest:line` of a span, for messages about a pinned file.
+    fn line_of(&self, span: std::ops::Range<usize>) -> String {
+        let text = self.text;
+        let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+        format!("{}:{line}", self.shown)
+    }
+
+    fn header(&mut self, h: &RawHeader) {
+        if !(h.frame_rate_hz > 0.0 && h.frame_rate_hz.is_finite()) {
+            self.errors.push(Diagnostic::new(format!(
+                "{}: motion_set.frame_rate_hz must be positive",
+                self.shown
+            )));
+        }
+    }
+
+    /// `[[skeleton]]`: each subject once, with a well-formed sha256. Returns the sha256
+    /// by subject.
+    fn skeletons(&mut self, raw: &[RawSkeleton]) -> BTreeMap<String, String> {
+        let mut skeletons = BTreeMap::new();
+        for (i, s) in raw.iter().enumerate() {
+            let pinned = self.line_of(s.sha256.span());
+            self.pinned_at.insert(asf_path(s.subject.get_ref()), pinned);
+            let key = format!("skeleton[{i}].subject");
+            if !is_number_id(s.subject.get_ref()) {
+                self.error_at(
+                    s.subject.span(),
+                    &key,
+                    "expected a CMU subject number such as \"35\"".into(),
+                );
+            }
+            if !is_sha256(s.sha256.get_ref()) {
+                self.error_at(
+                    s.sha256.span(),
+                    &format!("skeleton[{i}].sha256"),
+                    "expected 64 lowercase hex digits".into(),
+                );
+            }
+            if skeletons
+                .insert(s.subject.get_ref().clone(), s.sha256.get_ref().clone())
+                .is_some()
+            {
+                self.error_at(
+                    s.subject.span(),
+                    &key,
+                    format!("subject {} listed twice", s.subject.get_ref()),
+                );
+            }
+        }
+        skeletons
+    }
+
+    /// `[[clip]]`: each clip once, of a subject whose skeleton is pinned, with a
+    /// well-formed sha256 and a non-empty frame range.
+    fn clips(&mut self, raw: Vec<RawClip>, skeletons: &BTreeMap<String, String>) -> Vec<ClipSpec> {
+        let mut seen = BTreeSet::new();
+        let mut clips = Vec::new();
+        for (i, c) in raw.into_iter().enumerate() {
+            self.check_clip(i, &c, skeletons);
+            let name = format!("{}_{}", c.subject.get_ref(), c.trial.get_ref());
+            if !seen.insert(name.clone()) {
+                self.error_at(
+                    c.trial.span(),
+                    &format!("clip[{i}].trial"),
+                    format!("clip {name} listed twice"),
+                );
+            }
+            let pinned = self.line_of(c.sha256.span());
+            let clip = ClipSpec {
+                subject: c.subject.into_inner(),
+                trial: c.trial.into_inner(),
+                label: c.label,
+                sha256: c.sha256.into_inner(),
+                frames: c.frames.map(Spanned::into_inner),
+                description: c.description,
+            };
+            self.pinned_at.insert(clip.amc_path(), pinned);
+            clips.push(clip);
+        }
+        clips
+    }
+
+    /// One clip's own fields: subject, trial, sha256, frame range.
+    fn check_clip(&mut self, i: usize, c: &RawClip, skeletons: &BTreeMap<String, String>) {
+        let key = |f: &str| format!("clip[{i}].{f}");
+        if !is_number_id(c.subject.get_ref()) {
+            self.error_at(
+                c.subject.span(),
+                &key("subject"),
+                "expected a CMU subject number such as \"35\"".into(),
+            );
+        } else if !skeletons.contains_key(c.subject.get_ref()) {
+            self.error_at(
+                c.subject.span(),
+                &key("subject"),
+                format!(
+                    "no [[skeleton]] entry pins subject {}'s ASF",
+                    c.subject.get_ref()
+                ),
+            );
+        }
+        if !is_number_id(c.trial.get_ref()) {
+            self.error_at(
+                c.trial.span(),
+                &key("trial"),
+                "expected a CMU trial number such as \"01\"".into(),
+            );
+        }
+        if !is_sha256(c.sha256.get_ref()) {
+            self.error_at(
+                c.sha256.span(),
+                &key("sha256"),
+                "expected 64 lowercase hex digits".into(),
+            );
+        }
+        if let Some(f) = &c.frames {
+            let [a, b] = *f.get_ref();
+            if a >= b {
+                self.error_at(
+                    f.span(),
+                    &key("frames"),
+                    format!("empty frame range [{a}, {b})"),
+                );
+            }
+        }
+    }
 }
 
 #[cfg(test)]
