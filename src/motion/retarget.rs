@@ -465,111 +465,110 @@ impl<'a> Retargeter<'a> {
         scale: f64,
     ) -> RobotClip {
         let m = &self.robot.model;
-        let keypoints = &self.control.keypoints;
-        let out_rate = self.control.control_hz;
-        let dt = 1.0 / out_rate;
-        let count = motion.count();
+        let dt = 1.0 / self.control.control_hz;
         let (root_pos, root_rot, dof_pos) = (&motion.root_pos, &motion.root_rot, &motion.dof_pos);
-        let Velocities {
-            dof_vel,
-            world_lin,
-            world_ang,
-        } = velocities;
-        let frames_in = frames.qs.len();
-        let mut out = RobotClip {
-            rate_hz: out_rate,
-            root_pos: Vec::with_capacity(count),
-            root_quat_xyzw: Vec::with_capacity(count),
-            dof_pos: dof_pos.clone(),
-            dof_vel: dof_vel.clone(),
-            keypoints_base: Vec::with_capacity(count),
-            base_lin_vel: Vec::with_capacity(count),
-            base_ang_vel: Vec::with_capacity(count),
-            roll: Vec::with_capacity(count),
-            pitch: Vec::with_capacity(count),
-            quality: Quality::default(),
-            human_preview: None,
-        };
-        let mut skate_sum = 0.0;
-        let mut skate_n = 0usize;
-        let mut penetration: f64 = 0.0;
-        let mut prev_feet: Option<Vec<Point3<f64>>> = None;
-        let mut spikes = 0usize;
-        for k in 0..count {
+        let mut out = RobotClip::with_joints(self.control.control_hz, motion, velocities);
+        let mut contacts = ContactStats::default();
+        for k in 0..motion.count() {
             let base = Isometry3::from_parts(Translation3::from(root_pos[k]), root_rot[k]);
             let lp = m.forward(&dof_pos[k], &base);
-            let inv = base.inverse();
-            out.keypoints_base.push(
-                keypoints
-                    .iter()
-                    .map(|kp| {
-                        let p = inv * robot_point(&lp, kp.link, &kp.offset);
-                        [p.x, p.y, p.z]
-                    })
-                    .collect(),
+            out.keypoints_base.push(self.keypoints_in_base(&lp, &base));
+            out.push_base_state(
+                &root_pos[k],
+                &root_rot[k],
+                &velocities.world_lin[k],
+                &velocities.world_ang[k],
             );
-            let q = root_rot[k].quaternion();
-            out.root_pos
-                .push([root_pos[k].x, root_pos[k].y, root_pos[k].z]);
-            out.root_quat_xyzw.push([q.i, q.j, q.k, q.w]);
-            let bl = root_rot[k].inverse() * world_lin[k];
-            let ba = root_rot[k].inverse() * world_ang[k];
-            out.base_lin_vel.push([bl.x, bl.y, bl.z]);
-            out.base_ang_vel.push([ba.x, ba.y, ba.z]);
-            let (r, p, _) = root_rot[k].euler_angles();
-            out.roll.push(r);
-            out.pitch.push(p);
+            self.track_contacts(&mut contacts, &lp, &velocities.dof_vel[k], dt);
+        }
+        out.quality = self.quality(fit, frames, &contacts, scale, motion.count());
+        out
+    }
 
-            // A foot is in stance when its sole centre is within STANCE_HEIGHT of the ground
-            // (flat on it, not just touching with the heel or toe); its skating is the
-            // horizontal speed of the sole centre.
-            let feet = self.sole_centres(&lp);
-            let lows: Vec<f64> = self
-                .control
-                .feet
-                .iter()
-                .map(|&f| self.sole_low(&lp, f))
-                .collect();
-            let low = lows.iter().copied().fold(f64::INFINITY, f64::min);
-            penetration = penetration.max(-low);
-            if let Some(prev) = &prev_feet {
-                for (f, pf) in feet.iter().zip(prev) {
-                    if f.z < STANCE_HEIGHT {
-                        skate_sum += ((f.x - pf.x).powi(2) + (f.y - pf.y).powi(2)).sqrt() / dt;
-                        skate_n += 1;
-                    }
+    /// The keypoints of one frame in the base frame (HWC-LoCo A.6's k).
+    fn keypoints_in_base(&self, lp: &[Isometry3<f64>], base: &Isometry3<f64>) -> Vec<[f64; 3]> {
+        let inv = base.inverse();
+        self.control
+            .keypoints
+            .iter()
+            .map(|kp| {
+                let p = inv * robot_point(lp, kp.link, &kp.offset);
+                [p.x, p.y, p.z]
+            })
+            .collect()
+    }
+
+    /// One output frame's contact figures. A foot is in stance when its sole centre is
+    /// within STANCE_HEIGHT of the ground (flat on it, not just touching with the heel or
+    /// toe); its skating is the horizontal speed of the sole centre.
+    fn track_contacts(
+        &self,
+        stats: &mut ContactStats,
+        lp: &[Isometry3<f64>],
+        dof_vel: &[f64],
+        dt: f64,
+    ) {
+        let m = &self.robot.model;
+        let feet = self.sole_centres(lp);
+        let lows: Vec<f64> = self
+            .control
+            .feet
+            .iter()
+            .map(|&f| self.sole_low(lp, f))
+            .collect();
+        let low = lows.iter().copied().fold(f64::INFINITY, f64::min);
+        stats.penetration = stats.penetration.max(-low);
+        if let Some(prev) = &stats.prev_feet {
+            for (f, pf) in feet.iter().zip(prev) {
+                if f.z < STANCE_HEIGHT {
+                    stats.skate_sum += ((f.x - pf.x).powi(2) + (f.y - pf.y).powi(2)).sqrt() / dt;
+                    stats.skate_n += 1;
                 }
             }
-            prev_feet = Some(feet);
-            if dof_vel[k]
-                .iter()
-                .zip(&m.dofs)
-                .any(|(v, &j)| v.abs() > m.joints[j].velocity)
-            {
-                spikes += 1;
-            }
         }
-        out.quality = Quality {
+        stats.prev_feet = Some(feet);
+        if dof_vel
+            .iter()
+            .zip(&m.dofs)
+            .any(|(v, &j)| v.abs() > m.joints[j].velocity)
+        {
+            stats.spikes += 1;
+        }
+    }
+
+    /// The quality figures: keypoint fit over the mocap frames, contacts over the output
+    /// frames (`count`).
+    fn quality(
+        &self,
+        fit: &KeypointFit,
+        frames: &Frames,
+        contacts: &ContactStats,
+        scale: f64,
+        count: usize,
+    ) -> Quality {
+        let frames_in = frames.qs.len();
+        Quality {
             scale,
             mean_keypoint_error_m: fit.err_sum / fit.err_n.max(1) as f64,
             max_keypoint_error_m: fit.err_max,
             mean_fitted_keypoint_error_m: fit.fit_sum / fit.err_n.max(1) as f64,
-            keypoint_errors_m: keypoints
+            keypoint_errors_m: self
+                .control
+                .keypoints
                 .iter()
                 .zip(&fit.per_kp)
                 .map(|(kp, e)| (kp.name.clone(), e / frames_in.max(1) as f64))
                 .collect(),
             frames_at_joint_limit: frames.at_limit as f64 / frames_in as f64,
-            stance_skating_mps: if skate_n > 0 {
-                skate_sum / skate_n as f64
+            stance_skating_mps: if contacts.skate_n > 0 {
+                contacts.skate_sum / contacts.skate_n as f64
             } else {
                 0.0
             },
-            max_penetration_m: penetration.max(0.0),
-            velocity_spike_frames: spikes as f64 / count as f64,
+            max_penetration_m: contacts.penetration.max(0.0),
+            velocity_spike_frames: contacts.spikes as f64 / count as f64,
             frames: count,
-        };
-        out
+        }
     }
 
     /// Height of the lowest sole corner of any foot.
@@ -696,6 +695,59 @@ fn hip_centre(hx: &HumanIndex, pose: &HumanPose) -> Vector3<f64> {
         .map(|&h| point_of(pose, h).coords)
         .sum::<Vector3<f64>>()
         / hx.hips.len().max(1) as f64
+}
+
+impl RobotClip {
+    /// A clip holding the joint positions and velocities, its per-frame base outputs
+    /// still to be pushed.
+    fn with_joints(rate_hz: f64, motion: &Resampled, velocities: &Velocities) -> RobotClip {
+        let count = motion.count();
+        RobotClip {
+            rate_hz,
+            root_pos: Vec::with_capacity(count),
+            root_quat_xyzw: Vec::with_capacity(count),
+            dof_pos: motion.dof_pos.clone(),
+            dof_vel: velocities.dof_vel.clone(),
+            keypoints_base: Vec::with_capacity(count),
+            base_lin_vel: Vec::with_capacity(count),
+            base_ang_vel: Vec::with_capacity(count),
+            roll: Vec::with_capacity(count),
+            pitch: Vec::with_capacity(count),
+            quality: Quality::default(),
+            human_preview: None,
+        }
+    }
+
+    /// One frame's root pose, base-frame velocities (from world-frame ones), roll and
+    /// pitch.
+    fn push_base_state(
+        &mut self,
+        pos: &Vector3<f64>,
+        rot: &UnitQuaternion<f64>,
+        world_lin: &Vector3<f64>,
+        world_ang: &Vector3<f64>,
+    ) {
+        let q = rot.quaternion();
+        self.root_pos.push([pos.x, pos.y, pos.z]);
+        self.root_quat_xyzw.push([q.i, q.j, q.k, q.w]);
+        let bl = rot.inverse() * world_lin;
+        let ba = rot.inverse() * world_ang;
+        self.base_lin_vel.push([bl.x, bl.y, bl.z]);
+        self.base_ang_vel.push([ba.x, ba.y, ba.z]);
+        let (r, p, _) = rot.euler_angles();
+        self.roll.push(r);
+        self.pitch.push(p);
+    }
+}
+
+/// Contact figures summed over the output frames, with the previous frame's feet.
+#[derive(Default)]
+struct ContactStats {
+    skate_sum: f64,
+    skate_n: usize,
+    penetration: f64,
+    prev_feet: Option<Vec<Point3<f64>>>,
+    spikes: usize,
 }
 
 /// Joint angles and root poses at the mocap rate.
