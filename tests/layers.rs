@@ -285,3 +285,49 @@ fn no_internal_issue_numbers_where_a_user_reads() {
         found.join("\n")
     );
 }
+
+#[test]
+fn no_import_circle_inside_a_module() {
+    // The graph build.rs reads for the code fingerprints: the files each file imports.
+    let graph: BTreeMap<&str, Vec<&str>> = hwcpipe::stages::SOURCE_IMPORTS
+        .iter()
+        .map(|(f, deps)| (*f, deps.to_vec()))
+        .collect();
+    assert!(graph.len() > 50, "import graph of {} files", graph.len());
+    let module = |f: &str| f.split('/').next().unwrap_or(f).to_string();
+    let mut circles = Vec::new();
+    for (&a, deps) in &graph {
+        for &b in deps {
+            if module(a) != module(b) {
+                continue;
+            }
+            // A path back from b to a inside the module closes a circle.
+            let mut seen = std::collections::BTreeSet::new();
+            let mut todo = vec![vec![b]];
+            while let Some(path) = todo.pop() {
+                let last = *path.last().expect("non-empty");
+                if last == a {
+                    let mut shown = vec![a];
+                    shown.extend(&path);
+                    circles.push(shown.join(" -> "));
+                    break;
+                }
+                if !seen.insert(last) {
+                    continue;
+                }
+                for &next in graph.get(last).into_iter().flatten() {
+                    if module(next) == module(a) {
+                        let mut p = path.clone();
+                        p.push(next);
+                        todo.push(p);
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        circles.is_empty(),
+        "import circles (move what both files need into a file of its own):\n{}",
+        circles.join("\n")
+    );
+}

@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 
 use crate::pipeline::stage::{InputKind, NamedInput, Registered, Registry, StageKind};
 
-// STAGE_CODE: per kind file, the fingerprint of the code it reaches (build.rs).
+// STAGE_CODE: per kind file, the fingerprint of the code it reaches; SOURCE_IMPORTS: the
+// import graph of every source file (build.rs).
 include!(concat!(env!("OUT_DIR"), "/stage_code.rs"));
 
 /// Every stage kind this build knows; adding a kind is its file (`<kind>.rs`, named as the
