@@ -2,9 +2,10 @@
 //! A.4, Tables 6-9), or legged_gym's where the paper is silent; a pipeline or `--env`
 //! file overrides any of them by key.
 
-use std::collections::BTreeMap;
-
 use serde::{Deserialize, Serialize};
+
+// The reward settings live beside the terms they weight; this path keeps naming them.
+pub use super::reward::{Rewards, SwingPoint};
 
 /// Which observation and reward layout the env produces.
 #[derive(
@@ -497,143 +498,6 @@ impl Default for Commands {
             malicious_after_progress: 0.5,
         }
     }
-}
-
-/// Reward terms by name with their weights; the terms themselves are in `reward.rs`.
-#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields, default)]
-pub struct Rewards {
-    /// sigma^2 of the linear and angular tracking terms of r_T.
-    pub sigma_lin: f64,
-    pub sigma_ang: f64,
-    /// legged_gym multiplies every weight by the control period.
-    pub scale_by_dt: bool,
-    /// legged_gym's `only_positive_rewards`: the step's total (all but `termination`) is clipped at zero, so
-    /// penalties early in training cannot make ending the episode the best strategy (the
-    /// papers are silent; legged_gym and unitree_rl_gym default to it).
-    pub only_positive: bool,
-    /// Target base height above the terrain for `base_height` (m); the robot's nominal
-    /// height when absent.
-    pub base_height_target: Option<f64>,
-    /// Swing-foot height target for `feet_swing_height` (m), of the point `swing_height_of`.
-    pub feet_swing_height: f64,
-    /// Which point of a swinging foot `feet_swing_height` measures.
-    pub swing_height_of: SwingPoint,
-    /// A foot is in contact above this ground force (N) for the gait terms and air time.
-    pub foot_contact_force: f64,
-    /// legged_gym's `feet_air_time`: each touchdown pays its air time minus this (s),
-    /// while the command moves.
-    pub air_time_target: f64,
-    /// Gait period (s) of the URG phase; the two legs are half a period apart.
-    pub gait_period: f64,
-    /// A joint counts as at its limit beyond this fraction of its range.
-    pub soft_dof_limit: f64,
-    /// Contacts of non-foot bodies above this force count as collisions (N).
-    pub collision_force: f64,
-    /// Weight per reward term (`env/reward.rs` names them); a term left out keeps the
-    /// preset's weight.
-    #[schemars(schema_with = "reward_weights_schema")]
-    pub weights: BTreeMap<String, f64>,
-}
-
-/// The weights table: a number per known reward term.
-fn reward_weights_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
-    let names: Vec<&str> = crate::env::reward::TERMS.iter().map(|(n, _)| *n).collect();
-    schemars::json_schema!({
-        "type": "object",
-        "propertyNames": { "enum": names },
-        "additionalProperties": { "type": "number" },
-    })
-}
-
-impl Default for Rewards {
-    fn default() -> Self {
-        Rewards::hwcloco()
-    }
-}
-
-impl Rewards {
-    /// r_T (A.2) with alpha_1 = 1, alpha_2 = 0.5, and Table 6's safety and energy terms;
-    /// the stand reward is off (the recovery policy turns it on).
-    pub fn hwcloco() -> Rewards {
-        let weights = [
-            ("tracking_lin_vel", 1.0),
-            ("tracking_ang_vel", 0.5),
-            ("dof_pos_limits", -1e2),
-            ("dof_acc", -1e-7),
-            ("dof_vel", -5e-4),
-            ("action_rate", -2e-3),
-            ("torque_norm", -1e-5),
-            ("collision", -10.0),
-            ("stand", 0.0),
-        ];
-        Rewards {
-            sigma_lin: 0.25,
-            sigma_ang: 0.25,
-            scale_by_dt: true,
-            only_positive: true,
-            base_height_target: None,
-            feet_swing_height: 0.08,
-            swing_height_of: SwingPoint::Sole,
-            foot_contact_force: crate::sim::zmp::CONTACT_FORCE_N,
-            air_time_target: 0.5,
-            gait_period: 0.8,
-            soft_dof_limit: 1.0,
-            collision_force: 1.0,
-            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
-        }
-    }
-
-    /// unitree_rl_gym's reward scales (the NFPO URG tasks): its H1 config's, or G1's,
-    /// which adds torque and joint-velocity penalties and drops the collision one.
-    pub fn urg(h1: bool) -> Rewards {
-        let (torques, dof_vel, collision) = if h1 {
-            (0.0, 0.0, -1.0)
-        } else {
-            (-1e-5, -1e-3, 0.0)
-        };
-        let weights = [
-            ("tracking_lin_vel", 1.0),
-            ("tracking_ang_vel", 0.5),
-            ("lin_vel_z", -2.0),
-            ("ang_vel_xy", -0.05),
-            ("orientation", -1.0),
-            ("base_height", -10.0),
-            ("dof_acc", -2.5e-7),
-            ("dof_vel", dof_vel),
-            ("action_rate", -0.01),
-            ("torques", torques),
-            ("collision", collision),
-            ("dof_pos_excess", -5.0),
-            ("alive", 0.15),
-            ("hip_pos", -1.0),
-            ("contact_no_vel", -0.2),
-            ("feet_swing_height", -20.0),
-            ("contact", 0.18),
-        ];
-        Rewards {
-            soft_dof_limit: 0.9,
-            base_height_target: Some(if h1 { 1.05 } else { 0.78 }),
-            swing_height_of: SwingPoint::Link,
-            foot_contact_force: 1.0,
-            collision_force: 0.1,
-            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
-            ..Rewards::hwcloco()
-        }
-    }
-}
-
-/// The point of a foot whose height `feet_swing_height` measures.
-#[derive(
-    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum SwingPoint {
-    /// The sole's centre.
-    #[default]
-    Sole,
-    /// The foot link's origin (unitree_rl_gym: the ankle, 0.062 m above H1's sole).
-    Link,
 }
 
 /// Proprioception noise: uniform in +- the value, added to the actor's observation;
