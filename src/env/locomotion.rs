@@ -19,11 +19,12 @@ use super::reward::{FootState, RewardInput, RewardSet};
 use super::start_states::{self, StartState, StateTable};
 use crate::core::permutation::SignedPermutation;
 use crate::learn::estimator::EstimatorTargets;
+use crate::robot::model::KinematicModel;
 use crate::robot::spec::PdGains;
-use crate::robot::spec::Robot;
+use crate::robot::spec::{Control, Robot};
 use crate::sim::terrain::Terrain;
 use crate::sim::world::{Drive, Dynamics, RobotWorld, SimOptions};
-use crate::sim::zmp::ZmpTracker;
+use crate::sim::zmp::{Zmp, ZmpTracker};
 
 /// What stays the same for every env of a batch.
 pub struct EnvShared {
@@ -77,19 +78,7 @@ impl EnvShared {
                 robot.name
             );
         };
-        // The env's control rate replaces the robot's, so every world built from this
-        // robot takes physics_hz / control_hz steps per action.
-        if let Some(hz) = cfg.control_hz {
-            let ratio = ctl.physics_hz / hz;
-            if !(hz > 0.0 && ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
-                bail!(
-                    "env.control_hz: {hz} Hz does not divide robot {}'s physics_hz ({} Hz)",
-                    robot.name,
-                    ctl.physics_hz
-                );
-            }
-            ctl.control_hz = hz;
-        }
+        set_control_rate(ctl, cfg.control_hz, &robot.name)?;
         let ctl = &*ctl;
         // Configs built in code get the same checks as files (which also name the line).
         if let Some((key, msg)) = cfg.problems().into_iter().next() {
@@ -97,74 +86,19 @@ impl EnvShared {
         }
         let rewards = RewardSet::new(&cfg.rewards)?;
         let m = &robot.model;
-        let n = m.dof_count();
-        let soft = cfg.rewards.soft_dof_limit.clamp(0.0, 1.0);
-        let (mut q_lower, mut q_upper) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        for &j in &m.dofs {
-            let (lo, hi) = (m.joints[j].lower, m.joints[j].upper);
-            if lo.is_finite() && hi.is_finite() {
-                let (mid, half) = ((lo + hi) / 2.0, (hi - lo) / 2.0 * soft);
-                q_lower.push(mid - half);
-                q_upper.push(mid + half);
-            } else {
-                q_lower.push(f64::NEG_INFINITY);
-                q_upper.push(f64::INFINITY);
-            }
-        }
+        let (q_lower, q_upper) = soft_limits(m, cfg.rewards.soft_dof_limit);
         let names = m.dof_names();
-        let hip_dofs = names
-            .iter()
-            .enumerate()
-            .filter(|(_, n)| n.contains("hip_roll") || n.contains("hip_yaw"))
-            .map(|(i, _)| i)
-            .collect();
         let PdGains {
-            stiffness: mut kp,
-            damping: mut kd,
+            stiffness: kp,
+            damping: kd,
             torque_limit: tau_max,
-        } = gains.clone().unwrap_or_else(|| ctl.pd.clone());
-        // The env's gain rules apply to the walking gains, not to a scripted controller's.
-        if gains.is_none() {
-            for (d, name) in names.iter().enumerate() {
-                if let Some(r) = cfg.gains.iter().find(|r| name.contains(&r.pattern)) {
-                    kp[d] = r.stiffness;
-                    kd[d] = r.damping;
-                }
-            }
-        }
-        let mut gait_dofs = Vec::new();
-        if cfg.reference_gait.enabled {
-            for &f in &ctl.feet {
-                let link = &m.links[f].name;
-                let side = if link.contains("left") {
-                    "left"
-                } else {
-                    "right"
-                };
-                let find = |parts: &[&str]| {
-                    names
-                        .iter()
-                        .position(|n| n.starts_with(side) && parts.iter().all(|p| n.contains(p)))
-                };
-                let hip = find(&["hip_pitch"]);
-                let knee = find(&["knee"]);
-                let ankle = find(&["ankle_pitch"]).or_else(|| find(&["ankle"]));
-                let (Some(h), Some(k), Some(a)) = (hip, knee, ankle) else {
-                    bail!(
-                        "env.reference_gait: robot {} has no {side} hip pitch, knee and ankle dofs for foot {link}",
-                        robot.name
-                    );
-                };
-                gait_dofs.push([h, k, a]);
-            }
-        }
-        let clock = cfg.gait_clock && cfg.profile == Profile::Hwcloco;
-        let proprio_dim = 11 + 3 * n + if clock { 2 } else { 0 };
-        let height_points = cfg.height_samples.points();
-        let critic_dim = match cfg.profile {
-            Profile::Hwcloco => proprio_dim + 3 + 6 + 3 + 2 + height_points.len(),
-            Profile::Urg => proprio_dim + 3,
+        } = walking_gains(gains, ctl, &cfg, &names);
+        let gait_dofs = if cfg.reference_gait.enabled {
+            gait_dofs(m, &ctl.feet, &names, &robot.name)?
+        } else {
+            Vec::new()
         };
+        let dims = ObsDims::new(&cfg, m.dof_count());
         let control_dt = 1.0 / ctl.control_hz;
         Ok(Arc::new(EnvShared {
             q_default: ctl.default_q.clone(),
@@ -178,13 +112,13 @@ impl EnvShared {
             episode_steps: (cfg.episode_s / control_dt).round().max(1.0) as u64,
             nominal_height: ctl.nominal_base_height,
             termination_links: ctl.termination_contacts.clone(),
-            hip_dofs,
+            hip_dofs: hip_dofs(&names),
             gait_dofs,
             foot_link_height: -ctl.sole.z_offset,
-            height_points,
-            proprio_dim,
-            actor_dim: proprio_dim * cfg.history,
-            critic_dim,
+            height_points: dims.height_points,
+            proprio_dim: dims.proprio,
+            actor_dim: dims.proprio * cfg.history,
+            critic_dim: dims.critic,
             robot,
             terrain,
             cfg,
@@ -282,6 +216,135 @@ impl EnvShared {
 
     pub fn control_dt(&self) -> f64 {
         self.control_dt
+    }
+}
+
+/// The env's control rate replaces the robot's, so every world built from this robot
+/// takes physics_hz / control_hz steps per action; it must divide the physics rate.
+fn set_control_rate(ctl: &mut Control, control_hz: Option<f64>, robot: &str) -> Result<()> {
+    if let Some(hz) = control_hz {
+        let ratio = ctl.physics_hz / hz;
+        if !(hz > 0.0 && ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
+            bail!(
+                "env.control_hz: {hz} Hz does not divide robot {}'s physics_hz ({} Hz)",
+                robot,
+                ctl.physics_hz
+            );
+        }
+        ctl.control_hz = hz;
+    }
+    Ok(())
+}
+
+/// Per dof, the joint range shrunk about its middle to `soft` of itself (clamped to
+/// [0, 1]): beyond it `dof_pos_limits` and `dof_pos_excess` count. Unbounded joints
+/// have no limit.
+fn soft_limits(m: &KinematicModel, soft: f64) -> (Vec<f64>, Vec<f64>) {
+    let n = m.dof_count();
+    let soft = soft.clamp(0.0, 1.0);
+    let (mut q_lower, mut q_upper) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for &j in &m.dofs {
+        let (lo, hi) = (m.joints[j].lower, m.joints[j].upper);
+        if lo.is_finite() && hi.is_finite() {
+            let (mid, half) = ((lo + hi) / 2.0, (hi - lo) / 2.0 * soft);
+            q_lower.push(mid - half);
+            q_upper.push(mid + half);
+        } else {
+            q_lower.push(f64::NEG_INFINITY);
+            q_upper.push(f64::INFINITY);
+        }
+    }
+    (q_lower, q_upper)
+}
+
+/// The hip roll and yaw dofs `hip_pos` penalizes.
+fn hip_dofs(names: &[&str]) -> Vec<usize> {
+    names
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| n.contains("hip_roll") || n.contains("hip_yaw"))
+        .map(|(i, _)| i)
+        .collect()
+}
+
+/// The PD gains the actions drive: the caller's, else the robot's walking gains with the
+/// env's gain rules on top. The rules apply to the walking gains, not to a scripted
+/// controller's.
+fn walking_gains(
+    gains: Option<PdGains>,
+    ctl: &Control,
+    cfg: &EnvConfig,
+    names: &[&str],
+) -> PdGains {
+    let mut out = gains.clone().unwrap_or_else(|| ctl.pd.clone());
+    if gains.is_none() {
+        for (d, name) in names.iter().enumerate() {
+            if let Some(r) = cfg.gains.iter().find(|r| name.contains(&r.pattern)) {
+                out.stiffness[d] = r.stiffness;
+                out.damping[d] = r.damping;
+            }
+        }
+    }
+    out
+}
+
+/// Per foot: its leg's hip pitch, knee and ankle (pitch) dofs, which the reference gait
+/// moves; every foot must have all three.
+fn gait_dofs(
+    m: &KinematicModel,
+    feet: &[usize],
+    names: &[&str],
+    robot: &str,
+) -> Result<Vec<[usize; 3]>> {
+    let mut gait_dofs = Vec::new();
+    for &f in feet {
+        let link = &m.links[f].name;
+        let side = if link.contains("left") {
+            "left"
+        } else {
+            "right"
+        };
+        let find = |parts: &[&str]| {
+            names
+                .iter()
+                .position(|n| n.starts_with(side) && parts.iter().all(|p| n.contains(p)))
+        };
+        let hip = find(&["hip_pitch"]);
+        let knee = find(&["knee"]);
+        let ankle = find(&["ankle_pitch"]).or_else(|| find(&["ankle"]));
+        let (Some(h), Some(k), Some(a)) = (hip, knee, ankle) else {
+            bail!(
+                "env.reference_gait: robot {} has no {side} hip pitch, knee and ankle dofs for foot {link}",
+                robot
+            );
+        };
+        gait_dofs.push([h, k, a]);
+    }
+    Ok(gait_dofs)
+}
+
+/// The observation sizes: one proprioceptive frame, and the critic's row with its
+/// privileged terms and terrain heights.
+struct ObsDims {
+    proprio: usize,
+    critic: usize,
+    height_points: Vec<(f64, f64)>,
+}
+
+impl ObsDims {
+    fn new(cfg: &EnvConfig, n: usize) -> ObsDims {
+        let clock = cfg.gait_clock && cfg.profile == Profile::Hwcloco;
+        let proprio = 11 + 3 * n + if clock { 2 } else { 0 };
+        let height_points = cfg.height_samples.points();
+        let critic = match cfg.profile {
+            Profile::Hwcloco => proprio + 3 + 6 + 3 + 2 + height_points.len(),
+            Profile::Urg => proprio + 3,
+        };
+        ObsDims {
+            proprio,
+            critic,
+            height_points,
+        }
     }
 }
 
@@ -480,127 +543,185 @@ impl LocoEnv {
 
     /// A fresh episode: new dynamics, a new start state on the env's tile, a new command.
     pub fn reset(&mut self, shared: &EnvShared) -> Result<()> {
-        let cfg = &shared.cfg;
-        let n = shared.dofs();
+        self.randomize_dynamics(shared);
+        let start = self.draw_start(shared);
+        self.world = self.spawn_world(shared, &start)?;
+        self.clear_episode(shared, start.qd);
+        self.resample_command(shared);
+        Ok(())
+    }
+
+    /// Domain randomization (Table 8): the episode's friction, masses, centre of mass,
+    /// gravity offset, motor strengths and action delay; the nominal ones when it is off.
+    fn randomize_dynamics(&mut self, shared: &EnvShared) {
         let m = &shared.robot.model;
-        // Domain randomization (Table 8).
-        let dr = &cfg.randomization;
+        let dr = &shared.cfg.randomization;
         self.dynamics = Dynamics::default();
         self.motor_strength.iter_mut().for_each(|s| *s = 1.0);
         self.delay = 0;
-        if dr.enabled {
-            self.dynamics.friction = range(&mut self.rng, dr.friction);
-            self.dynamics.base_added_mass = range(&mut self.rng, dr.base_mass);
-            self.dynamics.base_com_offset = Vector3::new(
-                sym(&mut self.rng, dr.base_com),
-                sym(&mut self.rng, dr.base_com),
-                sym(&mut self.rng, dr.base_com),
-            );
-            self.dynamics.link_mass_scale = (0..m.links.len())
-                .map(|_| range(&mut self.rng, dr.link_mass))
-                .collect();
-            self.dynamics.gravity_offset = Vector3::new(
-                sym(&mut self.rng, dr.gravity),
-                sym(&mut self.rng, dr.gravity),
-                sym(&mut self.rng, dr.gravity),
-            );
-            for s in &mut self.motor_strength {
-                *s = range(&mut self.rng, dr.motor_strength);
-            }
-            let (lo, hi) = (
-                dr.action_delay[0],
-                dr.action_delay[1].max(dr.action_delay[0]),
-            );
-            self.delay = lo + (self.rng.next_u64() as usize) % (hi - lo + 1);
+        if !dr.enabled {
+            return;
         }
-        // Start state: normal, or extreme (Table 9).
-        let init = &cfg.init;
+        self.dynamics.friction = range(&mut self.rng, dr.friction);
+        self.dynamics.base_added_mass = range(&mut self.rng, dr.base_mass);
+        self.dynamics.base_com_offset = Vector3::new(
+            sym(&mut self.rng, dr.base_com),
+            sym(&mut self.rng, dr.base_com),
+            sym(&mut self.rng, dr.base_com),
+        );
+        self.dynamics.link_mass_scale = (0..m.links.len())
+            .map(|_| range(&mut self.rng, dr.link_mass))
+            .collect();
+        self.dynamics.gravity_offset = Vector3::new(
+            sym(&mut self.rng, dr.gravity),
+            sym(&mut self.rng, dr.gravity),
+            sym(&mut self.rng, dr.gravity),
+        );
+        for s in &mut self.motor_strength {
+            *s = range(&mut self.rng, dr.motor_strength);
+        }
+        let (lo, hi) = (
+            dr.action_delay[0],
+            dr.action_delay[1].max(dr.action_delay[0]),
+        );
+        self.delay = lo + (self.rng.next_u64() as usize) % (hi - lo + 1);
+    }
+
+    /// The start state: normal, or extreme (Table 9) with `init.extreme_probability`, and
+    /// of the extreme ones `init.from_dataset` collected where states are loaded.
+    fn draw_start(&mut self, shared: &EnvShared) -> StartPose {
+        let init = &shared.cfg.init;
         let extreme =
             init.extreme_probability > 0.0 && uniform(&mut self.rng) < init.extreme_probability;
-        let tile = shared.terrain.tile_origin(self.level, self.column);
-        let (q, offset, rpy, lin, ang, qd);
         let collected = match &shared.start_states {
             Some(t) if extreme && t.rows() > 0 && uniform(&mut self.rng) < init.from_dataset => {
                 let i = (self.rng.next_u64() % t.rows() as u64) as usize;
-                Some(StartState::from_row(t.row(i), n))
+                Some(StartState::from_row(t.row(i), shared.dofs()))
             }
             _ => None,
         };
-        if let Some(st) = collected {
-            // A collected state: its posture and base-frame velocities, at a normal
-            // place and heading.
-            q = st.q;
-            offset = [
-                sym(&mut self.rng, init.position),
-                sym(&mut self.rng, init.position),
-            ];
-            rpy = [st.roll, st.pitch, sym(&mut self.rng, init.yaw)];
-            let r = UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]);
-            lin = r * Vector3::from(st.lin_vel);
-            ang = r * Vector3::from(st.ang_vel);
-            qd = st.qd;
-        } else if extreme {
-            let e = &init.extreme;
-            q = shared
-                .q_default
-                .iter()
-                .map(|d| d * range(&mut self.rng, e.dof_pos))
-                .collect::<Vec<f64>>();
-            offset = [
-                range(&mut self.rng, e.position),
-                range(&mut self.rng, e.position),
-            ];
-            rpy = [
-                0.0,
-                range(&mut self.rng, e.pitch),
-                range(&mut self.rng, e.yaw),
-            ];
-            lin = Vector3::new(
-                range(&mut self.rng, e.lin_vel_x),
-                range(&mut self.rng, e.lin_vel_y),
-                range(&mut self.rng, e.lin_vel_z),
-            );
-            ang = Vector3::new(
-                range(&mut self.rng, e.ang_vel),
-                range(&mut self.rng, e.ang_vel),
-                range(&mut self.rng, e.ang_vel),
-            );
-            qd = (0..n)
-                .map(|_| range(&mut self.rng, e.dof_vel))
-                .collect::<Vec<f64>>();
-        } else {
-            let [lo, hi] = init.dof_pos_scale;
-            q = if lo == 1.0 && hi == 1.0 {
-                shared.q_default.clone()
-            } else {
-                let q0 = &shared.q_default;
-                q0.iter()
-                    .map(|d| d * range(&mut self.rng, [lo, hi]))
-                    .collect()
-            };
-            offset = [
-                sym(&mut self.rng, init.position),
-                sym(&mut self.rng, init.position),
-            ];
-            rpy = [0.0, 0.0, sym(&mut self.rng, init.yaw)];
-            let v = init.base_velocity;
-            if v > 0.0 {
-                let mut draw = || Vector3::new(0.0, 0.0, 0.0).map(|_: f64| sym(&mut self.rng, v));
-                lin = draw();
-                ang = draw();
-            } else {
-                lin = Vector3::zeros();
-                ang = Vector3::zeros();
-            }
-            qd = vec![0.0; n];
+        match collected {
+            Some(st) => self.collected_start(shared, st),
+            None if extreme => self.extreme_start(shared),
+            None => self.normal_start(shared),
         }
-        let q: Vec<f64> = q
+    }
+
+    /// A collected state: its posture and base-frame velocities, at a normal place and
+    /// heading.
+    fn collected_start(&mut self, shared: &EnvShared, st: StartState) -> StartPose {
+        let init = &shared.cfg.init;
+        let offset = [
+            sym(&mut self.rng, init.position),
+            sym(&mut self.rng, init.position),
+        ];
+        let rpy = [st.roll, st.pitch, sym(&mut self.rng, init.yaw)];
+        let r = UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]);
+        let lin = r * Vector3::from(st.lin_vel);
+        let ang = r * Vector3::from(st.ang_vel);
+        StartPose {
+            q: st.q,
+            offset,
+            rpy,
+            lin,
+            ang,
+            qd: st.qd,
+        }
+    }
+
+    /// An extreme state drawn from Table 9's ranges: a scaled posture, pitch, yaw and
+    /// velocities of the base and the joints.
+    fn extreme_start(&mut self, shared: &EnvShared) -> StartPose {
+        let e = &shared.cfg.init.extreme;
+        let q = shared
+            .q_default
+            .iter()
+            .map(|d| d * range(&mut self.rng, e.dof_pos))
+            .collect::<Vec<f64>>();
+        let offset = [
+            range(&mut self.rng, e.position),
+            range(&mut self.rng, e.position),
+        ];
+        let rpy = [
+            0.0,
+            range(&mut self.rng, e.pitch),
+            range(&mut self.rng, e.yaw),
+        ];
+        let lin = Vector3::new(
+            range(&mut self.rng, e.lin_vel_x),
+            range(&mut self.rng, e.lin_vel_y),
+            range(&mut self.rng, e.lin_vel_z),
+        );
+        let ang = Vector3::new(
+            range(&mut self.rng, e.ang_vel),
+            range(&mut self.rng, e.ang_vel),
+            range(&mut self.rng, e.ang_vel),
+        );
+        let qd = (0..shared.dofs())
+            .map(|_| range(&mut self.rng, e.dof_vel))
+            .collect::<Vec<f64>>();
+        StartPose {
+            q,
+            offset,
+            rpy,
+            lin,
+            ang,
+            qd,
+        }
+    }
+
+    /// A normal start: the default posture (scaled by `init.dof_pos_scale` when set),
+    /// upright at a random place and heading, at rest or with a small base velocity.
+    fn normal_start(&mut self, shared: &EnvShared) -> StartPose {
+        let init = &shared.cfg.init;
+        let [lo, hi] = init.dof_pos_scale;
+        let q = if lo == 1.0 && hi == 1.0 {
+            shared.q_default.clone()
+        } else {
+            let q0 = &shared.q_default;
+            q0.iter()
+                .map(|d| d * range(&mut self.rng, [lo, hi]))
+                .collect()
+        };
+        let offset = [
+            sym(&mut self.rng, init.position),
+            sym(&mut self.rng, init.position),
+        ];
+        let rpy = [0.0, 0.0, sym(&mut self.rng, init.yaw)];
+        let v = init.base_velocity;
+        let (lin, ang);
+        if v > 0.0 {
+            let mut draw = || Vector3::new(0.0, 0.0, 0.0).map(|_: f64| sym(&mut self.rng, v));
+            lin = draw();
+            ang = draw();
+        } else {
+            lin = Vector3::zeros();
+            ang = Vector3::zeros();
+        }
+        StartPose {
+            q,
+            offset,
+            rpy,
+            lin,
+            ang,
+            qd: vec![0.0; shared.dofs()],
+        }
+    }
+
+    /// The episode's world: the start posture within the soft limits, on the env's tile
+    /// with its lowest sole on the ground, with this episode's dynamics, the drive, the
+    /// gains and the start velocities.
+    fn spawn_world(&self, shared: &EnvShared, start: &StartPose) -> Result<RobotWorld> {
+        let tile = shared.terrain.tile_origin(self.level, self.column);
+        let q: Vec<f64> = start
+            .q
             .iter()
             .zip(shared.q_lower.iter().zip(&shared.q_upper))
             .map(|(v, (lo, hi))| v.clamp(*lo, *hi))
             .collect();
+        let rpy = start.rpy;
         let rot = UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]);
-        let (x, y) = (tile.x + offset[0], tile.y + offset[1]);
+        let (x, y) = (tile.x + start.offset[0], tile.y + start.offset[1]);
         let base = Isometry3::from_parts(Translation3::new(x, y, 0.0), rot);
         let z = spawn_height(shared, &q, &base);
         let base = Isometry3::from_parts(Translation3::new(x, y, z), rot);
@@ -614,10 +735,16 @@ impl LocoEnv {
         )?;
         world.set_drive(shared.drive);
         world.set_pd(&shared.q_default, &shared.kp, &shared.kd, &shared.tau_max);
+        let (lin, ang, qd) = (start.lin, start.ang, &start.qd);
         if lin != Vector3::zeros() || ang != Vector3::zeros() || qd.iter().any(|v| *v != 0.0) {
-            world.set_velocities(lin, ang, &qd);
+            world.set_velocities(lin, ang, qd);
         }
-        self.world = world;
+        Ok(world)
+    }
+
+    /// Everything an episode accumulates starts over: actions, delays, pushes, history,
+    /// the ZMP filter, the gait clock, air times and the episode's statistics.
+    fn clear_episode(&mut self, shared: &EnvShared, qd: Vec<f64>) {
         self.step_in_episode = 0;
         self.action.iter_mut().for_each(|a| *a = 0.0);
         self.action_prev.iter_mut().for_each(|a| *a = 0.0);
@@ -639,8 +766,6 @@ impl LocoEnv {
         };
         self.track_n = 0;
         self.track_sum = 0.0;
-        self.resample_command(shared);
-        Ok(())
     }
 
     fn resample_command(&mut self, shared: &EnvShared) {
@@ -892,13 +1017,6 @@ impl LocoEnv {
     /// the episode's running statistics.
     fn sense_and_reward(&mut self, shared: &EnvShared, motors: &Motors) -> StepInfo {
         let cfg = &shared.cfg;
-        let n = shared.dofs();
-        let Motors {
-            targets,
-            kp,
-            kd,
-            tau,
-        } = motors;
         // Sensors.
         let BaseState {
             pose: base,
@@ -907,143 +1025,42 @@ impl LocoEnv {
             ang_vel,
             gravity,
         } = self.base_state();
-        let rot = base.rotation;
         let (q, qd) = self.world.joint_state();
         let mut forces = std::mem::take(&mut self.scratch_forces);
         self.world.contact_forces(&mut forces);
         let foot_bodies = self.world.foot_bodies();
         let foot_states = self.world.foot_states();
-        let feet: Vec<FootState> = foot_states
-            .iter()
-            .zip(&foot_bodies)
-            .map(|((p, v), b)| {
-                let height = p.z - shared.terrain.height_at(p.x, p.y);
-                FootState {
-                    contact: forces[*b].z > cfg.rewards.foot_contact_force,
-                    height,
-                    link_height: height + shared.foot_link_height,
-                    velocity: *v,
-                    touchdown_air_time: 0.0,
-                }
-            })
-            .collect();
-        // legged_gym's air time: a touchdown (contact now or at the last step, the filter
-        // against PhysX's contact flicker) pays the time the foot was in the air.
-        let mut feet = feet;
-        for (k, f) in feet.iter_mut().enumerate() {
-            if k >= self.air_time.len() {
-                break;
-            }
-            let filtered = f.contact || self.last_contact[k];
-            self.last_contact[k] = f.contact;
-            self.air_time[k] += shared.control_dt;
-            if filtered {
-                if self.air_time[k] > shared.control_dt {
-                    f.touchdown_air_time = self.air_time[k];
-                }
-                self.air_time[k] = 0.0;
-            }
-        }
-        let mut collisions = 0;
-        for (b, f) in forces.iter().enumerate() {
-            if !foot_bodies.contains(&b) && f.norm() > cfg.rewards.collision_force {
-                collisions += 1;
-            }
-        }
-        let mut terminal_contact = false;
-        for &l in &shared.termination_links {
-            if forces[self.world.body_of_link(l)].norm() > cfg.terminations.contact_force {
-                terminal_contact = true;
-            }
-        }
-        // The PD torque the motors apply (before the solver's own clamping).
-        let torque: Vec<f64> = (0..n)
-            .map(|d| (kp[d] * (targets[d] - q[d]) - kd[d] * qd[d]).clamp(-tau[d], tau[d]))
-            .collect();
-        let (com, com_v) = self.world.com();
-        let soles: Vec<Vector3<f64>> = foot_states.iter().map(|s| s.0).collect();
+        let mut feet = foot_contacts(shared, &forces, &foot_bodies, &foot_states);
+        self.track_air_time(shared, &mut feet);
+        let collisions = count_collisions(&forces, &foot_bodies, cfg.rewards.collision_force);
+        let terminal_contact = self.terminal_contact(shared, &forces);
+        let torque = motors.pd_torque(shared.dofs(), &q, &qd);
         let foot_forces: Vec<Vector3<f64>> = foot_bodies.iter().map(|b| forces[*b]).collect();
-        let z = self
-            .zmp
-            .update(com, com_v, shared.control_dt, &soles, &foot_forces);
-        self.last_zmp = (
-            z.phi,
-            [
-                z.point.x - z.support_centre.x,
-                z.point.y - z.support_centre.y,
-            ],
-        );
+        let z = self.update_zmp(shared, &foot_states, &foot_forces);
         let base_height = base.translation.z
             - shared
                 .terrain
                 .height_at(base.translation.x, base.translation.y);
-        // Terminations.
-        let (roll, pitch, _) = rot.euler_angles();
-        let fell = terminal_contact
-            || roll.abs() > cfg.terminations.max_roll
-            || pitch.abs() > cfg.terminations.max_pitch
-            || base_height < cfg.terminations.min_height_fraction * shared.nominal_height;
-        let period = cfg.rewards.gait_period.max(1e-3);
-        let phase = (self.phase_t % period) / period;
-        let leg_phase: Vec<f64> = (0..feet.len())
-            .map(|k| (phase + 0.5 * k as f64) % 1.0)
-            .collect();
-        let input = RewardInput {
-            command: self.command,
+        let fell = falls(shared, terminal_contact, &base.rotation, base_height);
+        let sensed = Sensed {
             lin_vel,
             ang_vel,
-            projected_gravity: gravity,
+            gravity,
             base_height,
-            base_height_target: cfg
-                .rewards
-                .base_height_target
-                .unwrap_or(shared.nominal_height),
-            q: &q,
-            q_default: &shared.q_default,
-            qd: &qd,
-            qd_prev: &self.qd_prev,
-            q_lower: &shared.q_lower,
-            q_upper: &shared.q_upper,
-            dt: shared.control_dt,
-            action: &self.action,
-            action_prev: &self.action_prev,
-            torque: &torque,
+            leg_phase: self.leg_phases(shared, feet.len()),
+            q,
+            qd,
+            torque,
             collisions,
-            feet: &feet,
-            leg_phase: &leg_phase,
-            hip_dofs: &shared.hip_dofs,
-            sigma_lin: cfg.rewards.sigma_lin,
-            sigma_ang: cfg.rewards.sigma_ang,
-            swing_height: cfg.rewards.feet_swing_height,
-            swing_height_of: cfg.rewards.swing_height_of,
-            air_time_target: cfg.rewards.air_time_target,
-            terminated: fell,
+            feet,
+            fell,
         };
-        let scale = if cfg.rewards.scale_by_dt {
-            shared.control_dt
-        } else {
-            1.0
-        };
-        let mut terms = std::mem::take(&mut self.scratch_terms);
-        let (reward, task_reward) =
-            shared
-                .rewards
-                .evaluate(&input, scale, cfg.rewards.only_positive, &mut terms);
-        self.scratch_terms = terms;
-        self.qd_prev = qd;
+        let (reward, task_reward) = self.evaluate_reward(shared, &sensed);
+        self.qd_prev = sensed.qd;
         self.scratch_forces = forces;
 
         let timeout = !fell && self.step_in_episode >= shared.episode_steps;
-
-        let cmd_speed2 = self.command[0].powi(2) + self.command[1].powi(2);
-        if cmd_speed2 > 0.0 {
-            self.track_sum +=
-                (lin_vel.x * self.command[0] + lin_vel.y * self.command[1]) / cmd_speed2;
-            self.track_n += 1;
-        }
-        self.episode.steps += 1;
-        self.episode.ret += reward;
-        self.episode.task_reward_sum += task_reward;
+        self.accumulate_episode(lin_vel, reward, task_reward);
         StepInfo {
             reward,
             task_reward,
@@ -1063,6 +1080,129 @@ impl LocoEnv {
             foot_force_over_weight: foot_forces.iter().map(|f| f.z).sum::<f64>()
                 / (shared.robot.model.total_mass() * crate::sim::zmp::GRAVITY),
         }
+    }
+
+    /// legged_gym's air time: a touchdown (contact now or at the last step, the filter
+    /// against PhysX's contact flicker) pays the time the foot was in the air.
+    fn track_air_time(&mut self, shared: &EnvShared, feet: &mut [FootState]) {
+        for (k, f) in feet.iter_mut().enumerate() {
+            if k >= self.air_time.len() {
+                break;
+            }
+            let filtered = f.contact || self.last_contact[k];
+            self.last_contact[k] = f.contact;
+            self.air_time[k] += shared.control_dt;
+            if filtered {
+                if self.air_time[k] > shared.control_dt {
+                    f.touchdown_air_time = self.air_time[k];
+                }
+                self.air_time[k] = 0.0;
+            }
+        }
+    }
+
+    /// Whether a termination link (`termination_contacts`) touches anything harder than
+    /// `terminations.contact_force`.
+    fn terminal_contact(&self, shared: &EnvShared, forces: &[Vector3<f64>]) -> bool {
+        let mut terminal_contact = false;
+        for &l in &shared.termination_links {
+            if forces[self.world.body_of_link(l)].norm() > shared.cfg.terminations.contact_force {
+                terminal_contact = true;
+            }
+        }
+        terminal_contact
+    }
+
+    /// Feeds the ZMP tracker this step's centre of mass, soles and foot forces, and keeps
+    /// phi and the ZMP's offset from the support centre for the critic and recordings.
+    fn update_zmp(
+        &mut self,
+        shared: &EnvShared,
+        foot_states: &[(Vector3<f64>, Vector3<f64>)],
+        foot_forces: &[Vector3<f64>],
+    ) -> Zmp {
+        let (com, com_v) = self.world.com();
+        let soles: Vec<Vector3<f64>> = foot_states.iter().map(|s| s.0).collect();
+        let z = self
+            .zmp
+            .update(com, com_v, shared.control_dt, &soles, foot_forces);
+        self.last_zmp = (
+            z.phi,
+            [
+                z.point.x - z.support_centre.x,
+                z.point.y - z.support_centre.y,
+            ],
+        );
+        z
+    }
+
+    /// Per foot: the gait phase in [0, 1), the legs half a period apart.
+    fn leg_phases(&self, shared: &EnvShared, feet: usize) -> Vec<f64> {
+        let period = shared.cfg.rewards.gait_period.max(1e-3);
+        let phase = (self.phase_t % period) / period;
+        (0..feet).map(|k| (phase + 0.5 * k as f64) % 1.0).collect()
+    }
+
+    /// The configured reward terms on this step (into the reused term buffer): the step's
+    /// reward and its task reward r_T.
+    fn evaluate_reward(&mut self, shared: &EnvShared, s: &Sensed) -> (f64, f64) {
+        let cfg = &shared.cfg;
+        let input = RewardInput {
+            command: self.command,
+            lin_vel: s.lin_vel,
+            ang_vel: s.ang_vel,
+            projected_gravity: s.gravity,
+            base_height: s.base_height,
+            base_height_target: cfg
+                .rewards
+                .base_height_target
+                .unwrap_or(shared.nominal_height),
+            q: &s.q,
+            q_default: &shared.q_default,
+            qd: &s.qd,
+            qd_prev: &self.qd_prev,
+            q_lower: &shared.q_lower,
+            q_upper: &shared.q_upper,
+            dt: shared.control_dt,
+            action: &self.action,
+            action_prev: &self.action_prev,
+            torque: &s.torque,
+            collisions: s.collisions,
+            feet: &s.feet,
+            leg_phase: &s.leg_phase,
+            hip_dofs: &shared.hip_dofs,
+            sigma_lin: cfg.rewards.sigma_lin,
+            sigma_ang: cfg.rewards.sigma_ang,
+            swing_height: cfg.rewards.feet_swing_height,
+            swing_height_of: cfg.rewards.swing_height_of,
+            air_time_target: cfg.rewards.air_time_target,
+            terminated: s.fell,
+        };
+        let scale = if cfg.rewards.scale_by_dt {
+            shared.control_dt
+        } else {
+            1.0
+        };
+        let mut terms = std::mem::take(&mut self.scratch_terms);
+        let out = shared
+            .rewards
+            .evaluate(&input, scale, cfg.rewards.only_positive, &mut terms);
+        self.scratch_terms = terms;
+        out
+    }
+
+    /// The episode's running sums: the tracking ratio (v . v_cmd) / |v_cmd|^2 on steps
+    /// with a moving command, the return and the task reward.
+    fn accumulate_episode(&mut self, lin_vel: Vector3<f64>, reward: f64, task_reward: f64) {
+        let cmd_speed2 = self.command[0].powi(2) + self.command[1].powi(2);
+        if cmd_speed2 > 0.0 {
+            self.track_sum +=
+                (lin_vel.x * self.command[0] + lin_vel.y * self.command[1]) / cmd_speed2;
+            self.track_n += 1;
+        }
+        self.episode.steps += 1;
+        self.episode.ret += reward;
+        self.episode.task_reward_sum += task_reward;
     }
 
     fn nan_reset(&mut self, shared: &EnvShared) -> Result<StepInfo> {
@@ -1123,79 +1263,67 @@ impl LocoEnv {
             self.command[1] * s.command[1],
             self.command[2] * s.command[2],
         ];
-        let frame = |noise: Option<&mut ChaCha8Rng>| -> Vec<f64> {
-            let nz = &cfg.noise;
-            let k = nz.scale;
-            let mut rng = noise;
-            let mut e = |a: f64| match rng.as_deref_mut() {
-                Some(r) => sym(r, a * k),
-                None => 0.0,
-            };
-            let mut f = Vec::with_capacity(shared.proprio_dim);
-            let w: Vec<f64> = (0..3)
-                .map(|i| (ang_vel[i] + e(nz.ang_vel)) * s.ang_vel)
-                .collect();
-            let g: Vec<f64> = (0..3).map(|i| gravity[i] + e(nz.gravity)).collect();
-            let dq: Vec<f64> = q
-                .iter()
-                .zip(&shared.q_default)
-                .map(|(q, d)| (q - d + e(nz.dof_pos)) * s.dof_pos)
-                .collect();
-            let v: Vec<f64> = qd.iter().map(|v| (v + e(nz.dof_vel)) * s.dof_vel).collect();
-            match cfg.profile {
-                Profile::Hwcloco => {
-                    f.extend(&w);
-                    f.push(roll + e(nz.imu));
-                    f.push(pitch + e(nz.imu));
-                    f.extend(&dq);
-                    f.extend(&v);
-                    f.extend(&self.action);
-                    f.extend(&g);
-                    f.extend(cmd);
-                    if cfg.gait_clock {
-                        f.push(phase.sin());
-                        f.push(phase.cos());
-                    }
-                }
-                Profile::Urg => {
-                    f.extend(&w);
-                    f.extend(&g);
-                    f.extend(cmd);
-                    f.extend(&dq);
-                    f.extend(&v);
-                    f.extend(&self.action);
-                    f.push(phase.sin());
-                    f.push(phase.cos());
-                }
-            }
-            f
+        let sensed = FrameInput {
+            ang_vel,
+            gravity,
+            roll,
+            pitch,
+            q: &q,
+            qd: &qd,
+            action: &self.action,
+            cmd,
+            phase,
         };
-        let clean = frame(None);
+        let clean = proprio_frame(shared, &sensed, None);
         let noisy = if cfg.noise.enabled {
-            frame(Some(&mut self.rng))
+            proprio_frame(shared, &sensed, Some(&mut self.rng))
         } else {
             clean.clone()
         };
-        self.history.push_front(noisy);
-        while self.history.len() < cfg.history {
-            let first = self.history[0].clone();
-            self.history.push_back(first);
-        }
-        self.history.truncate(cfg.history);
+        self.push_history(shared, noisy);
         let p = shared.proprio_dim;
         for (k, fr) in self.history.iter().enumerate() {
             for (o, v) in actor[k * p..(k + 1) * p].iter_mut().zip(fr) {
                 *o = *v as f32;
             }
         }
+        let c = self.critic_row(shared, &clean, &base, lin_vel, yaw);
+        for (o, v) in critic.iter_mut().zip(&c) {
+            *o = *v as f32;
+        }
+    }
+
+    /// The newest frame goes first; a fresh episode's history is that frame repeated.
+    fn push_history(&mut self, shared: &EnvShared, frame: Vec<f64>) {
+        let len = shared.cfg.history;
+        self.history.push_front(frame);
+        while self.history.len() < len {
+            let first = self.history[0].clone();
+            self.history.push_back(first);
+        }
+        self.history.truncate(len);
+    }
+
+    /// The critic's row: the clean frame with the base velocity (URG puts it first), and
+    /// on HWC-LoCo the privileged terms: the base wrench, the ZMP features, friction,
+    /// added mass and the terrain heights around the base.
+    fn critic_row(
+        &self,
+        shared: &EnvShared,
+        clean: &[f64],
+        base: &Isometry3<f64>,
+        lin_vel: Vector3<f64>,
+        yaw: f64,
+    ) -> Vec<f64> {
+        let s = &shared.cfg.obs_scales;
         let mut c: Vec<f64> = Vec::with_capacity(shared.critic_dim);
-        match cfg.profile {
+        match shared.cfg.profile {
             Profile::Urg => {
                 c.extend((0..3).map(|i| lin_vel[i] * s.lin_vel));
-                c.extend(&clean);
+                c.extend(clean);
             }
             Profile::Hwcloco => {
-                c.extend(&clean);
+                c.extend(clean);
                 c.extend((0..3).map(|i| lin_vel[i] * s.lin_vel));
                 let (f, t) = self.wrenches.first().copied().unwrap_or_default();
                 // External wrench on the base, in units of 100 N / N m.
@@ -1214,9 +1342,7 @@ impl LocoEnv {
                 }
             }
         }
-        for (o, v) in critic.iter_mut().zip(&c) {
-            *o = *v as f32;
-        }
+        c
     }
 
     /// The base pose and its velocities and gravity in the base frame.
@@ -1277,12 +1403,191 @@ impl LocoEnv {
     }
 }
 
+/// Where and how an episode starts, before the posture is clipped to the soft limits and
+/// the base is put on the tile.
+struct StartPose {
+    q: Vec<f64>,
+    /// Base x, y from the tile's origin (m).
+    offset: [f64; 2],
+    rpy: [f64; 3],
+    /// Base velocities (world frame).
+    lin: Vector3<f64>,
+    ang: Vector3<f64>,
+    qd: Vec<f64>,
+}
+
+/// What one control step sensed, for the reward.
+struct Sensed {
+    /// Base velocities and gravity in the base frame.
+    lin_vel: Vector3<f64>,
+    ang_vel: Vector3<f64>,
+    gravity: Vector3<f64>,
+    /// Base height above the terrain under it (m).
+    base_height: f64,
+    leg_phase: Vec<f64>,
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    torque: Vec<f64>,
+    collisions: usize,
+    feet: Vec<FootState>,
+    fell: bool,
+}
+
+/// Per foot: contact (above `rewards.foot_contact_force`), the sole's and the link
+/// origin's height above the terrain, and its velocity; air time comes later.
+fn foot_contacts(
+    shared: &EnvShared,
+    forces: &[Vector3<f64>],
+    foot_bodies: &[usize],
+    foot_states: &[(Vector3<f64>, Vector3<f64>)],
+) -> Vec<FootState> {
+    foot_states
+        .iter()
+        .zip(foot_bodies)
+        .map(|((p, v), b)| {
+            let height = p.z - shared.terrain.height_at(p.x, p.y);
+            FootState {
+                contact: forces[*b].z > shared.cfg.rewards.foot_contact_force,
+                height,
+                link_height: height + shared.foot_link_height,
+                velocity: *v,
+                touchdown_air_time: 0.0,
+            }
+        })
+        .collect()
+}
+
+/// Non-foot bodies in contact above `threshold` (N).
+fn count_collisions(forces: &[Vector3<f64>], foot_bodies: &[usize], threshold: f64) -> usize {
+    let mut collisions = 0;
+    for (b, f) in forces.iter().enumerate() {
+        if !foot_bodies.contains(&b) && f.norm() > threshold {
+            collisions += 1;
+        }
+    }
+    collisions
+}
+
+/// Terminations: a termination contact, too much roll or pitch, or the base too low.
+fn falls(
+    shared: &EnvShared,
+    terminal_contact: bool,
+    rot: &UnitQuaternion<f64>,
+    base_height: f64,
+) -> bool {
+    let t = &shared.cfg.terminations;
+    let (roll, pitch, _) = rot.euler_angles();
+    terminal_contact
+        || roll.abs() > t.max_roll
+        || pitch.abs() > t.max_pitch
+        || base_height < t.min_height_fraction * shared.nominal_height
+}
+
+/// What one proprioceptive frame is made of (before scales and noise).
+struct FrameInput<'a> {
+    /// Base-frame angular velocity and gravity.
+    ang_vel: Vector3<f64>,
+    gravity: Vector3<f64>,
+    roll: f64,
+    pitch: f64,
+    q: &'a [f64],
+    qd: &'a [f64],
+    /// The previous action (the one just applied).
+    action: &'a [f64],
+    /// The command, scaled.
+    cmd: [f64; 3],
+    /// Gait phase angle (rad).
+    phase: f64,
+}
+
+/// One proprioceptive frame in the profile's layout; with `noise`, each reading gets its
+/// uniform noise drawn from it, in the frame's reading order.
+fn proprio_frame(
+    shared: &EnvShared,
+    input: &FrameInput,
+    noise: Option<&mut ChaCha8Rng>,
+) -> Vec<f64> {
+    let cfg = &shared.cfg;
+    let s = &cfg.obs_scales;
+    let FrameInput {
+        ang_vel,
+        gravity,
+        roll,
+        pitch,
+        q,
+        qd,
+        action,
+        cmd,
+        phase,
+    } = *input;
+    let nz = &cfg.noise;
+    let k = nz.scale;
+    let mut rng = noise;
+    let mut e = |a: f64| match rng.as_deref_mut() {
+        Some(r) => sym(r, a * k),
+        None => 0.0,
+    };
+    let mut f = Vec::with_capacity(shared.proprio_dim);
+    let w: Vec<f64> = (0..3)
+        .map(|i| (ang_vel[i] + e(nz.ang_vel)) * s.ang_vel)
+        .collect();
+    let g: Vec<f64> = (0..3).map(|i| gravity[i] + e(nz.gravity)).collect();
+    let dq: Vec<f64> = q
+        .iter()
+        .zip(&shared.q_default)
+        .map(|(q, d)| (q - d + e(nz.dof_pos)) * s.dof_pos)
+        .collect();
+    let v: Vec<f64> = qd.iter().map(|v| (v + e(nz.dof_vel)) * s.dof_vel).collect();
+    match cfg.profile {
+        Profile::Hwcloco => {
+            f.extend(&w);
+            f.push(roll + e(nz.imu));
+            f.push(pitch + e(nz.imu));
+            f.extend(&dq);
+            f.extend(&v);
+            f.extend(action);
+            f.extend(&g);
+            f.extend(cmd);
+            if cfg.gait_clock {
+                f.push(phase.sin());
+                f.push(phase.cos());
+            }
+        }
+        Profile::Urg => {
+            f.extend(&w);
+            f.extend(&g);
+            f.extend(cmd);
+            f.extend(&dq);
+            f.extend(&v);
+            f.extend(action);
+            f.push(phase.sin());
+            f.push(phase.cos());
+        }
+    }
+    f
+}
+
 /// What the motors were told for one control step, per dof.
 struct Motors {
     targets: Vec<f64>,
     kp: Vec<f64>,
     kd: Vec<f64>,
     tau: Vec<f64>,
+}
+
+impl Motors {
+    /// The PD torque the motors apply (before the solver's own clamping).
+    fn pd_torque(&self, n: usize, q: &[f64], qd: &[f64]) -> Vec<f64> {
+        let Motors {
+            targets,
+            kp,
+            kd,
+            tau,
+        } = self;
+        (0..n)
+            .map(|d| (kp[d] * (targets[d] - q[d]) - kd[d] * qd[d]).clamp(-tau[d], tau[d]))
+            .collect()
+    }
 }
 
 struct BaseState {
