@@ -150,6 +150,33 @@ impl Default for EnvConfig {
     }
 }
 
+/// A value out of range: its key path and the message.
+type Problem = (Vec<String>, String);
+
+/// The problems one group of checks finds.
+#[derive(Default)]
+struct Checks(Vec<Problem>);
+
+impl Checks {
+    /// Records `msg` at `key` unless `ok`.
+    fn need(&mut self, ok: bool, key: &[&str], msg: &str) {
+        if !ok {
+            self.0
+                .push((key.iter().map(|k| k.to_string()).collect(), msg.to_string()));
+        }
+    }
+}
+
+/// A positive, finite number.
+fn pos(v: f64) -> bool {
+    v > 0.0 && v.is_finite()
+}
+
+/// A range [low, high] of finite numbers with low <= high.
+fn ordered(r: [f64; 2]) -> bool {
+    r[0].is_finite() && r[1].is_finite() && r[0] <= r[1]
+}
+
 impl EnvConfig {
     /// The NFPO URG task as unitree_rl_gym runs it for `robot` (its H1 and G1 configs
     /// differ in a few reward scales and the PD gains; other robots get G1's): 50 Hz
@@ -243,117 +270,175 @@ impl EnvConfig {
 
     /// Values out of range, as (key path, message).
     pub fn problems(&self) -> Vec<(Vec<String>, String)> {
-        let mut out = Vec::new();
-        let mut need = |ok: bool, key: &[&str], msg: &str| {
-            if !ok {
-                out.push((key.iter().map(|k| k.to_string()).collect(), msg.to_string()));
-            }
-        };
+        // In this order, so a config with several problems lists them as it always has.
+        [
+            self.reward_weight_problems(),
+            self.episode_problems(),
+            self.kick_problems(),
+            self.gait_problems(),
+            self.start_problems(),
+            self.command_problems(),
+            self.tracking_problems(),
+            self.randomization_problems(),
+            self.disturbance_problems(),
+            self.extreme_start_problems(),
+            self.height_sample_problems(),
+        ]
+        .into_iter()
+        .flatten()
+        .collect()
+    }
+
+    /// `rewards.weights`: every name a term, every weight a number.
+    fn reward_weight_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         for (name, msg) in super::reward::weight_problems(&self.rewards.weights) {
-            need(false, &["rewards", "weights", name.as_str()], &msg);
+            c.need(false, &["rewards", "weights", name.as_str()], &msg);
         }
-        let pos = |v: f64| v > 0.0 && v.is_finite();
-        let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
-        need(
+        c.0
+    }
+
+    /// The episode, the observation history, the action clip, the control rate and the
+    /// gain rules.
+    fn episode_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             pos(self.episode_s),
             &["episode_s"],
             "must be a positive duration (s)",
         );
-        need(
+        c.need(
             self.history >= 1,
             &["history"],
             "must be at least 1 (the current frame)",
         );
-        need(pos(self.action_clip), &["action_clip"], "must be positive");
-        need(
+        c.need(pos(self.action_clip), &["action_clip"], "must be positive");
+        c.need(
             self.control_hz.is_none_or(pos),
             &["control_hz"],
             "must be a positive rate (Hz)",
         );
-        need(
+        c.need(
             self.gains.iter().all(|g| {
                 g.stiffness >= 0.0 && g.damping >= 0.0 && (g.stiffness + g.damping).is_finite()
             }),
             &["gains"],
             "stiffness and damping must be finite and >= 0",
         );
-        need(
+        c.0
+    }
+
+    /// `kicks`: a period and a speed, both >= 0.
+    fn kick_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             self.kicks.interval_s >= 0.0 && self.kicks.interval_s.is_finite(),
             &["kicks", "interval_s"],
             "must be >= 0 (s; 0 is off)",
         );
-        need(
+        c.need(
             self.kicks.max_speed >= 0.0 && self.kicks.max_speed.is_finite(),
             &["kicks", "max_speed"],
             "must be >= 0 (m/s)",
         );
+        c.0
+    }
+
+    /// The gait: the reference gait's shape, and the period and contact force the gait
+    /// terms and the clock read.
+    fn gait_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         let rg = &self.reference_gait;
-        need(
+        c.need(
             rg.amplitude.is_finite() && rg.amplitude.abs() <= 1.0,
             &["reference_gait", "amplitude"],
             "must be a hip angle within +-1 rad",
         );
-        need(
+        c.need(
             rg.stride.is_finite() && rg.stride.abs() <= 2.0,
             &["reference_gait", "stride"],
             "must be within +-2 rad s/m",
         );
-        need(
+        c.need(
             (0.0..1.0).contains(&rg.stance),
             &["reference_gait", "stance"],
             "a share of the period in [0, 1)",
         );
-        need(
+        c.need(
             pos(self.rewards.gait_period),
             &["rewards", "gait_period"],
             "must be positive (s)",
         );
-        need(
+        c.need(
             self.rewards.foot_contact_force >= 0.0,
             &["rewards", "foot_contact_force"],
             "must be >= 0 (N)",
         );
-        need(
+        c.0
+    }
+
+    /// Normal starts: the posture scale and the base velocity.
+    fn start_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             ordered(self.init.dof_pos_scale) && self.init.dof_pos_scale[0] >= 0.0,
             &["init", "dof_pos_scale"],
             "a range is [low, high] with 0 <= low <= high",
         );
-        need(
+        c.need(
             self.init.base_velocity >= 0.0 && self.init.base_velocity.is_finite(),
             &["init", "base_velocity"],
             "must be >= 0",
         );
+        c.0
+    }
+
+    /// `commands`: ranges and rates.
+    fn command_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         for (k, r) in [
             ("vx", self.commands.vx),
             ("vy", self.commands.vy),
             ("wz", self.commands.wz),
         ] {
-            need(
+            c.need(
                 ordered(r),
                 &["commands", k],
                 "a range is [low, high] with low <= high",
             );
         }
-        need(
+        c.need(
             pos(self.commands.resample_s),
             &["commands", "resample_s"],
             "must be positive (s)",
         );
-        need(
+        c.need(
             pos(self.commands.malicious_hz),
             &["commands", "malicious_hz"],
             "must be positive (Hz)",
         );
-        need(
+        c.0
+    }
+
+    /// The tracking terms' widths.
+    fn tracking_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             pos(self.rewards.sigma_lin),
             &["rewards", "sigma_lin"],
             "must be positive",
         );
-        need(
+        c.need(
             pos(self.rewards.sigma_ang),
             &["rewards", "sigma_ang"],
             "must be positive",
         );
+        c.0
+    }
+
+    /// `randomization`: ordered ranges that keep friction, masses and motors positive.
+    fn randomization_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         let dr = &self.randomization;
         for (k, r) in [
             ("friction", dr.friction),
@@ -361,50 +446,68 @@ impl EnvConfig {
             ("motor_strength", dr.motor_strength),
             ("link_mass", dr.link_mass),
         ] {
-            need(
+            c.need(
                 ordered(r),
                 &["randomization", k],
                 "a range is [low, high] with low <= high",
             );
         }
-        need(
+        c.need(
             dr.friction[0] >= 0.0 && dr.link_mass[0] > 0.0 && dr.motor_strength[0] >= 0.0,
             &["randomization"],
             "friction, link_mass and motor_strength must stay positive",
         );
-        need(
+        c.need(
             dr.action_delay[0] <= dr.action_delay[1],
             &["randomization", "action_delay"],
             "a range is [low, high] with low <= high",
         );
-        need(
+        c.0
+    }
+
+    /// `disturbances`: the rate and how long a draw acts.
+    fn disturbance_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             self.disturbances.hz >= 0.0 && self.disturbances.hz.is_finite(),
             &["disturbances", "hz"],
             "must be >= 0 (Hz)",
         );
-        need(
+        c.need(
             self.disturbances
                 .duration_s
                 .is_none_or(|d| d.is_finite() && d > 0.0),
             &["disturbances", "duration_s"],
             "must be a positive duration (s)",
         );
-        need(
+        c.0
+    }
+
+    /// Extreme starts: their probability and the collected share.
+    fn extreme_start_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             (0.0..=1.0).contains(&self.init.extreme_probability),
             &["init", "extreme_probability"],
             "a probability lies in [0, 1]",
         );
-        need(
+        c.need(
             (0.0..=1.0).contains(&self.init.from_dataset),
             &["init", "from_dataset"],
             "a share lies in [0, 1]",
         );
-        need(
+        c.0
+    }
+
+    /// `height_samples`: the grid spacing.
+    fn height_sample_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             self.height_samples.spacing > 0.0,
             &["height_samples", "spacing"],
             "must be positive (m)",
         );
-        out
+        c.0
     }
 
     /// The extreme-case uncertainty set of HWC-LoCo 4.2 / A.4 for the recovery policy:
