@@ -153,79 +153,26 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
     let shared = &spec.shared;
     let every = spec.checkpoint_every.max(1);
     let mut vec = VecEnv::new(shared.clone(), spec.envs, spec.seed, spec.threads)?;
-    let (a_dim, c_dim, n) = (shared.actor_dim, shared.critic_dim, shared.dofs());
     let dt_scale = if shared.cfg.rewards.scale_by_dt {
         shared.control_dt()
     } else {
         1.0
     };
-    let new_disc = |p: &MotionPrior, seed: u64| {
-        Discriminator::new(p.config.clone(), p.dim, p.expert.clone(), seed)
+    let Learners {
+        mut ppo,
+        mut disc,
+        mut state,
+        resumed_from,
+    } = match latest_checkpoint(hooks.checkpoint_dir, "trainer.json") {
+        Some((it, dir)) => resume(spec, it, &dir)?,
+        None => start_fresh(spec, &vec)?,
     };
-    let disc_seed = crate::core::seed::derive_seed(spec.seed, "discriminator");
-    let (mut ppo, mut disc, mut state, resumed_from) =
-        match latest_checkpoint(hooks.checkpoint_dir, "trainer.json") {
-            Some((it, dir)) => {
-                let text = std::fs::read_to_string(dir.join("trainer.json"))?;
-                let state: TrainerState = serde_json::from_str(&text)
-                    .with_context(|| format!("{}: not a trainer state", dir.display()))?;
-                let ppo = checkpoint::load(&dir.join("policy"))?;
-                let disc = match &spec.prior {
-                    Some(p) => Some(Discriminator::load(
-                        &dir.join("discriminator"),
-                        p.expert.clone(),
-                    )?),
-                    None => None,
-                };
-                tracing::info!("resuming from iteration {it} ({})", dir.display());
-                (ppo, disc, state, Some(it))
-            }
-            None => {
-                let targets = spec
-                    .ppo
-                    .estimator
-                    .as_ref()
-                    .map(|_| shared.estimator_targets());
-                let ppo = match &spec.init {
-                    Some(dir) => {
-                        let from = checkpoint::load(&dir.join("policy"))?;
-                        Ppo::warm_start(spec.ppo.clone(), from, (a_dim, c_dim, n), spec.seed)
-                            .with_context(|| format!("init {}", dir.display()))?
-                    }
-                    None => {
-                        let mut ppo = Ppo::with_targets(
-                            spec.ppo.clone(),
-                            a_dim,
-                            c_dim,
-                            n,
-                            targets,
-                            spec.seed,
-                        )?;
-                        ppo.seed_normalizers(&vec.actor_obs, &vec.critic_obs);
-                        ppo
-                    }
-                };
-                let disc = spec.prior.as_ref().map(|p| new_disc(p, disc_seed));
-                let state = TrainerState {
-                    format: 1,
-                    iteration: 0,
-                    levels: vec.levels(),
-                    curves: Vec::new(),
-                    lagrangian: spec
-                        .constraint
-                        .as_ref()
-                        .map(|c| Lagrangian::new(c.config.clone())),
-                };
-                (ppo, disc, state, None)
-            }
-        };
     if ppo.cfg.mirror_loss > 0.0 {
         ppo.mirror = Some(shared.mirror()?);
     }
     let steps = ppo.cfg.steps_per_env;
     let mut restart_due = true;
-    // Wall time per phase, for the log only (never in an artifact).
-    let mut timing = [0.0f64; 3];
+    let mut timing = PhaseTimes::default();
     while state.iteration < spec.iterations {
         let it = state.iteration;
         if it.is_multiple_of(every) && !restart_due {
@@ -237,76 +184,29 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
             vec.restart(spec.seed, it / every, Some(&state.levels))?;
             restart_due = false;
         }
-        let mut ro = Rollout {
-            envs: spec.envs,
-            actor_obs: Vec::with_capacity(steps * spec.envs * a_dim),
-            critic_obs: Vec::with_capacity(steps * spec.envs * c_dim),
-            actions: Vec::with_capacity(steps * spec.envs * n),
-            log_probs: Vec::with_capacity(steps * spec.envs),
-            values: Vec::with_capacity(steps * spec.envs),
-            rewards: Vec::with_capacity(steps * spec.envs),
-            dones: Vec::with_capacity(steps * spec.envs),
-            timeouts: Vec::with_capacity(steps * spec.envs),
-        };
         let mut row = CurveRow::new(it + 1);
-        let mut feats = Vec::new();
-        let mut costs = Vec::new();
-        let mut acc = curves::Accumulator::default();
         let t0 = std::time::Instant::now();
-        for t in 0..steps {
-            if hooks.cancel.load(Ordering::SeqCst) {
-                return Err(Interrupted.into());
-            }
-            let (actions, log_probs) = ppo.act(&vec.actor_obs);
-            ro.values.extend(ppo.values(&vec.critic_obs));
-            ro.actor_obs.extend_from_slice(&vec.actor_obs);
-            ro.critic_obs.extend_from_slice(&vec.critic_obs);
-            vec.step(&actions)?;
-            ro.actions.extend(actions);
-            ro.log_probs.extend(log_probs);
-            // The last step of an epoch is cut by the restart: a timeout, bootstrapped.
-            let cut = t + 1 == steps && (it + 1).is_multiple_of(every);
-            for (e, info) in vec.infos.iter().enumerate() {
-                ro.rewards.push(info.reward as f32);
-                ro.dones.push(info.done || cut);
-                ro.timeouts.push(info.timeout || (cut && !info.done));
-                costs.push(match spec.constraint.as_ref().map(|c| c.signal) {
-                    Some(CostSignal::ZmpPhi) => info.phi,
-                    None => 0.0,
-                });
-                acc.step(info, vec.envs[e].last_episode.as_ref());
-            }
-            if disc.is_some() {
-                feats.extend(vec.motion_features());
-            }
-        }
+        let ends_epoch = (it + 1).is_multiple_of(every);
+        let Collected {
+            mut ro,
+            feats,
+            costs,
+            acc,
+        } = collect_rollout(spec, hooks, &mut ppo, &mut vec, disc.is_some(), ends_epoch)?;
         let t1 = std::time::Instant::now();
-        // The constraint: r - lambda * c, then lambda follows the batch's mean cost.
         if let (Some(lag), Some(_)) = (state.lagrangian.as_mut(), spec.constraint.as_ref()) {
-            for (r, c) in ro.rewards.iter_mut().zip(&costs) {
-                *r = lag.apply(*r as f64, c * dt_scale) as f32;
-            }
-            let mean_cost = costs.iter().sum::<f64>() / costs.len().max(1) as f64;
-            row.cost = Some(mean_cost);
-            row.multiplier = Some(lag.update(mean_cost));
+            constraint_step(lag, &costs, &mut ro, dt_scale, &mut row);
         }
         if let (Some(d), Some(prior)) = (disc.as_mut(), spec.prior.as_ref()) {
             motion_prior_step(d, prior, &feats, &mut ro, dt_scale, &mut row)?;
         }
-        warn_non_finite(it + 1, &ro, a_dim, c_dim);
+        warn_non_finite(it + 1, &ro, shared.actor_dim, shared.critic_dim);
         let t2 = std::time::Instant::now();
         let last_values = ppo.values(&vec.critic_obs);
         let st = ppo.update(&ro, &last_values)?;
-        timing[0] += (t1 - t0).as_secs_f64();
-        timing[1] += (t2 - t1).as_secs_f64();
-        timing[2] += t2.elapsed().as_secs_f64();
+        timing.add(t0, t1, t2);
         if (it + 1).is_multiple_of(10) {
-            tracing::info!(
-                "time so far: rollout {:.1} s, motion prior {:.1} s, PPO update {:.1} s",
-                timing[0],
-                timing[1],
-                timing[2]
-            );
+            timing.log();
         }
         acc.finish(&mut row, &ro, &vec, (it + 1) * (steps * spec.envs) as u64);
         row.set_update(&st);
@@ -321,6 +221,193 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
         curves: state.curves,
         resumed_from,
     })
+}
+
+/// What training carries from iteration to iteration.
+struct Learners {
+    ppo: Ppo,
+    disc: Option<Discriminator>,
+    state: TrainerState,
+    resumed_from: Option<u64>,
+}
+
+/// The learners and the trainer state saved in checkpoint `dir`, of iteration `it`.
+fn resume(spec: &TrainSpec, it: u64, dir: &Path) -> Result<Learners> {
+    let text = std::fs::read_to_string(dir.join("trainer.json"))?;
+    let state: TrainerState = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a trainer state", dir.display()))?;
+    let ppo = checkpoint::load(&dir.join("policy"))?;
+    let disc = match &spec.prior {
+        Some(p) => Some(Discriminator::load(
+            &dir.join("discriminator"),
+            p.expert.clone(),
+        )?),
+        None => None,
+    };
+    tracing::info!("resuming from iteration {it} ({})", dir.display());
+    Ok(Learners {
+        ppo,
+        disc,
+        state,
+        resumed_from: Some(it),
+    })
+}
+
+/// Fresh learners: PPO warm-started from `spec.init` or new (its normalizers seeded with
+/// the batch's first observations), a new discriminator and multiplier where configured,
+/// and the envs' starting levels.
+fn start_fresh(spec: &TrainSpec, vec: &VecEnv) -> Result<Learners> {
+    let shared = &spec.shared;
+    let (a_dim, c_dim, n) = (shared.actor_dim, shared.critic_dim, shared.dofs());
+    let targets = spec
+        .ppo
+        .estimator
+        .as_ref()
+        .map(|_| shared.estimator_targets());
+    let ppo = match &spec.init {
+        Some(dir) => {
+            let from = checkpoint::load(&dir.join("policy"))?;
+            Ppo::warm_start(spec.ppo.clone(), from, (a_dim, c_dim, n), spec.seed)
+                .with_context(|| format!("init {}", dir.display()))?
+        }
+        None => {
+            let mut ppo = Ppo::with_targets(spec.ppo.clone(), a_dim, c_dim, n, targets, spec.seed)?;
+            ppo.seed_normalizers(&vec.actor_obs, &vec.critic_obs);
+            ppo
+        }
+    };
+    let disc_seed = crate::core::seed::derive_seed(spec.seed, "discriminator");
+    let disc = spec
+        .prior
+        .as_ref()
+        .map(|p| Discriminator::new(p.config.clone(), p.dim, p.expert.clone(), disc_seed));
+    let state = TrainerState {
+        format: 1,
+        iteration: 0,
+        levels: vec.levels(),
+        curves: Vec::new(),
+        lagrangian: spec
+            .constraint
+            .as_ref()
+            .map(|c| Lagrangian::new(c.config.clone())),
+    };
+    Ok(Learners {
+        ppo,
+        disc,
+        state,
+        resumed_from: None,
+    })
+}
+
+/// One iteration's experience: the rollout, the motion features s^d (when a prior is
+/// trained), the per-step costs and the curve statistics.
+struct Collected {
+    ro: Rollout,
+    feats: Vec<f32>,
+    costs: Vec<f64>,
+    acc: curves::Accumulator,
+}
+
+/// Steps every env `steps_per_env` times with the policy, recording what PPO, the
+/// constraint and the motion prior need. `ends_epoch`: the envs restart after this
+/// iteration, so its last step is cut.
+fn collect_rollout(
+    spec: &TrainSpec,
+    hooks: &Hooks<'_>,
+    ppo: &mut Ppo,
+    vec: &mut VecEnv,
+    with_features: bool,
+    ends_epoch: bool,
+) -> Result<Collected> {
+    let shared = &spec.shared;
+    let (a_dim, c_dim, n) = (shared.actor_dim, shared.critic_dim, shared.dofs());
+    let steps = ppo.cfg.steps_per_env;
+    let mut ro = Rollout {
+        envs: spec.envs,
+        actor_obs: Vec::with_capacity(steps * spec.envs * a_dim),
+        critic_obs: Vec::with_capacity(steps * spec.envs * c_dim),
+        actions: Vec::with_capacity(steps * spec.envs * n),
+        log_probs: Vec::with_capacity(steps * spec.envs),
+        values: Vec::with_capacity(steps * spec.envs),
+        rewards: Vec::with_capacity(steps * spec.envs),
+        dones: Vec::with_capacity(steps * spec.envs),
+        timeouts: Vec::with_capacity(steps * spec.envs),
+    };
+    let mut feats = Vec::new();
+    let mut costs = Vec::new();
+    let mut acc = curves::Accumulator::default();
+    for t in 0..steps {
+        if hooks.cancel.load(Ordering::SeqCst) {
+            return Err(Interrupted.into());
+        }
+        let (actions, log_probs) = ppo.act(&vec.actor_obs);
+        ro.values.extend(ppo.values(&vec.critic_obs));
+        ro.actor_obs.extend_from_slice(&vec.actor_obs);
+        ro.critic_obs.extend_from_slice(&vec.critic_obs);
+        vec.step(&actions)?;
+        ro.actions.extend(actions);
+        ro.log_probs.extend(log_probs);
+        // The last step of an epoch is cut by the restart: a timeout, bootstrapped.
+        let cut = t + 1 == steps && ends_epoch;
+        for (e, info) in vec.infos.iter().enumerate() {
+            ro.rewards.push(info.reward as f32);
+            ro.dones.push(info.done || cut);
+            ro.timeouts.push(info.timeout || (cut && !info.done));
+            costs.push(match spec.constraint.as_ref().map(|c| c.signal) {
+                Some(CostSignal::ZmpPhi) => info.phi,
+                None => 0.0,
+            });
+            acc.step(info, vec.envs[e].last_episode.as_ref());
+        }
+        if with_features {
+            feats.extend(vec.motion_features());
+        }
+    }
+    Ok(Collected {
+        ro,
+        feats,
+        costs,
+        acc,
+    })
+}
+
+/// The constraint: r - lambda * c, then lambda follows the batch's mean cost.
+fn constraint_step(
+    lag: &mut Lagrangian,
+    costs: &[f64],
+    ro: &mut Rollout,
+    dt_scale: f64,
+    row: &mut CurveRow,
+) {
+    for (r, c) in ro.rewards.iter_mut().zip(costs) {
+        *r = lag.apply(*r as f64, c * dt_scale) as f32;
+    }
+    let mean_cost = costs.iter().sum::<f64>() / costs.len().max(1) as f64;
+    row.cost = Some(mean_cost);
+    row.multiplier = Some(lag.update(mean_cost));
+}
+
+/// Wall time per phase (rollout, motion prior, PPO update), for the log only (never in
+/// an artifact).
+#[derive(Default)]
+struct PhaseTimes([f64; 3]);
+
+impl PhaseTimes {
+    /// Adds an iteration whose phases started at `t0`, `t1` and `t2` (the update ends now).
+    fn add(&mut self, t0: std::time::Instant, t1: std::time::Instant, t2: std::time::Instant) {
+        self.0[0] += (t1 - t0).as_secs_f64();
+        self.0[1] += (t2 - t1).as_secs_f64();
+        self.0[2] += t2.elapsed().as_secs_f64();
+    }
+
+    fn log(&self) {
+        tracing::info!(
+            "time so far: rollout {:.1} s, motion prior {:.1} s, PPO update {:.1} s",
+            self.0[0],
+            self.0[1],
+            self.0[2]
+        );
+    }
 }
 
 /// Adds the style reward lambda * f_d(s^d) (eq. 9) to the rollout and trains the critic.
