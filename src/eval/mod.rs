@@ -17,7 +17,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::env::config::EnvConfig;
-use crate::env::locomotion::{EnvFrame, EnvShared};
+use crate::env::locomotion::{EnvFrame, EnvShared, StepInfo};
 use crate::env::vec_env::VecEnv;
 use crate::motion::features::ExpertSet;
 use crate::robot::spec::Robot;
@@ -187,6 +187,53 @@ pub fn run_scenario(
     opts: &EvalOptions,
     expert: Option<&ExpertSet>,
 ) -> Result<(ScenarioResult, Option<Recording>)> {
+    let (mut batch, hz) = scenario_batch(robot, agent, sc, opts)?;
+    let steps = (opts.seconds * hz).round() as u64;
+    let n = opts.envs;
+    let mut tally = Tally::new(n);
+    let mut feats: Vec<f32> = Vec::new();
+    let mut rec = opts.record.then(|| Recording {
+        hz,
+        frames: Vec::new(),
+        active: Vec::new(),
+    });
+    for t in 0..steps {
+        if let Some((kind, p)) = &sc.push {
+            push_if_due(&mut batch, *kind, p, t, hz);
+        }
+        let (actions, active) = agent.act(n, &batch.actor_obs, &batch.critic_obs)?;
+        batch.step(&actions)?;
+        tally.add(&batch.infos, &active);
+        if expert.is_some() && t % 10 == 9 {
+            let rows = batch.motion_features();
+            let d = rows.len() / n;
+            for (k, alive) in tally.up.iter().enumerate() {
+                if *alive {
+                    feats.extend_from_slice(&rows[k * d..(k + 1) * d]);
+                }
+            }
+        }
+        if let Some(r) = rec.as_mut() {
+            r.frames.push(batch.envs[0].frame());
+            r.active
+                .push(agent.active_name(active.first().copied().unwrap_or(false)));
+        }
+    }
+    let result = tally.result(
+        agent.is_hierarchical(),
+        expert.map(|e| nearest_mse(&feats, e)),
+    );
+    Ok((result, rec))
+}
+
+/// The scenario's env batch for `agent` (after checking the robot, the options and that
+/// the agent fits the env), and its control rate (Hz).
+fn scenario_batch(
+    robot: &Robot,
+    agent: &mut Agent,
+    sc: &Scenario,
+    opts: &EvalOptions,
+) -> Result<(VecEnv, f64)> {
     let Some(ctl) = &robot.control else {
         bail!("robot {} has no control settings", robot.name);
     };
@@ -205,90 +252,98 @@ pub fn run_scenario(
     )?;
     agent.check(&shared)?;
     let hz = 1.0 / shared.control_dt();
-    let mut batch = VecEnv::new(shared, opts.envs, opts.seed, opts.threads)?;
-    let steps = (opts.seconds * hz).round() as u64;
-    let n = opts.envs;
-    let mut up = vec![true; n];
-    let (mut task, mut err, mut phi, mut count) = (0.0, [0.0f64; 3], 0.0, 0u64);
-    let (mut recovery_steps, mut nan) = (0u64, 0u64);
-    let mut feats: Vec<f32> = Vec::new();
-    let mut rec = opts.record.then(|| Recording {
-        hz,
-        frames: Vec::new(),
-        active: Vec::new(),
-    });
+    let batch = VecEnv::new(shared, opts.envs, opts.seed, opts.threads)?;
+    Ok((batch, hz))
+}
+
+/// The scenario's pushes: the first at `first_s`, then one every `every_s` (when
+/// positive), each along the env's own heading (or about its vertical, for a spin).
+fn push_if_due(batch: &mut VecEnv, kind: PushKind, p: &PushSpec, t: u64, hz: f64) {
     let push_steps = |s: f64| (s * hz).round().max(1.0) as u64;
-    for t in 0..steps {
-        if let Some((kind, p)) = &sc.push {
-            let since = t as i64 - push_steps(p.first_s) as i64;
-            let due = since == 0
-                || (since > 0
-                    && p.every_s > 0.0
-                    && (since as u64).is_multiple_of(push_steps(p.every_s)));
-            if due {
-                for e in batch.envs.iter_mut() {
-                    let yaw = e.world().base_pose().rotation.euler_angles().2;
-                    let (fwd, left) = (
-                        Vector3::new(yaw.cos(), yaw.sin(), 0.0),
-                        Vector3::new(-yaw.sin(), yaw.cos(), 0.0),
-                    );
-                    let (f, tq) = match kind {
-                        PushKind::Front => (fwd * p.force_n, Vector3::zeros()),
-                        PushKind::Back => (-fwd * p.force_n, Vector3::zeros()),
-                        PushKind::Side => (left * p.force_n, Vector3::zeros()),
-                        PushKind::Spin => (Vector3::zeros(), Vector3::z() * p.torque_nm),
-                    };
-                    e.push(f, tq, push_steps(p.duration_s));
-                }
-            }
+    let since = t as i64 - push_steps(p.first_s) as i64;
+    let due = since == 0
+        || (since > 0 && p.every_s > 0.0 && (since as u64).is_multiple_of(push_steps(p.every_s)));
+    if !due {
+        return;
+    }
+    for e in batch.envs.iter_mut() {
+        let yaw = e.world().base_pose().rotation.euler_angles().2;
+        let (fwd, left) = (
+            Vector3::new(yaw.cos(), yaw.sin(), 0.0),
+            Vector3::new(-yaw.sin(), yaw.cos(), 0.0),
+        );
+        let (f, tq) = match kind {
+            PushKind::Front => (fwd * p.force_n, Vector3::zeros()),
+            PushKind::Back => (-fwd * p.force_n, Vector3::zeros()),
+            PushKind::Side => (left * p.force_n, Vector3::zeros()),
+            PushKind::Spin => (Vector3::zeros(), Vector3::z() * p.torque_nm),
+        };
+        e.push(f, tq, push_steps(p.duration_s));
+    }
+}
+
+/// The scenario's running sums over the envs still up (an env that falls stops
+/// counting).
+struct Tally {
+    up: Vec<bool>,
+    task: f64,
+    err: [f64; 3],
+    phi: f64,
+    count: u64,
+    recovery_steps: u64,
+    nan: u64,
+}
+
+impl Tally {
+    fn new(envs: usize) -> Tally {
+        Tally {
+            up: vec![true; envs],
+            task: 0.0,
+            err: [0.0; 3],
+            phi: 0.0,
+            count: 0,
+            recovery_steps: 0,
+            nan: 0,
         }
-        let (actions, active) = agent.act(n, &batch.actor_obs, &batch.critic_obs)?;
-        batch.step(&actions)?;
-        for (k, info) in batch.infos.iter().enumerate() {
-            if !up[k] {
+    }
+
+    /// One step of every env; `active` says, per env, whether the recovery policy acted.
+    fn add(&mut self, infos: &[StepInfo], active: &[bool]) {
+        for (k, info) in infos.iter().enumerate() {
+            if !self.up[k] {
                 continue;
             }
             if info.fell || info.nan {
-                up[k] = false;
-                nan += info.nan as u64;
+                self.up[k] = false;
+                self.nan += info.nan as u64;
                 continue;
             }
-            task += info.task_reward;
-            for (a, e) in err.iter_mut().zip(info.vel_error) {
+            self.task += info.task_reward;
+            for (a, e) in self.err.iter_mut().zip(info.vel_error) {
                 *a += e.abs();
             }
-            phi += info.phi;
-            count += 1;
-            recovery_steps += active.get(k).is_some_and(|a| *a) as u64;
-        }
-        if expert.is_some() && t % 10 == 9 {
-            let rows = batch.motion_features();
-            let d = rows.len() / n;
-            for (k, alive) in up.iter().enumerate() {
-                if *alive {
-                    feats.extend_from_slice(&rows[k * d..(k + 1) * d]);
-                }
-            }
-        }
-        if let Some(r) = rec.as_mut() {
-            r.frames.push(batch.envs[0].frame());
-            r.active
-                .push(agent.active_name(active.first().copied().unwrap_or(false)));
+            self.phi += info.phi;
+            self.count += 1;
+            self.recovery_steps += active.get(k).is_some_and(|a| *a) as u64;
         }
     }
-    let c = count.max(1) as f64;
-    let result = ScenarioResult {
-        success_rate: up.iter().filter(|u| **u).count() as f64 / n as f64,
-        task_reward: task / c,
-        vx_abs_error: err[0] / c,
-        vy_abs_error: err[1] / c,
-        wz_abs_error: err[2] / c,
-        human_likeness_mse: expert.map(|e| nearest_mse(&feats, e)),
-        zmp_phi: phi / c,
-        recovery_fraction: agent.is_hierarchical().then(|| recovery_steps as f64 / c),
-        nan_resets: nan,
-    };
-    Ok((result, rec))
+
+    /// Means per counted step, the share of envs still up, and the recovery share for a
+    /// hierarchical controller.
+    fn result(&self, hierarchical: bool, human_likeness_mse: Option<f64>) -> ScenarioResult {
+        let c = self.count.max(1) as f64;
+        ScenarioResult {
+            success_rate: self.up.iter().filter(|u| **u).count() as f64 / self.up.len() as f64,
+            task_reward: self.task / c,
+            vx_abs_error: self.err[0] / c,
+            vy_abs_error: self.err[1] / c,
+            wz_abs_error: self.err[2] / c,
+            human_likeness_mse,
+            zmp_phi: self.phi / c,
+            recovery_fraction: hierarchical.then(|| self.recovery_steps as f64 / c),
+            nan_resets: self.nan,
+        }
+    }
 }
 
 /// Mean over the robot's rows of the squared distance (per value) to the nearest of up to
