@@ -1,6 +1,7 @@
-//! Reward terms by name. The config names the terms and weights; this file only says
-//! what each term measures (HWC-LoCo A.2 r_T and stand reward, Table 6, and
-//! unitree_rl_gym's terms for the NFPO URG tasks).
+//! Reward terms by name. The config names the terms and weights (`Rewards`, kept here
+//! beside the terms so that `config` depends on this file and not the other way round;
+//! `env::config` re-exports it); this file says what each term measures (HWC-LoCo A.2
+//! r_T and stand reward, Table 6, and unitree_rl_gym's terms for the NFPO URG tasks).
 
 use std::collections::BTreeMap;
 
