@@ -2,9 +2,10 @@
 //! A.4, Tables 6-9), or legged_gym's where the paper is silent; a pipeline or `--env`
 //! file overrides any of them by key.
 
-use std::collections::BTreeMap;
-
 use serde::{Deserialize, Serialize};
+
+// The reward settings live beside the terms they weight; this path keeps naming them.
+pub use super::reward::{Rewards, SwingPoint};
 
 /// Which observation and reward layout the env produces.
 #[derive(
@@ -149,6 +150,33 @@ impl Default for EnvConfig {
     }
 }
 
+/// A value out of range: its key path and the message.
+type Problem = (Vec<String>, String);
+
+/// The problems one group of checks finds.
+#[derive(Default)]
+struct Checks(Vec<Problem>);
+
+impl Checks {
+    /// Records `msg` at `key` unless `ok`.
+    fn need(&mut self, ok: bool, key: &[&str], msg: &str) {
+        if !ok {
+            self.0
+                .push((key.iter().map(|k| k.to_string()).collect(), msg.to_string()));
+        }
+    }
+}
+
+/// A positive, finite number.
+fn pos(v: f64) -> bool {
+    v > 0.0 && v.is_finite()
+}
+
+/// A range [low, high] of finite numbers with low <= high.
+fn ordered(r: [f64; 2]) -> bool {
+    r[0].is_finite() && r[1].is_finite() && r[0] <= r[1]
+}
+
 impl EnvConfig {
     /// The NFPO URG task as unitree_rl_gym runs it for `robot` (its H1 and G1 configs
     /// differ in a few reward scales and the PD gains; other robots get G1's): 50 Hz
@@ -242,117 +270,175 @@ impl EnvConfig {
 
     /// Values out of range, as (key path, message).
     pub fn problems(&self) -> Vec<(Vec<String>, String)> {
-        let mut out = Vec::new();
-        let mut need = |ok: bool, key: &[&str], msg: &str| {
-            if !ok {
-                out.push((key.iter().map(|k| k.to_string()).collect(), msg.to_string()));
-            }
-        };
+        // In this order, so a config with several problems lists them as it always has.
+        [
+            self.reward_weight_problems(),
+            self.episode_problems(),
+            self.kick_problems(),
+            self.gait_problems(),
+            self.start_problems(),
+            self.command_problems(),
+            self.tracking_problems(),
+            self.randomization_problems(),
+            self.disturbance_problems(),
+            self.extreme_start_problems(),
+            self.height_sample_problems(),
+        ]
+        .into_iter()
+        .flatten()
+        .collect()
+    }
+
+    /// `rewards.weights`: every name a term, every weight a number.
+    fn reward_weight_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         for (name, msg) in super::reward::weight_problems(&self.rewards.weights) {
-            need(false, &["rewards", "weights", name.as_str()], &msg);
+            c.need(false, &["rewards", "weights", name.as_str()], &msg);
         }
-        let pos = |v: f64| v > 0.0 && v.is_finite();
-        let ordered = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
-        need(
+        c.0
+    }
+
+    /// The episode, the observation history, the action clip, the control rate and the
+    /// gain rules.
+    fn episode_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             pos(self.episode_s),
             &["episode_s"],
             "must be a positive duration (s)",
         );
-        need(
+        c.need(
             self.history >= 1,
             &["history"],
             "must be at least 1 (the current frame)",
         );
-        need(pos(self.action_clip), &["action_clip"], "must be positive");
-        need(
+        c.need(pos(self.action_clip), &["action_clip"], "must be positive");
+        c.need(
             self.control_hz.is_none_or(pos),
             &["control_hz"],
             "must be a positive rate (Hz)",
         );
-        need(
+        c.need(
             self.gains.iter().all(|g| {
                 g.stiffness >= 0.0 && g.damping >= 0.0 && (g.stiffness + g.damping).is_finite()
             }),
             &["gains"],
             "stiffness and damping must be finite and >= 0",
         );
-        need(
+        c.0
+    }
+
+    /// `kicks`: a period and a speed, both >= 0.
+    fn kick_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             self.kicks.interval_s >= 0.0 && self.kicks.interval_s.is_finite(),
             &["kicks", "interval_s"],
             "must be >= 0 (s; 0 is off)",
         );
-        need(
+        c.need(
             self.kicks.max_speed >= 0.0 && self.kicks.max_speed.is_finite(),
             &["kicks", "max_speed"],
             "must be >= 0 (m/s)",
         );
+        c.0
+    }
+
+    /// The gait: the reference gait's shape, and the period and contact force the gait
+    /// terms and the clock read.
+    fn gait_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         let rg = &self.reference_gait;
-        need(
+        c.need(
             rg.amplitude.is_finite() && rg.amplitude.abs() <= 1.0,
             &["reference_gait", "amplitude"],
             "must be a hip angle within +-1 rad",
         );
-        need(
+        c.need(
             rg.stride.is_finite() && rg.stride.abs() <= 2.0,
             &["reference_gait", "stride"],
             "must be within +-2 rad s/m",
         );
-        need(
+        c.need(
             (0.0..1.0).contains(&rg.stance),
             &["reference_gait", "stance"],
             "a share of the period in [0, 1)",
         );
-        need(
+        c.need(
             pos(self.rewards.gait_period),
             &["rewards", "gait_period"],
             "must be positive (s)",
         );
-        need(
+        c.need(
             self.rewards.foot_contact_force >= 0.0,
             &["rewards", "foot_contact_force"],
             "must be >= 0 (N)",
         );
-        need(
+        c.0
+    }
+
+    /// Normal starts: the posture scale and the base velocity.
+    fn start_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             ordered(self.init.dof_pos_scale) && self.init.dof_pos_scale[0] >= 0.0,
             &["init", "dof_pos_scale"],
             "a range is [low, high] with 0 <= low <= high",
         );
-        need(
+        c.need(
             self.init.base_velocity >= 0.0 && self.init.base_velocity.is_finite(),
             &["init", "base_velocity"],
             "must be >= 0",
         );
+        c.0
+    }
+
+    /// `commands`: ranges and rates.
+    fn command_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         for (k, r) in [
             ("vx", self.commands.vx),
             ("vy", self.commands.vy),
             ("wz", self.commands.wz),
         ] {
-            need(
+            c.need(
                 ordered(r),
                 &["commands", k],
                 "a range is [low, high] with low <= high",
             );
         }
-        need(
+        c.need(
             pos(self.commands.resample_s),
             &["commands", "resample_s"],
             "must be positive (s)",
         );
-        need(
+        c.need(
             pos(self.commands.malicious_hz),
             &["commands", "malicious_hz"],
             "must be positive (Hz)",
         );
-        need(
+        c.0
+    }
+
+    /// The tracking terms' widths.
+    fn tracking_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             pos(self.rewards.sigma_lin),
             &["rewards", "sigma_lin"],
             "must be positive",
         );
-        need(
+        c.need(
             pos(self.rewards.sigma_ang),
             &["rewards", "sigma_ang"],
             "must be positive",
         );
+        c.0
+    }
+
+    /// `randomization`: ordered ranges that keep friction, masses and motors positive.
+    fn randomization_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
         let dr = &self.randomization;
         for (k, r) in [
             ("friction", dr.friction),
@@ -360,50 +446,68 @@ impl EnvConfig {
             ("motor_strength", dr.motor_strength),
             ("link_mass", dr.link_mass),
         ] {
-            need(
+            c.need(
                 ordered(r),
                 &["randomization", k],
                 "a range is [low, high] with low <= high",
             );
         }
-        need(
+        c.need(
             dr.friction[0] >= 0.0 && dr.link_mass[0] > 0.0 && dr.motor_strength[0] >= 0.0,
             &["randomization"],
             "friction, link_mass and motor_strength must stay positive",
         );
-        need(
+        c.need(
             dr.action_delay[0] <= dr.action_delay[1],
             &["randomization", "action_delay"],
             "a range is [low, high] with low <= high",
         );
-        need(
+        c.0
+    }
+
+    /// `disturbances`: the rate and how long a draw acts.
+    fn disturbance_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             self.disturbances.hz >= 0.0 && self.disturbances.hz.is_finite(),
             &["disturbances", "hz"],
             "must be >= 0 (Hz)",
         );
-        need(
+        c.need(
             self.disturbances
                 .duration_s
                 .is_none_or(|d| d.is_finite() && d > 0.0),
             &["disturbances", "duration_s"],
             "must be a positive duration (s)",
         );
-        need(
+        c.0
+    }
+
+    /// Extreme starts: their probability and the collected share.
+    fn extreme_start_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             (0.0..=1.0).contains(&self.init.extreme_probability),
             &["init", "extreme_probability"],
             "a probability lies in [0, 1]",
         );
-        need(
+        c.need(
             (0.0..=1.0).contains(&self.init.from_dataset),
             &["init", "from_dataset"],
             "a share lies in [0, 1]",
         );
-        need(
+        c.0
+    }
+
+    /// `height_samples`: the grid spacing.
+    fn height_sample_problems(&self) -> Vec<Problem> {
+        let mut c = Checks::default();
+        c.need(
             self.height_samples.spacing > 0.0,
             &["height_samples", "spacing"],
             "must be positive (m)",
         );
-        out
+        c.0
     }
 
     /// The extreme-case uncertainty set of HWC-LoCo 4.2 / A.4 for the recovery policy:
@@ -497,143 +601,6 @@ impl Default for Commands {
             malicious_after_progress: 0.5,
         }
     }
-}
-
-/// Reward terms by name with their weights; the terms themselves are in `reward.rs`.
-#[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields, default)]
-pub struct Rewards {
-    /// sigma^2 of the linear and angular tracking terms of r_T.
-    pub sigma_lin: f64,
-    pub sigma_ang: f64,
-    /// legged_gym multiplies every weight by the control period.
-    pub scale_by_dt: bool,
-    /// legged_gym's `only_positive_rewards`: the step's total (all but `termination`) is clipped at zero, so
-    /// penalties early in training cannot make ending the episode the best strategy (the
-    /// papers are silent; legged_gym and unitree_rl_gym default to it).
-    pub only_positive: bool,
-    /// Target base height above the terrain for `base_height` (m); the robot's nominal
-    /// height when absent.
-    pub base_height_target: Option<f64>,
-    /// Swing-foot height target for `feet_swing_height` (m), of the point `swing_height_of`.
-    pub feet_swing_height: f64,
-    /// Which point of a swinging foot `feet_swing_height` measures.
-    pub swing_height_of: SwingPoint,
-    /// A foot is in contact above this ground force (N) for the gait terms and air time.
-    pub foot_contact_force: f64,
-    /// legged_gym's `feet_air_time`: each touchdown pays its air time minus this (s),
-    /// while the command moves.
-    pub air_time_target: f64,
-    /// Gait period (s) of the URG phase; the two legs are half a period apart.
-    pub gait_period: f64,
-    /// A joint counts as at its limit beyond this fraction of its range.
-    pub soft_dof_limit: f64,
-    /// Contacts of non-foot bodies above this force count as collisions (N).
-    pub collision_force: f64,
-    /// Weight per reward term (`env/reward.rs` names them); a term left out keeps the
-    /// preset's weight.
-    #[schemars(schema_with = "reward_weights_schema")]
-    pub weights: BTreeMap<String, f64>,
-}
-
-/// The weights table: a number per known reward term.
-fn reward_weights_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
-    let names: Vec<&str> = crate::env::reward::TERMS.iter().map(|(n, _)| *n).collect();
-    schemars::json_schema!({
-        "type": "object",
-        "propertyNames": { "enum": names },
-        "additionalProperties": { "type": "number" },
-    })
-}
-
-impl Default for Rewards {
-    fn default() -> Self {
-        Rewards::hwcloco()
-    }
-}
-
-impl Rewards {
-    /// r_T (A.2) with alpha_1 = 1, alpha_2 = 0.5, and Table 6's safety and energy terms;
-    /// the stand reward is off (the recovery policy turns it on).
-    pub fn hwcloco() -> Rewards {
-        let weights = [
-            ("tracking_lin_vel", 1.0),
-            ("tracking_ang_vel", 0.5),
-            ("dof_pos_limits", -1e2),
-            ("dof_acc", -1e-7),
-            ("dof_vel", -5e-4),
-            ("action_rate", -2e-3),
-            ("torque_norm", -1e-5),
-            ("collision", -10.0),
-            ("stand", 0.0),
-        ];
-        Rewards {
-            sigma_lin: 0.25,
-            sigma_ang: 0.25,
-            scale_by_dt: true,
-            only_positive: true,
-            base_height_target: None,
-            feet_swing_height: 0.08,
-            swing_height_of: SwingPoint::Sole,
-            foot_contact_force: crate::sim::zmp::CONTACT_FORCE_N,
-            air_time_target: 0.5,
-            gait_period: 0.8,
-            soft_dof_limit: 1.0,
-            collision_force: 1.0,
-            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
-        }
-    }
-
-    /// unitree_rl_gym's reward scales (the NFPO URG tasks): its H1 config's, or G1's,
-    /// which adds torque and joint-velocity penalties and drops the collision one.
-    pub fn urg(h1: bool) -> Rewards {
-        let (torques, dof_vel, collision) = if h1 {
-            (0.0, 0.0, -1.0)
-        } else {
-            (-1e-5, -1e-3, 0.0)
-        };
-        let weights = [
-            ("tracking_lin_vel", 1.0),
-            ("tracking_ang_vel", 0.5),
-            ("lin_vel_z", -2.0),
-            ("ang_vel_xy", -0.05),
-            ("orientation", -1.0),
-            ("base_height", -10.0),
-            ("dof_acc", -2.5e-7),
-            ("dof_vel", dof_vel),
-            ("action_rate", -0.01),
-            ("torques", torques),
-            ("collision", collision),
-            ("dof_pos_excess", -5.0),
-            ("alive", 0.15),
-            ("hip_pos", -1.0),
-            ("contact_no_vel", -0.2),
-            ("feet_swing_height", -20.0),
-            ("contact", 0.18),
-        ];
-        Rewards {
-            soft_dof_limit: 0.9,
-            base_height_target: Some(if h1 { 1.05 } else { 0.78 }),
-            swing_height_of: SwingPoint::Link,
-            foot_contact_force: 1.0,
-            collision_force: 0.1,
-            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
-            ..Rewards::hwcloco()
-        }
-    }
-}
-
-/// The point of a foot whose height `feet_swing_height` measures.
-#[derive(
-    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum SwingPoint {
-    /// The sole's centre.
-    #[default]
-    Sole,
-    /// The foot link's origin (unitree_rl_gym: the ankle, 0.062 m above H1's sole).
-    Link,
 }
 
 /// Proprioception noise: uniform in +- the value, added to the actor's observation;
