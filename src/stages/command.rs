@@ -127,6 +127,32 @@ impl Stage for CommandStage {
             .create(true)
             .open(&ctx.log_path)
             .with_context(|| format!("cannot open {}", ctx.log_path.display()))?;
+        let mut cmd = self.command(ctx, &log)?;
+        own_process_group(&mut cmd, ctx);
+        let mut child = cmd
+            .spawn()
+            .context("cannot start bash (is it installed?)")?;
+        let pid = child.id() as libc::pid_t;
+        // The group to stop if a later run finds the lock still held.
+        let mut holder = ctx.writer;
+        let _ = holder.set_len(0).and_then(|()| write!(holder, "{pid}"));
+        let stderr = StderrTail::follow(child.stderr.take(), log);
+        let status = wait_or_stop(child, pid, ctx)?;
+        let tail = stderr.finish();
+        if status.success() {
+            return Ok(());
+        }
+        if ctx.cancelled() {
+            return Err(Interrupted.into());
+        }
+        Err(failure(status, tail, &ctx.log_path))
+    }
+}
+
+impl CommandStage {
+    /// `bash -c <run>` in the output directory, stdout to the log, with the stage's
+    /// context, inputs and parameters as `HWCPIPE_*` environment variables.
+    fn command(&self, ctx: &StageCtx<'_>, log: &std::fs::File) -> Result<Command> {
         let mut cmd = Command::new("bash");
         cmd.arg("-c")
             .arg(&self.run)
@@ -145,45 +171,51 @@ impl Stage for CommandStage {
         for (name, value) in &self.params {
             cmd.env(format!("HWCPIPE_PARAM_{}", name.to_uppercase()), value);
         }
-        // The command runs in a process group of its own, so a terminal's Ctrl-C reaches
-        // only hwcpipe, which stops the group with SIGTERM and the grace period (one path
-        // for both interrupts). It dies with the thread that started it (a kill -9 of
-        // hwcpipe included), and it and all it starts hold the checkpoint's writer lock.
-        let parent = std::process::id();
-        let writer = ctx.writer.as_raw_fd();
-        cmd.process_group(0);
-        // SAFETY: the hook only makes async-signal-safe calls (prctl, getppid, fcntl).
-        unsafe {
-            cmd.pre_exec(move || {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0
-                    || libc::fcntl(writer, libc::F_SETFD, 0) != 0
-                {
-                    return Err(std::io::Error::last_os_error());
-                }
-                if libc::getppid() as u32 != parent {
-                    // hwcpipe died between fork and prctl.
-                    return Err(std::io::Error::other("hwcpipe exited"));
-                }
-                Ok(())
-            });
-        }
-        let mut child = cmd
-            .spawn()
-            .context("cannot start bash (is it installed?)")?;
-        let pid = child.id() as libc::pid_t;
-        // The group to stop if a later run finds the lock still held.
-        let mut holder = ctx.writer;
-        let _ = holder.set_len(0).and_then(|()| write!(holder, "{pid}"));
+        Ok(cmd)
+    }
+}
 
-        // stderr goes to the log and a short tail is kept for the error message.
+/// The command runs in a process group of its own, so a terminal's Ctrl-C reaches only
+/// hwcpipe, which stops the group with SIGTERM and the grace period (one path for both
+/// interrupts). It dies with the thread that started it (a kill -9 of hwcpipe included),
+/// and it and all it starts hold the checkpoint's writer lock.
+fn own_process_group(cmd: &mut Command, ctx: &StageCtx<'_>) {
+    let parent = std::process::id();
+    let writer = ctx.writer.as_raw_fd();
+    cmd.process_group(0);
+    // SAFETY: the hook only makes async-signal-safe calls (prctl, getppid, fcntl).
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0
+                || libc::fcntl(writer, libc::F_SETFD, 0) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() as u32 != parent {
+                // hwcpipe died between fork and prctl.
+                return Err(std::io::Error::other("hwcpipe exited"));
+            }
+            Ok(())
+        });
+    }
+}
+
+/// stderr goes to the log and a short tail is kept for the error message.
+struct StderrTail {
+    reader: std::thread::JoinHandle<()>,
+    tail: Arc<Mutex<VecDeque<String>>>,
+}
+
+impl StderrTail {
+    /// Copies the command's stderr, line by line, to the log on a thread of its own,
+    /// keeping the last 20 lines.
+    fn follow(stderr: Option<std::process::ChildStderr>, mut log: std::fs::File) -> StderrTail {
         let tail = Arc::new(Mutex::new(VecDeque::<String>::new()));
-        let stderr = child.stderr.take();
         let tail_writer = Arc::clone(&tail);
-        let mut log_err = log;
         let reader = std::thread::spawn(move || {
             let Some(stderr) = stderr else { return };
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                let _ = writeln!(log_err, "{line}");
+                let _ = writeln!(log, "{line}");
                 if let Ok(mut t) = tail_writer.lock() {
                     t.push_back(line);
                     if t.len() > 20 {
@@ -192,63 +224,79 @@ impl Stage for CommandStage {
                 }
             }
         });
+        StderrTail { reader, tail }
+    }
 
-        // Wait in a helper thread so this one can watch for interrupts without polling
-        // delays on the common path.
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            let _ = tx.send(child.wait());
-        });
-        let mut signalled: Option<Instant> = None;
-        let status = loop {
-            match rx.recv_timeout(Duration::from_millis(50)) {
-                Ok(status) => break status.context("cannot wait for the command")?,
-                Err(mpsc::RecvTimeoutError::Timeout) => {
-                    if ctx.cancelled() {
-                        match signalled {
-                            None => {
-                                // SAFETY: kill(2) on our child's process group has no
-                                // memory effects.
-                                unsafe { libc::kill(-pid, libc::SIGTERM) };
-                                signalled = Some(Instant::now());
-                            }
-                            Some(t) if t.elapsed() > ctx.grace => {
-                                // SAFETY: as above.
-                                unsafe { libc::kill(-pid, libc::SIGKILL) };
-                            }
-                            Some(_) => {}
-                        }
-                    }
-                }
-                Err(mpsc::RecvTimeoutError::Disconnected) => bail!("lost track of the command"),
-            }
-        };
-        let _ = reader.join();
-        if status.success() {
-            return Ok(());
-        }
-        if ctx.cancelled() {
-            return Err(Interrupted.into());
-        }
-        let tail = tail
+    /// The kept lines, once the command's stderr has closed.
+    fn finish(self) -> String {
+        let _ = self.reader.join();
+        self.tail
             .lock()
             .map(|t| t.iter().cloned().collect::<Vec<_>>().join("\n"))
-            .unwrap_or_default();
-        let how = match status.code() {
-            Some(code) => format!("exited with status {code}"),
-            None => {
-                use std::os::unix::process::ExitStatusExt;
-                format!("was killed by signal {}", status.signal().unwrap_or(0))
-            }
-        };
-        let shown_tail = if tail.is_empty() {
-            String::from("(no output on stderr)")
-        } else {
-            tail
-        };
-        bail!(
-            "the command {how}\n--- last lines of stderr ---\n{shown_tail}\n--- full log: {} ---",
-            ctx.log_path.display()
-        )
+            .unwrap_or_default()
     }
+}
+
+/// The command's exit status. On an interrupt its group gets SIGTERM, and SIGKILL once
+/// `grace` has passed.
+fn wait_or_stop(
+    mut child: std::process::Child,
+    pid: libc::pid_t,
+    ctx: &StageCtx<'_>,
+) -> Result<std::process::ExitStatus> {
+    // Wait in a helper thread so this one can watch for interrupts without polling
+    // delays on the common path.
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(child.wait());
+    });
+    let mut signalled: Option<Instant> = None;
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(status) => return status.context("cannot wait for the command"),
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                if ctx.cancelled() {
+                    match signalled {
+                        None => {
+                            // SAFETY: kill(2) on our child's process group has no
+                            // memory effects.
+                            unsafe { libc::kill(-pid, libc::SIGTERM) };
+                            signalled = Some(Instant::now());
+                        }
+                        Some(t) if t.elapsed() > ctx.grace => {
+                            // SAFETY: as above.
+                            unsafe { libc::kill(-pid, libc::SIGKILL) };
+                        }
+                        Some(_) => {}
+                    }
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => bail!("lost track of the command"),
+        }
+    }
+}
+
+/// The error of a command that failed: how it ended, the last lines of its stderr, and
+/// where the full log is.
+fn failure(
+    status: std::process::ExitStatus,
+    tail: String,
+    log_path: &std::path::Path,
+) -> anyhow::Error {
+    let how = match status.code() {
+        Some(code) => format!("exited with status {code}"),
+        None => {
+            use std::os::unix::process::ExitStatusExt;
+            format!("was killed by signal {}", status.signal().unwrap_or(0))
+        }
+    };
+    let shown_tail = if tail.is_empty() {
+        String::from("(no output on stderr)")
+    } else {
+        tail
+    };
+    anyhow::anyhow!(
+        "the command {how}\n--- last lines of stderr ---\n{shown_tail}\n--- full log: {} ---",
+        log_path.display()
+    )
 }
