@@ -9,6 +9,7 @@
 //! metrics as `<controller>.selector_alpha`.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 
 use anyhow::{Result, bail};
 use schemars::JsonSchema;
@@ -19,7 +20,8 @@ use crate::core::cancel::Interrupted;
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::eval::tables::{self, Cell};
-use crate::eval::{self, EvalOptions, PushKind, PushSpec, Scenario, Speed};
+use crate::eval::{self, EvalOptions, PushKind, PushSpec, Scenario, ScenarioResult, Speed};
+use crate::motion::features::ExpertSet;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::robot::spec;
 use crate::sim::terrain::{self, Terrain};
@@ -223,12 +225,64 @@ impl Stage for EvaluateStage {
             )?),
             None => None,
         };
+        let terrains = self.terrains(ctx)?;
+        let scenarios = self.scenarios(&terrains);
+        let rec_dir = ctx.out_dir.join("recordings");
+        if p.record {
+            std::fs::create_dir_all(&rec_dir)?;
+        }
+        let episodes = Episodes {
+            robot: &robot,
+            expert: expert.as_ref(),
+            scenarios: &scenarios,
+            rec_dir: &rec_dir,
+        };
+        let cells = self.run_cells(ctx, &episodes)?;
+        let out = &ctx.out_dir;
+        let mut metrics = tables::metrics(&cells);
+        self.add_selector_alpha(ctx, &mut metrics)?;
+        crate::core::files::write(
+            out.join("metrics.json"),
+            serde_json::to_string_pretty(&metrics)?,
+        )?;
+        crate::core::files::write(out.join("tables.md"), tables::markdown(&cells))?;
+        tables::write_csv(&out.join("tables.csv"), &cells)?;
+        Ok(())
+    }
+}
+
+/// What every episode of the stage shares.
+struct Episodes<'a> {
+    robot: &'a spec::Robot,
+    /// The expert clips human-likeness compares against.
+    expert: Option<&'a ExpertSet>,
+    /// The terrain scenarios (terrain x speed), then the pushes.
+    scenarios: &'a [Scenario],
+    rec_dir: &'a Path,
+}
+
+/// Episodes run so far, of all the stage runs, for the progress bar.
+struct Progress {
+    done: u64,
+    total: u64,
+}
+
+impl EvaluateStage {
+    /// Every terrain the scenarios stand on, built with a seed of its own.
+    fn terrains(&self, ctx: &StageCtx<'_>) -> Result<BTreeMap<String, Terrain>> {
         let mut terrains: BTreeMap<String, Terrain> = BTreeMap::new();
         for t in self.terrain_names() {
             let file = terrain::load_file(ctx.input(&format!("terrain_{t}"))?)?;
             let seed = crate::core::seed::derive_seed(ctx.seed, &format!("terrain/{t}"));
             terrains.insert(t.clone(), Terrain::build(&file, seed)?);
         }
+        Ok(terrains)
+    }
+
+    /// Each terrain at each speed (HWC-LoCo Table 2), then each push while standing on
+    /// the push terrain (Table 3).
+    fn scenarios(&self, terrains: &BTreeMap<String, Terrain>) -> Vec<Scenario> {
+        let p = &self.p;
         let mut scenarios = Vec::new();
         for t in &p.terrains {
             for s in &p.speeds {
@@ -248,12 +302,16 @@ impl Stage for EvaluateStage {
                 push: Some((*k, p.push.clone())),
             });
         }
-        let rec_dir = ctx.out_dir.join("recordings");
-        if p.record {
-            std::fs::create_dir_all(&rec_dir)?;
-        }
-        let total = (p.controllers.len() * scenarios.len() * p.seeds) as u64;
-        let mut done = 0u64;
+        scenarios
+    }
+
+    /// Every controller on every scenario over the seeds: one table cell per pair.
+    fn run_cells(&self, ctx: &StageCtx<'_>, ep: &Episodes<'_>) -> Result<Vec<Cell>> {
+        let p = &self.p;
+        let mut progress = Progress {
+            done: 0,
+            total: (p.controllers.len() * ep.scenarios.len() * p.seeds) as u64,
+        };
         let mut cells = Vec::new();
         for (label, spec) in &p.controllers {
             let path = if spec.starts_with('@') {
@@ -262,47 +320,8 @@ impl Stage for EvaluateStage {
                 None
             };
             let mut agent = controller::load(spec, path)?;
-            for (si, sc) in scenarios.iter().enumerate() {
-                let mut seeds = Vec::new();
-                for s in 0..p.seeds {
-                    if ctx.cancelled() {
-                        return Err(Interrupted.into());
-                    }
-                    // The same envs and commands for every controller.
-                    let seed =
-                        crate::core::seed::derive_seed(ctx.seed, &format!("{}/{s}", sc.name));
-                    // Recordings: the first terrain scenario and the first push, seed 0.
-                    let record = p.record
-                        && s == 0
-                        && (si == 0 || (sc.push.is_some() && scenarios[si - 1].push.is_none()));
-                    let opts = EvalOptions {
-                        envs: p.envs,
-                        seconds: p.seconds,
-                        seed,
-                        threads: ctx.threads,
-                        record,
-                    };
-                    let (r, rec) =
-                        eval::run_scenario(&robot, &mut agent, sc, &opts, expert.as_ref())?;
-                    if let Some(rec) = rec {
-                        write_timeline(&rec_dir.join(format!("{label}_{}.csv", sc.name)), &rec)?;
-                        crate::eval::recording::record(
-                            &rec_dir.join(format!("{label}_{}.mcap", sc.name)),
-                            &robot,
-                            &sc.terrain,
-                            rec.hz,
-                            &rec.frames,
-                            Some(&rec.active),
-                        )?;
-                    }
-                    ctx.log(&format!(
-                        "{label} {} seed {s}: success {:.3}, r_T {:.3}, vx error {:.3}",
-                        sc.name, r.success_rate, r.task_reward, r.vx_abs_error
-                    ));
-                    seeds.push(r);
-                    done += 1;
-                    ctx.set_progress(done, total, &format!("{label} {}", sc.name));
-                }
+            for (si, sc) in ep.scenarios.iter().enumerate() {
+                let seeds = self.run_seeds(ctx, ep, (label, &mut agent), si, &mut progress)?;
                 cells.push(Cell {
                     controller: label.clone(),
                     scenario: sc.name.clone(),
@@ -311,10 +330,64 @@ impl Stage for EvaluateStage {
                 });
             }
         }
-        let out = &ctx.out_dir;
-        let mut metrics = tables::metrics(&cells);
-        // The selector's alpha beside its numbers (HWC-LoCo Figure 2 plots against it).
-        for (label, spec) in &p.controllers {
+        Ok(cells)
+    }
+
+    /// One controller on scenario `si`, once per evaluation seed.
+    fn run_seeds(
+        &self,
+        ctx: &StageCtx<'_>,
+        ep: &Episodes<'_>,
+        (label, agent): (&str, &mut eval::Agent),
+        si: usize,
+        progress: &mut Progress,
+    ) -> Result<Vec<ScenarioResult>> {
+        let p = &self.p;
+        let sc = &ep.scenarios[si];
+        let mut seeds = Vec::new();
+        for s in 0..p.seeds {
+            if ctx.cancelled() {
+                return Err(Interrupted.into());
+            }
+            // The same envs and commands for every controller.
+            let seed = crate::core::seed::derive_seed(ctx.seed, &format!("{}/{s}", sc.name));
+            // Recordings: the first terrain scenario and the first push, seed 0.
+            let record = p.record
+                && s == 0
+                && (si == 0 || (sc.push.is_some() && ep.scenarios[si - 1].push.is_none()));
+            let opts = EvalOptions {
+                envs: p.envs,
+                seconds: p.seconds,
+                seed,
+                threads: ctx.threads,
+                record,
+            };
+            let (r, rec) = eval::run_scenario(ep.robot, agent, sc, &opts, ep.expert)?;
+            if let Some(rec) = rec {
+                save_recording(ep, &format!("{label}_{}", sc.name), sc, &rec)?;
+            }
+            ctx.log(&format!(
+                "{label} {} seed {s}: success {:.3}, r_T {:.3}, vx error {:.3}",
+                sc.name, r.success_rate, r.task_reward, r.vx_abs_error
+            ));
+            seeds.push(r);
+            progress.done += 1;
+            ctx.set_progress(
+                progress.done,
+                progress.total,
+                &format!("{label} {}", sc.name),
+            );
+        }
+        Ok(seeds)
+    }
+
+    /// The selector's alpha beside its numbers (HWC-LoCo Figure 2 plots against it).
+    fn add_selector_alpha(
+        &self,
+        ctx: &StageCtx<'_>,
+        metrics: &mut serde_json::Value,
+    ) -> Result<()> {
+        for (label, spec) in &self.p.controllers {
             if !spec.starts_with('@') {
                 continue;
             }
@@ -329,14 +402,27 @@ impl Stage for EvaluateStage {
                 m["selector_alpha"] = serde_json::json!(a);
             }
         }
-        crate::core::files::write(
-            out.join("metrics.json"),
-            serde_json::to_string_pretty(&metrics)?,
-        )?;
-        crate::core::files::write(out.join("tables.md"), tables::markdown(&cells))?;
-        tables::write_csv(&out.join("tables.csv"), &cells)?;
         Ok(())
     }
+}
+
+/// A recorded episode as `<name>.csv` (its timeline) and `<name>.mcap` (for Foxglove,
+/// the active policy on its own channel).
+fn save_recording(
+    ep: &Episodes<'_>,
+    name: &str,
+    sc: &Scenario,
+    rec: &eval::Recording,
+) -> Result<()> {
+    write_timeline(&ep.rec_dir.join(format!("{name}.csv")), rec)?;
+    crate::eval::recording::record(
+        &ep.rec_dir.join(format!("{name}.mcap")),
+        ep.robot,
+        &sc.terrain,
+        rec.hz,
+        &rec.frames,
+        Some(&rec.active),
+    )
 }
 
 /// A recorded episode as a table (the switch timeline of HWC-LoCo Figure 8): time, the
