@@ -17,11 +17,13 @@ use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::env::config::EnvConfig;
 use crate::env::locomotion::EnvShared;
+use crate::env::start_states::StateTable;
 use crate::learn::discriminator::DiscriminatorConfig;
 use crate::learn::lagrangian::LagrangianConfig;
 use crate::learn::ppo::PpoConfig;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::record::tfevents::LiveEvents;
+use crate::robot::spec::Robot;
 use crate::sim::world::{Drive, SimOptions};
 use crate::train::{self, Constraint, CostSignal, CurveRow, Hooks, MotionPrior, TrainSpec};
 
@@ -177,17 +179,7 @@ impl StageKind for TrainPolicyKind {
 
     fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
         let p: TrainParams = params.decode()?;
-        let (env_base, ppo_base) = match p.preset {
-            Preset::Hwcloco if p.role == Role::Recovery => {
-                (EnvConfig::uncertainty_set(), PpoConfig::default())
-            }
-            Preset::Hwcloco => (EnvConfig::default(), PpoConfig::default()),
-            Preset::Urg if p.role == Role::Recovery => (
-                EnvConfig::recovery_of(EnvConfig::urg(&p.robot)),
-                PpoConfig::urg(),
-            ),
-            Preset::Urg => (EnvConfig::urg(&p.robot), PpoConfig::urg()),
-        };
+        let (env_base, ppo_base) = presets(&p);
         let mut errors = Vec::new();
         let env = params.decode_over("env", &env_base, &[]);
         let ppo = params.decode_over("ppo", &ppo_base, &["policy"]);
@@ -198,68 +190,17 @@ impl StageKind for TrainPolicyKind {
             }
             _ => None,
         };
-        if p.uncertainty.is_some()
-            && let Some(t) = p.env.as_ref().and_then(|e| e.as_table())
-        {
-            let malicious = t
-                .get("commands")
-                .and_then(|c| c.as_table())
-                .is_some_and(|c| c.keys().any(|k| k.starts_with("malicious")));
-            for key in crate::stages::uncertainty_set::PERTURBATION_KEYS {
-                if t.contains_key(key) {
-                    errors.push(params.error(
-                        &[Seg::Key("env".into()), Seg::Key(key.into())],
-                        "the perturbation model comes from `uncertainty`; set it in that stage",
-                    ));
-                }
-            }
-            if malicious {
-                errors.push(params.error(
-                    &[Seg::Key("env".into()), Seg::Key("commands".into())],
-                    "malicious commands come from `uncertainty`; set them in that stage",
-                ));
-            }
-        }
-        let mut need = |ok: bool, key: &str, msg: &str| {
-            if !ok {
-                errors.push(params.error(&[Seg::Key(key.into())], msg));
-            }
-        };
-        need(p.envs >= 1, "envs", "need at least one env");
-        need(
-            p.iterations >= 1,
-            "iterations",
-            "need at least one iteration",
-        );
-        need(
-            p.checkpoint_every >= 1,
-            "checkpoint_every",
-            "must be at least 1",
-        );
+        check_uncertainty_overrides(&p, params, &mut errors);
+        check_counts(&p, params, &mut errors);
         let env: Option<EnvConfig> = take(env, &mut errors);
         let ppo: Option<PpoConfig> = take(ppo, &mut errors);
         let disc: Option<DiscriminatorConfig> = take(disc, &mut errors);
         let constraint = constraint.map(|c| take(c, &mut errors));
-        if let Some(e) = &env {
-            for (key, msg) in e.problems() {
-                let mut k = vec![Seg::Key("env".into())];
-                k.extend(key.into_iter().map(Seg::Key));
-                errors.push(params.error(&k, msg));
-            }
-        }
-        for (key, msg) in ppo.iter().flat_map(|p| p.problems()) {
-            errors.push(params.error(&["ppo", key].map(|s| Seg::Key(s.into())), &msg));
-        }
-        for (key, msg) in disc.iter().flat_map(|d| d.problems()) {
-            let k = ["discriminator", key].map(|s| Seg::Key(s.into()));
-            errors.push(params.error(&k, &msg));
-        }
-        if let Some(est) = ppo.as_ref().and_then(|p| p.estimator.as_ref()) {
-            for (key, msg) in est.problems() {
-                let k = ["ppo", "estimator", key].map(|s| Seg::Key(s.into()));
-                errors.push(params.error(&k, &msg));
-            }
-        }
+        check_tables(
+            params,
+            (env.as_ref(), ppo.as_ref(), disc.as_ref()),
+            &mut errors,
+        );
         if !errors.is_empty() {
             return Err(errors);
         }
@@ -285,6 +226,101 @@ impl StageKind for TrainPolicyKind {
     }
 }
 
+/// The env and PPO settings the stage's own tables override: the preset's, for the role.
+fn presets(p: &TrainParams) -> (EnvConfig, PpoConfig) {
+    match p.preset {
+        Preset::Hwcloco if p.role == Role::Recovery => {
+            (EnvConfig::uncertainty_set(), PpoConfig::default())
+        }
+        Preset::Hwcloco => (EnvConfig::default(), PpoConfig::default()),
+        Preset::Urg if p.role == Role::Recovery => (
+            EnvConfig::recovery_of(EnvConfig::urg(&p.robot)),
+            PpoConfig::urg(),
+        ),
+        Preset::Urg => (EnvConfig::urg(&p.robot), PpoConfig::urg()),
+    }
+}
+
+/// With an `uncertainty` input the perturbation model and the malicious commands are that
+/// stage's: setting them here too would be silently replaced, so it is an error.
+fn check_uncertainty_overrides(p: &TrainParams, params: &Params<'_>, errors: &mut Vec<Diagnostic>) {
+    if p.uncertainty.is_some()
+        && let Some(t) = p.env.as_ref().and_then(|e| e.as_table())
+    {
+        let malicious = t
+            .get("commands")
+            .and_then(|c| c.as_table())
+            .is_some_and(|c| c.keys().any(|k| k.starts_with("malicious")));
+        for key in crate::stages::uncertainty_set::PERTURBATION_KEYS {
+            if t.contains_key(key) {
+                errors.push(params.error(
+                    &[Seg::Key("env".into()), Seg::Key(key.into())],
+                    "the perturbation model comes from `uncertainty`; set it in that stage",
+                ));
+            }
+        }
+        if malicious {
+            errors.push(params.error(
+                &[Seg::Key("env".into()), Seg::Key("commands".into())],
+                "malicious commands come from `uncertainty`; set them in that stage",
+            ));
+        }
+    }
+}
+
+/// Envs, iterations and the checkpoint interval: at least one each.
+fn check_counts(p: &TrainParams, params: &Params<'_>, errors: &mut Vec<Diagnostic>) {
+    let mut need = |ok: bool, key: &str, msg: &str| {
+        if !ok {
+            errors.push(params.error(&[Seg::Key(key.into())], msg));
+        }
+    };
+    need(p.envs >= 1, "envs", "need at least one env");
+    need(
+        p.iterations >= 1,
+        "iterations",
+        "need at least one iteration",
+    );
+    need(
+        p.checkpoint_every >= 1,
+        "checkpoint_every",
+        "must be at least 1",
+    );
+}
+
+/// The decoded env, PPO (with its estimator) and discriminator tables' own checks, each
+/// problem at its key under the stage.
+fn check_tables(
+    params: &Params<'_>,
+    (env, ppo, disc): (
+        Option<&EnvConfig>,
+        Option<&PpoConfig>,
+        Option<&DiscriminatorConfig>,
+    ),
+    errors: &mut Vec<Diagnostic>,
+) {
+    if let Some(e) = env {
+        for (key, msg) in e.problems() {
+            let mut k = vec![Seg::Key("env".into())];
+            k.extend(key.into_iter().map(Seg::Key));
+            errors.push(params.error(&k, msg));
+        }
+    }
+    for (key, msg) in ppo.iter().flat_map(|p| p.problems()) {
+        errors.push(params.error(&["ppo", key].map(|s| Seg::Key(s.into())), &msg));
+    }
+    for (key, msg) in disc.iter().flat_map(|d| d.problems()) {
+        let k = ["discriminator", key].map(|s| Seg::Key(s.into()));
+        errors.push(params.error(&k, &msg));
+    }
+    if let Some(est) = ppo.and_then(|p| p.estimator.as_ref()) {
+        for (key, msg) in est.problems() {
+            let k = ["ppo", "estimator", key].map(|s| Seg::Key(s.into()));
+            errors.push(params.error(&k, &msg));
+        }
+    }
+}
+
 impl Stage for TrainPolicyStage {
     fn inputs(&self) -> Vec<InputDecl> {
         let mut v = vec![
@@ -305,38 +341,8 @@ impl Stage for TrainPolicyStage {
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
         let (robot, terrain) = super::robot_and_terrain(ctx)?;
-        let prior = match &self.expert {
-            Some(_) => {
-                let set = crate::artifacts::expert_clips::read(ctx.input("expert")?, &robot)?;
-                ctx.log(&format!(
-                    "motion prior: {} clips, {} frames of {} values",
-                    set.clips,
-                    set.frames(),
-                    set.dim
-                ));
-                Some(MotionPrior {
-                    config: self.discriminator.clone(),
-                    dim: set.dim,
-                    expert: set.rows,
-                    updates_per_iteration: self.discriminator_updates,
-                })
-            }
-            None => None,
-        };
-        let mut env = self.env.clone();
-        let states = match &self.uncertainty {
-            Some(_) => {
-                let (model, states) =
-                    crate::artifacts::uncertainty_set::read(ctx.input("uncertainty")?)?;
-                crate::stages::uncertainty_set::apply_perturbation(&mut env, &model);
-                ctx.log(&format!(
-                    "uncertainty set: {} extreme start states",
-                    states.rows()
-                ));
-                Some(states)
-            }
-            None => None,
-        };
+        let prior = self.motion_prior(ctx, &robot)?;
+        let (env, states) = self.env_and_start_states(ctx)?;
         let mut shared = EnvShared::new(
             robot.clone(),
             terrain,
@@ -366,46 +372,7 @@ impl Stage for TrainPolicyStage {
             seed: ctx.seed,
             threads: ctx.threads,
         };
-        let started = std::time::Instant::now();
-        // The log pools the episodes of the last 10 iterations: once a policy stands, few
-        // episodes end in any one iteration (the curves keep the per-iteration figures).
-        let window = std::sync::Mutex::new(EpisodeWindow::default());
-        let window = || {
-            window
-                .lock()
-                .unwrap_or_else(|poisoned| poisoned.into_inner())
-        };
-        // Live curves for `tensorboard --logdir <store>/logs`, beside the stage's log.
-        let live = LiveEvents::start(&ctx.log_path.with_extension(""));
-        let progress = |done: u64, total: u64, row: &CurveRow| {
-            window().push(row);
-            let (step, values) = crate::train::curves::scalars(row);
-            live.scalars(step, &values);
-            ctx.set_progress(
-                done,
-                total,
-                &format!("reward {:.3} r_T {:.3}", row.reward, row.task_reward),
-            );
-            if done.is_multiple_of(10) || done == total {
-                ctx.log(&format!(
-                    "iteration {done}/{total}: reward {:.4}, r_T {:.4}, {}, level {:.2}, W {:.3}, \
-                     kl {:.4}, {:.0} s",
-                    row.reward,
-                    row.task_reward,
-                    window().take(),
-                    row.terrain_level,
-                    row.wasserstein.unwrap_or(f64::NAN),
-                    row.kl,
-                    started.elapsed().as_secs_f64()
-                ));
-            }
-        };
-        let hooks = Hooks {
-            checkpoint_dir: &ctx.checkpoint_dir,
-            cancel: ctx.cancel,
-            progress: &progress,
-        };
-        let trained = ctx.pool()?.install(|| train::train(&spec, &hooks))?;
+        let trained = train_logged(ctx, &spec)?;
         if let Some(it) = trained.resumed_from {
             ctx.log(&format!("resumed from the checkpoint of iteration {it}"));
         }
@@ -424,6 +391,89 @@ impl Stage for TrainPolicyStage {
         )?;
         Ok(())
     }
+}
+
+impl TrainPolicyStage {
+    /// With `expert`: its clips as the discriminator's expert rows.
+    fn motion_prior(&self, ctx: &StageCtx<'_>, robot: &Robot) -> Result<Option<MotionPrior>> {
+        if self.expert.is_none() {
+            return Ok(None);
+        }
+        let set = crate::artifacts::expert_clips::read(ctx.input("expert")?, robot)?;
+        ctx.log(&format!(
+            "motion prior: {} clips, {} frames of {} values",
+            set.clips,
+            set.frames(),
+            set.dim
+        ));
+        Ok(Some(MotionPrior {
+            config: self.discriminator.clone(),
+            dim: set.dim,
+            expert: set.rows,
+            updates_per_iteration: self.discriminator_updates,
+        }))
+    }
+
+    /// The env as trained: with `uncertainty`, under that set's perturbation model and
+    /// with its extreme start states.
+    fn env_and_start_states(&self, ctx: &StageCtx<'_>) -> Result<(EnvConfig, Option<StateTable>)> {
+        let mut env = self.env.clone();
+        if self.uncertainty.is_none() {
+            return Ok((env, None));
+        }
+        let (model, states) = crate::artifacts::uncertainty_set::read(ctx.input("uncertainty")?)?;
+        crate::stages::uncertainty_set::apply_perturbation(&mut env, &model);
+        ctx.log(&format!(
+            "uncertainty set: {} extreme start states",
+            states.rows()
+        ));
+        Ok((env, Some(states)))
+    }
+}
+
+/// Trains on the stage's thread pool, reporting each iteration to the progress bar and
+/// live TensorBoard curves, and every tenth to the log.
+fn train_logged(ctx: &StageCtx<'_>, spec: &TrainSpec) -> Result<train::Trained> {
+    let started = std::time::Instant::now();
+    // The log pools the episodes of the last 10 iterations: once a policy stands, few
+    // episodes end in any one iteration (the curves keep the per-iteration figures).
+    let window = std::sync::Mutex::new(EpisodeWindow::default());
+    let window = || {
+        window
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+    };
+    // Live curves for `tensorboard --logdir <store>/logs`, beside the stage's log.
+    let live = LiveEvents::start(&ctx.log_path.with_extension(""));
+    let progress = |done: u64, total: u64, row: &CurveRow| {
+        window().push(row);
+        let (step, values) = crate::train::curves::scalars(row);
+        live.scalars(step, &values);
+        ctx.set_progress(
+            done,
+            total,
+            &format!("reward {:.3} r_T {:.3}", row.reward, row.task_reward),
+        );
+        if done.is_multiple_of(10) || done == total {
+            ctx.log(&format!(
+                "iteration {done}/{total}: reward {:.4}, r_T {:.4}, {}, level {:.2}, W {:.3}, \
+                 kl {:.4}, {:.0} s",
+                row.reward,
+                row.task_reward,
+                window().take(),
+                row.terrain_level,
+                row.wasserstein.unwrap_or(f64::NAN),
+                row.kl,
+                started.elapsed().as_secs_f64()
+            ));
+        }
+    };
+    let hooks = Hooks {
+        checkpoint_dir: &ctx.checkpoint_dir,
+        cancel: ctx.cancel,
+        progress: &progress,
+    };
+    ctx.pool()?.install(|| train::train(spec, &hooks))
 }
 
 /// Means over the last tenth of the iterations (at least one).
