@@ -253,116 +253,160 @@ fn bare_worlds(
 /// and NFPO's URG flow (4 couplings x [64], obs 47 -> 12), one minibatch of `batch`
 /// samples per update, on 1 and 2 threads; and actor inference latency for 64 observations.
 pub fn learn(batch: usize, repeat: usize, only: Option<&str>, json_out: bool) -> Result<i32> {
-    use crate::learn::policy::{PolicySpec, ScaleBound};
-    use crate::learn::ppo::{Ppo, PpoConfig, Rollout};
-    let configs = [
-        (
-            "hwcloco_gaussian_512_256_128",
-            PolicySpec::Gaussian {
-                hidden: vec![512, 256, 128],
-                init_std: 1.0,
-            },
-            vec![512, 256, 128],
-            65,
-            19,
-        ),
-        (
-            "nfpo_flow_4x64",
-            PolicySpec::Flow {
-                layers: 4,
-                hidden: vec![64],
-                scale_limit: 0.5,
-                scale_bound: ScaleBound::Tanh,
-            },
-            vec![32],
-            47,
-            12,
-        ),
-    ];
-    let mut rows = Vec::new();
     let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
-    if !configs.iter().any(|c| wanted(c.0)) {
-        let names: Vec<&str> = configs.iter().map(|c| c.0).collect();
+    let configs = learn_configs();
+    if !configs.iter().any(|c| wanted(c.name)) {
+        let names: Vec<&str> = configs.iter().map(|c| c.name).collect();
         bail!(
             "--only {}: no configuration matches (there are {})",
             only.unwrap_or(""),
             names.join(", ")
         );
     }
-    for (name, spec, critic, obs, act) in configs.into_iter().filter(|c| wanted(c.0)) {
+    let mut rows = Vec::new();
+    for config in configs.iter().filter(|c| wanted(c.name)) {
         for threads in [1usize, 2] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()?;
-            let row = pool.install(|| -> Result<serde_json::Value> {
-                let cfg = PpoConfig {
-                    policy: spec.clone(),
-                    critic_hidden: critic.clone(),
-                    epochs: 1,
-                    minibatches: 1,
-                    normalize_obs: false,
-                    ..PpoConfig::default()
-                };
-                let mut ppo = Ppo::new(cfg, obs, obs, act, 0)?;
-                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-                let mut r = Rollout {
-                    envs: batch,
-                    ..Default::default()
-                };
-                r.actor_obs = (0..batch * obs)
-                    .map(|_| crate::learn::nn::normal(&mut rng) as f32)
-                    .collect();
-                r.critic_obs = r.actor_obs.clone();
-                let (a, lp) = ppo.act(&r.actor_obs);
-                r.actions = a;
-                r.log_probs = lp;
-                r.values = ppo.values(&r.critic_obs);
-                r.rewards = (0..batch)
-                    .map(|_| crate::learn::nn::normal(&mut rng) as f32)
-                    .collect();
-                r.dones = vec![false; batch];
-                r.timeouts = vec![false; batch];
-                let last = vec![0.0f32; batch];
-                ppo.update(&r, &last)?; // warm-up
-                let mut times = Vec::with_capacity(repeat);
-                for _ in 0..repeat.max(1) {
-                    let t = Instant::now();
-                    ppo.update(&r, &last)?;
-                    times.push(t.elapsed().as_secs_f64());
-                }
-                times.sort_by(f64::total_cmp);
-                let median = times[times.len() / 2];
-                let probe = r.actor_obs[..64 * obs].to_vec();
-                let mut lat = Vec::with_capacity(100);
-                for _ in 0..100 {
-                    let t = Instant::now();
-                    let _ = ppo.act_deterministic(&probe);
-                    lat.push(t.elapsed().as_secs_f64());
-                }
-                lat.sort_by(f64::total_cmp);
-                Ok(json!({
-                    "config": name, "threads": threads, "batch": batch,
-                    "update_s": median, "samples_per_s": batch as f64 / median,
-                    "inference_64_ms": lat[50] * 1e3,
-                }))
-            })?;
-            rows.push(row);
+            let row = pool.install(|| time_ppo(config, batch, repeat))?;
+            rows.push(json!({
+                "config": config.name, "threads": threads, "batch": batch,
+                "update_s": row.update_s, "samples_per_s": batch as f64 / row.update_s,
+                "inference_64_ms": row.inference_64_s * 1e3,
+            }));
         }
     }
     if json_out {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
-        println!("{}", crate::numerics::describe());
-        for r in &rows {
-            println!(
-                "{:<30} {} thread(s): {:>9.0} samples/s per PPO minibatch of {}; actor on 64 obs {:.3} ms",
-                r["config"].as_str().unwrap_or(""),
-                r["threads"],
-                r["samples_per_s"].as_f64().unwrap_or(0.0),
-                r["batch"],
-                r["inference_64_ms"].as_f64().unwrap_or(0.0)
-            );
-        }
+        print_learn_rows(&rows);
     }
     Ok(0)
+}
+
+/// A network `bench learn` times: the actor, the critic's hidden layers and the sizes.
+struct LearnConfig {
+    name: &'static str,
+    policy: crate::learn::policy::PolicySpec,
+    critic: Vec<usize>,
+    obs: usize,
+    actions: usize,
+}
+
+/// HWC-LoCo's Table 10 Gaussian policy and NFPO's URG flow.
+fn learn_configs() -> [LearnConfig; 2] {
+    use crate::learn::policy::{PolicySpec, ScaleBound};
+    [
+        LearnConfig {
+            name: "hwcloco_gaussian_512_256_128",
+            policy: PolicySpec::Gaussian {
+                hidden: vec![512, 256, 128],
+                init_std: 1.0,
+            },
+            critic: vec![512, 256, 128],
+            obs: 65,
+            actions: 19,
+        },
+        LearnConfig {
+            name: "nfpo_flow_4x64",
+            policy: PolicySpec::Flow {
+                layers: 4,
+                hidden: vec![64],
+                scale_limit: 0.5,
+                scale_bound: ScaleBound::Tanh,
+            },
+            critic: vec![32],
+            obs: 47,
+            actions: 12,
+        },
+    ]
+}
+
+/// Medians of one configuration on the current thread pool.
+struct PpoTimes {
+    /// One PPO update of the whole minibatch.
+    update_s: f64,
+    /// The deterministic actor on 64 observations.
+    inference_64_s: f64,
+}
+
+/// Times PPO updates (after a warm-up) and actor inference for one configuration.
+fn time_ppo(config: &LearnConfig, batch: usize, repeat: usize) -> Result<PpoTimes> {
+    use crate::learn::ppo::{Ppo, PpoConfig};
+    let cfg = PpoConfig {
+        policy: config.policy.clone(),
+        critic_hidden: config.critic.clone(),
+        epochs: 1,
+        minibatches: 1,
+        normalize_obs: false,
+        ..PpoConfig::default()
+    };
+    let mut ppo = Ppo::new(cfg, config.obs, config.obs, config.actions, 0)?;
+    let r = random_rollout(&mut ppo, batch, config.obs);
+    let last = vec![0.0f32; batch];
+    ppo.update(&r, &last)?; // warm-up
+    let mut times = Vec::with_capacity(repeat);
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        ppo.update(&r, &last)?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    let update_s = times[times.len() / 2];
+    let probe = r.actor_obs[..64 * config.obs].to_vec();
+    let mut lat = Vec::with_capacity(100);
+    for _ in 0..100 {
+        let t = Instant::now();
+        let _ = ppo.act_deterministic(&probe);
+        lat.push(t.elapsed().as_secs_f64());
+    }
+    lat.sort_by(f64::total_cmp);
+    Ok(PpoTimes {
+        update_s,
+        inference_64_s: lat[50],
+    })
+}
+
+/// One step of `batch` envs with random observations and rewards (seeded), the actions,
+/// log-probabilities and values the policy gives them: a minibatch to update on.
+fn random_rollout(
+    ppo: &mut crate::learn::ppo::Ppo,
+    batch: usize,
+    obs: usize,
+) -> crate::learn::ppo::Rollout {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut r = crate::learn::ppo::Rollout {
+        envs: batch,
+        ..Default::default()
+    };
+    r.actor_obs = (0..batch * obs)
+        .map(|_| crate::learn::nn::normal(&mut rng) as f32)
+        .collect();
+    r.critic_obs = r.actor_obs.clone();
+    let (a, lp) = ppo.act(&r.actor_obs);
+    r.actions = a;
+    r.log_probs = lp;
+    r.values = ppo.values(&r.critic_obs);
+    r.rewards = (0..batch)
+        .map(|_| crate::learn::nn::normal(&mut rng) as f32)
+        .collect();
+    r.dones = vec![false; batch];
+    r.timeouts = vec![false; batch];
+    r
+}
+
+/// `bench learn`'s rows for a reader, after the numerics this build uses.
+fn print_learn_rows(rows: &[serde_json::Value]) {
+    println!("{}", crate::numerics::describe());
+    for r in rows {
+        println!(
+            "{:<30} {} thread(s): {:>9.0} samples/s per PPO minibatch of {}; actor on 64 obs {:.3} ms",
+            r["config"].as_str().unwrap_or(""),
+            r["threads"],
+            r["samples_per_s"].as_f64().unwrap_or(0.0),
+            r["batch"],
+            r["inference_64_ms"].as_f64().unwrap_or(0.0)
+        );
+    }
 }
