@@ -1,0 +1,143 @@
+//! The artifact store: `hwcpipe verify` re-hashes it, `hwcpipe gc` prunes it.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use serde_json::json;
+
+use super::{EXIT_FAILED, Workspace, print_json};
+use crate::pipeline::lock::{self, LockFile};
+use crate::pipeline::store::{Store, WorkspaceLock, remove_dir_all_forced};
+
+pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
+    let store = Store::existing(ws.store_dir.clone());
+    if !store.dir.is_dir() {
+        bail!("no store at {}", store.dir.display());
+    }
+    let mut corrupted = Vec::new();
+    let entries = store.index_entries();
+    let mut checked = 0usize;
+    // Each object is checked against an index entry that names it (same output, same files).
+    let mut by_output = std::collections::BTreeMap::new();
+    for e in &entries {
+        by_output.entry(e.output.clone()).or_insert(e);
+    }
+    for obj in store.objects()? {
+        checked += 1;
+        let ok = match by_output.get(&obj) {
+            Some(e) => store.verify_object(e),
+            None => crate::pipeline::hash::list_tree(&store.object_dir(&obj), false)
+                .map(|f| crate::pipeline::hash::tree_hash(&f) == obj)
+                .unwrap_or(false),
+        };
+        if !ok {
+            corrupted.push(obj);
+        }
+    }
+    let missing: Vec<String> = entries
+        .iter()
+        .filter(|e| !store.object_dir(&e.output).is_dir())
+        .map(|e| e.output.clone())
+        .collect();
+    let bad_index: Vec<String> = store
+        .bad_index_files()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    let intact = corrupted.is_empty() && missing.is_empty() && bad_index.is_empty();
+    if json {
+        print_json(&json!({
+            "checked": checked, "corrupted": corrupted, "missing": missing,
+            "corrupted_index": bad_index,
+        }))?;
+    } else {
+        for c in &corrupted {
+            eprintln!("corrupted object: {}", store.object_dir(c).display());
+        }
+        for m in &missing {
+            eprintln!("missing object (listed in the index): {m}");
+        }
+        for b in &bad_index {
+            eprintln!("corrupted index entry (unreadable): {b}");
+        }
+        if intact {
+            println!(
+                "verified {checked} objects and {} index entries: all intact",
+                entries.len()
+            );
+        } else {
+            println!(
+                "verified {checked} objects: {} corrupted, {} missing, {} index entries corrupted; \
+                 `hwcpipe run` recomputes them",
+                corrupted.len(),
+                missing.len(),
+                bad_index.len()
+            );
+        }
+    }
+    Ok(if intact { 0 } else { EXIT_FAILED })
+}
+
+pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> Result<i32> {
+    if pipelines.is_empty() {
+        bail!("gc needs the pipelines whose outputs to keep, e.g. `hwcpipe gc pipelines/*.toml`");
+    }
+    let store = Store::open(ws.store_dir.clone())?;
+    let _guard = WorkspaceLock::acquire(&store, false)?;
+    let mut keep_keys = std::collections::BTreeSet::new();
+    let mut keep_outputs = std::collections::BTreeSet::new();
+    for pl in pipelines {
+        let path = ws.pipeline_path(Some(pl));
+        let lock_file = if path.extension().is_some_and(|e| e == "lock") {
+            path.clone()
+        } else {
+            lock::lock_path(&path)
+        };
+        let l = LockFile::read(&lock_file).with_context(|| {
+            format!(
+                "gc keeps what lock files reference; {} has none",
+                path.display()
+            )
+        })?;
+        for s in l.stages.values() {
+            keep_keys.insert(s.key.clone());
+            keep_outputs.insert(s.output.clone());
+        }
+    }
+    let mut removed = Vec::new();
+    let mut freed = 0u64;
+    for obj in store.objects()? {
+        if keep_outputs.contains(&obj) {
+            continue;
+        }
+        let dir = store.object_dir(&obj);
+        freed += crate::pipeline::hash::list_tree(&dir, false)
+            .map(|f| f.values().map(|e| e.size).sum::<u64>())
+            .unwrap_or(0);
+        if !dry_run {
+            remove_dir_all_forced(&dir)?;
+        }
+        removed.push(obj);
+    }
+    let mut dropped_keys = 0usize;
+    for e in store.index_entries() {
+        if !keep_keys.contains(&e.key) && !keep_outputs.contains(&e.output) {
+            dropped_keys += 1;
+            if !dry_run {
+                store.remove_index(&e.key)?;
+            }
+        }
+    }
+    if json {
+        print_json(
+            &json!({"removed": removed, "freed_bytes": freed, "index_entries_removed": dropped_keys, "dry_run": dry_run}),
+        )?;
+    } else {
+        let verb = if dry_run { "would remove" } else { "removed" };
+        println!(
+            "{verb} {} objects ({freed} bytes) and {dropped_keys} index entries",
+            removed.len()
+        );
+    }
+    Ok(0)
+}
