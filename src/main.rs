@@ -7,11 +7,11 @@ use std::time::Duration;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 
 use hwcpipe::commands::{
-    self, ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, ExecutorChoice, RunArgs,
-    Workspace,
+    self, BenchEnvArgs, ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, ExecutorChoice,
+    Physics, RolloutArgs, RunArgs, Workspace,
 };
 
 #[derive(Parser)]
@@ -37,65 +37,11 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a pipeline: reuse cached stages, run what changed, write the lock file.
-    Run {
-        /// Pipeline file (default: pipelines/quickstart.toml).
-        pipeline: Option<PathBuf>,
-        /// Run only these stages (and what they need).
-        #[arg(long, value_name = "ID")]
-        only: Vec<String>,
-        /// Run these stages even when cached.
-        #[arg(long, value_name = "ID")]
-        force: Vec<String>,
-        /// Stages run in parallel at most (default: number of cores; with Slurm, 256).
-        #[arg(long, short = 'j', value_name = "N", value_parser = at_least_one)]
-        jobs: Option<usize>,
-        /// Override a value: --set stages.ID.key=VALUE (TOML syntax).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        sets: Vec<String>,
-        /// Show what would run without running it.
-        #[arg(long)]
-        dry_run: bool,
-        /// Wait for another run on the same store instead of refusing.
-        #[arg(long)]
-        wait: bool,
-        /// Seconds a stage may take to checkpoint after Ctrl-C before it is killed.
-        #[arg(long, default_value_t = 30.0, value_name = "SECONDS", value_parser = non_negative)]
-        grace: f64,
-        /// Threads each stage may use (default: one per core); outputs do not depend on it.
-        #[arg(long, default_value_t = 0, value_name = "N")]
-        threads: usize,
-        /// Where stages run: here, or as Slurm batch jobs on the shared store (each with
-        /// its `resources`; see the README). The lock is the same either way.
-        #[arg(long, value_enum, default_value_t = ExecutorArg::Local)]
-        executor: ExecutorArg,
-        /// Slurm: submit a failed job again this many times (it resumes from its
-        /// checkpoint); jobs are then also submitted with --requeue.
-        #[arg(long, default_value_t = 0, value_name = "N")]
-        slurm_retries: u32,
-        /// Slurm: the longest wait between two polls of a job's state (seconds).
-        #[arg(long, default_value_t = 30.0, value_name = "SECONDS", value_parser = non_negative)]
-        slurm_poll_max: f64,
-        #[arg(long)]
-        json: bool,
-    },
+    Run(RunFlags),
     /// Runs one stage of a pipeline into DIR for `hwcpipe run --executor slurm` (the job
     /// script calls it; not for direct use).
     #[command(hide = true)]
-    StageJob {
-        pipeline: PathBuf,
-        #[arg(long)]
-        stage: String,
-        #[arg(long)]
-        key: String,
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        sets: Vec<String>,
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
-        #[arg(long, default_value_t = 30.0, value_parser = non_negative)]
-        grace: f64,
-    },
+    StageJob(StageJobFlags),
     /// Per stage: up-to-date, never run, or stale and why.
     Status {
         pipeline: Option<PathBuf>,
@@ -175,51 +121,7 @@ enum Cmd {
         json: bool,
     },
     /// Roll out a scripted controller on many envs: falls, base height, state hash.
-    Rollout {
-        #[arg(long)]
-        robot: String,
-        /// A terrain under terrains/ (flat, rough, slopes, stairs, obstacles, curriculum)
-        /// or a path to a terrain TOML.
-        #[arg(long, default_value = "flat")]
-        terrain: String,
-        /// Env settings (TOML, the keys of `env::config::EnvConfig`); default: no noise,
-        /// no randomization.
-        #[arg(long, value_name = "ENV.toml")]
-        env: Option<PathBuf>,
-        /// stand (PD to the default pose), zero (no joint torque), or a policy checkpoint
-        /// directory.
-        #[arg(long, default_value = "stand")]
-        controller: String,
-        #[arg(long, default_value_t = 10.0, value_parser = positive)]
-        seconds: f64,
-        #[arg(long, default_value_t = 64, value_parser = at_least_one)]
-        envs: usize,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Worker threads (default: one per core); results do not depend on it.
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
-        /// A continuous random force on the base (not an impulse): each component uniform
-        /// in +- FORCE_N, resampled every second. 0 (the default) pushes nothing.
-        #[arg(long, default_value_t = 0.0, value_name = "FORCE_N", value_parser = non_negative)]
-        push: f64,
-        /// Solver iterations per physics step (each rebuilds the multibody mass matrix).
-        #[arg(long, default_value_t = 1, value_parser = at_least_one)]
-        solver_iterations: usize,
-        /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
-        /// step on tree (default 30).
-        #[arg(long, value_parser = at_least_one)]
-        pgs_iterations: Option<usize>,
-        /// The simulator (tree or rapier); default: the env's `physics` key (for a trained
-        /// policy, the backend it trained on). The other one is the sim2sim check.
-        #[arg(long)]
-        physics: Option<hwcpipe::sim::world::Physics>,
-        /// Record env 0 as MCAP (Foxglove).
-        #[arg(long, value_name = "OUT.mcap")]
-        record: Option<PathBuf>,
-        #[arg(long)]
-        json: bool,
-    },
+    Rollout(RolloutFlags),
     /// Robot descriptions.
     Robot {
         #[command(subcommand)]
@@ -297,34 +199,7 @@ enum BenchCmd {
         json: bool,
     },
     /// Simulation throughput: env steps/s and physics steps/s of the stand controller.
-    Env {
-        #[arg(long, default_value = "h1")]
-        robot: String,
-        #[arg(long, default_value = "flat")]
-        terrain: String,
-        #[arg(long, default_value_t = 64, value_parser = at_least_one)]
-        envs: usize,
-        /// Control steps per env.
-        #[arg(long, default_value_t = 200)]
-        steps: u64,
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
-        #[arg(long, default_value_t = 1, value_parser = at_least_one)]
-        solver_iterations: usize,
-        /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
-        /// step on tree (default 30).
-        #[arg(long, value_parser = at_least_one)]
-        pgs_iterations: Option<usize>,
-        /// The simulator: tree or rapier (default: the default backend).
-        #[arg(long)]
-        physics: Option<hwcpipe::sim::world::Physics>,
-        /// Physics only, as MuJoCo's rollout measures it: the worlds stepped under PD to
-        /// the standing pose, without the env's observations, rewards and resets.
-        #[arg(long)]
-        bare: bool,
-        #[arg(long)]
-        json: bool,
-    },
+    Env(BenchEnvFlags),
     /// Wall time of a fully cached `hwcpipe run`.
     Engine {
         #[arg(long, default_value_t = 50)]
@@ -334,6 +209,215 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+}
+
+// The flags of the larger subcommands, one struct each so `dispatch` stays one line per
+// subcommand. No doc comments on the structs: the help text is the variant's.
+
+#[derive(Args)]
+struct RunFlags {
+    /// Pipeline file (default: pipelines/quickstart.toml).
+    pipeline: Option<PathBuf>,
+    /// Run only these stages (and what they need).
+    #[arg(long, value_name = "ID")]
+    only: Vec<String>,
+    /// Run these stages even when cached.
+    #[arg(long, value_name = "ID")]
+    force: Vec<String>,
+    /// Stages run in parallel at most (default: number of cores; with Slurm, 256).
+    #[arg(long, short = 'j', value_name = "N", value_parser = at_least_one)]
+    jobs: Option<usize>,
+    /// Override a value: --set stages.ID.key=VALUE (TOML syntax).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Show what would run without running it.
+    #[arg(long)]
+    dry_run: bool,
+    /// Wait for another run on the same store instead of refusing.
+    #[arg(long)]
+    wait: bool,
+    /// Seconds a stage may take to checkpoint after Ctrl-C before it is killed.
+    #[arg(long, default_value_t = 30.0, value_name = "SECONDS", value_parser = non_negative)]
+    grace: f64,
+    /// Threads each stage may use (default: one per core); outputs do not depend on it.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    threads: usize,
+    /// Where stages run: here, or as Slurm batch jobs on the shared store (each with
+    /// its `resources`; see the README). The lock is the same either way.
+    #[arg(long, value_enum, default_value_t = ExecutorArg::Local)]
+    executor: ExecutorArg,
+    /// Slurm: submit a failed job again this many times (it resumes from its
+    /// checkpoint); jobs are then also submitted with --requeue.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    slurm_retries: u32,
+    /// Slurm: the longest wait between two polls of a job's state (seconds).
+    #[arg(long, default_value_t = 30.0, value_name = "SECONDS", value_parser = non_negative)]
+    slurm_poll_max: f64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct StageJobFlags {
+    pipeline: PathBuf,
+    #[arg(long)]
+    stage: String,
+    #[arg(long)]
+    key: String,
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    #[arg(long, default_value_t = 30.0, value_parser = non_negative)]
+    grace: f64,
+}
+
+#[derive(Args)]
+struct RolloutFlags {
+    #[arg(long)]
+    robot: String,
+    /// A terrain under terrains/ (flat, rough, slopes, stairs, obstacles, curriculum)
+    /// or a path to a terrain TOML.
+    #[arg(long, default_value = "flat")]
+    terrain: String,
+    /// Env settings (TOML, the keys of `env::config::EnvConfig`); default: no noise,
+    /// no randomization.
+    #[arg(long, value_name = "ENV.toml")]
+    env: Option<PathBuf>,
+    /// stand (PD to the default pose), zero (no joint torque), or a policy checkpoint
+    /// directory.
+    #[arg(long, default_value = "stand")]
+    controller: String,
+    #[arg(long, default_value_t = 10.0, value_parser = positive)]
+    seconds: f64,
+    #[arg(long, default_value_t = 64, value_parser = at_least_one)]
+    envs: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Worker threads (default: one per core); results do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// A continuous random force on the base (not an impulse): each component uniform
+    /// in +- FORCE_N, resampled every second. 0 (the default) pushes nothing.
+    #[arg(long, default_value_t = 0.0, value_name = "FORCE_N", value_parser = non_negative)]
+    push: f64,
+    /// Solver iterations per physics step (each rebuilds the multibody mass matrix).
+    #[arg(long, default_value_t = 1, value_parser = at_least_one)]
+    solver_iterations: usize,
+    /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
+    /// step on tree (default 30).
+    #[arg(long, value_parser = at_least_one)]
+    pgs_iterations: Option<usize>,
+    /// The simulator (tree or rapier); default: the env's `physics` key (for a trained
+    /// policy, the backend it trained on). The other one is the sim2sim check.
+    #[arg(long)]
+    physics: Option<Physics>,
+    /// Record env 0 as MCAP (Foxglove).
+    #[arg(long, value_name = "OUT.mcap")]
+    record: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct BenchEnvFlags {
+    #[arg(long, default_value = "h1")]
+    robot: String,
+    #[arg(long, default_value = "flat")]
+    terrain: String,
+    #[arg(long, default_value_t = 64, value_parser = at_least_one)]
+    envs: usize,
+    /// Control steps per env.
+    #[arg(long, default_value_t = 200)]
+    steps: u64,
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    #[arg(long, default_value_t = 1, value_parser = at_least_one)]
+    solver_iterations: usize,
+    /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
+    /// step on tree (default 30).
+    #[arg(long, value_parser = at_least_one)]
+    pgs_iterations: Option<usize>,
+    /// The simulator: tree or rapier (default: the default backend).
+    #[arg(long)]
+    physics: Option<Physics>,
+    /// Physics only, as MuJoCo's rollout measures it: the worlds stepped under PD to
+    /// the standing pose, without the env's observations, rewards and resets.
+    #[arg(long)]
+    bare: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+impl RunFlags {
+    /// The run as `commands::run` takes it: `--jobs` defaulted by the executor, and the
+    /// executor with its options.
+    fn args(&self) -> RunArgs<'_> {
+        // Locally a stage per core; on Slurm every ready stage (the cluster queues them).
+        let jobs = self.jobs.unwrap_or_else(|| match self.executor {
+            ExecutorArg::Local => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            ExecutorArg::Slurm => 256,
+        });
+        RunArgs {
+            pipeline: self.pipeline.as_deref(),
+            sets: &self.sets,
+            only: self.only.clone(),
+            force: self.force.clone(),
+            jobs,
+            dry_run: self.dry_run,
+            wait: self.wait,
+            json: self.json,
+            grace: Duration::from_secs_f64(self.grace),
+            threads: self.threads,
+            executor: match self.executor {
+                ExecutorArg::Local => ExecutorChoice::Local,
+                ExecutorArg::Slurm => ExecutorChoice::Slurm {
+                    retries: self.slurm_retries,
+                    poll_max: Duration::from_secs_f64(self.slurm_poll_max.max(0.5)),
+                },
+            },
+        }
+    }
+}
+
+impl From<RolloutFlags> for RolloutArgs {
+    fn from(f: RolloutFlags) -> RolloutArgs {
+        RolloutArgs {
+            robot: f.robot,
+            terrain: f.terrain,
+            env: f.env,
+            controller: f.controller,
+            seconds: f.seconds,
+            envs: f.envs,
+            seed: f.seed,
+            threads: f.threads,
+            push: f.push,
+            solver_iterations: f.solver_iterations,
+            pgs_iterations: f.pgs_iterations,
+            physics: f.physics,
+            record: f.record,
+            json: f.json,
+        }
+    }
+}
+
+impl From<BenchEnvFlags> for BenchEnvArgs {
+    fn from(f: BenchEnvFlags) -> BenchEnvArgs {
+        BenchEnvArgs {
+            robot: f.robot,
+            terrain: f.terrain,
+            envs: f.envs,
+            steps: f.steps,
+            threads: f.threads,
+            solver_iterations: f.solver_iterations,
+            pgs_iterations: f.pgs_iterations,
+            physics: f.physics,
+            bare: f.bare,
+            json: f.json,
+        }
+    }
 }
 
 static CANCEL: AtomicBool = AtomicBool::new(false);
@@ -440,69 +524,20 @@ fn on_interrupt_checkpoint() {
 fn dispatch(cli: Cli) -> anyhow::Result<i32> {
     let ws = || Workspace::new(cli.root.clone(), cli.store.clone());
     match cli.command {
-        Cmd::Run {
-            ref pipeline,
-            ref only,
-            ref force,
-            jobs,
-            ref sets,
-            dry_run,
-            wait,
-            grace,
-            threads,
-            executor,
-            slurm_retries,
-            slurm_poll_max,
-            json,
-        } => {
+        Cmd::Run(ref f) => {
             on_interrupt_checkpoint();
-            // Locally a stage per core; on Slurm every ready stage (the cluster queues them).
-            let jobs = jobs.unwrap_or_else(|| match executor {
-                ExecutorArg::Local => std::thread::available_parallelism().map_or(1, |n| n.get()),
-                ExecutorArg::Slurm => 256,
-            });
-            commands::run(
-                &ws()?,
-                RunArgs {
-                    pipeline: pipeline.as_deref(),
-                    sets,
-                    only: only.clone(),
-                    force: force.clone(),
-                    jobs,
-                    dry_run,
-                    wait,
-                    json,
-                    grace: Duration::from_secs_f64(grace),
-                    threads,
-                    executor: match executor {
-                        ExecutorArg::Local => ExecutorChoice::Local,
-                        ExecutorArg::Slurm => ExecutorChoice::Slurm {
-                            retries: slurm_retries,
-                            poll_max: Duration::from_secs_f64(slurm_poll_max.max(0.5)),
-                        },
-                    },
-                },
-                &CANCEL,
-            )
+            commands::run(&ws()?, f.args(), &CANCEL)
         }
-        Cmd::StageJob {
-            ref pipeline,
-            ref stage,
-            ref key,
-            ref out,
-            ref sets,
-            threads,
-            grace,
-        } => {
+        Cmd::StageJob(ref f) => {
             on_interrupt_checkpoint();
             commands::stage_job(
                 &ws()?,
-                pipeline,
-                sets,
-                stage,
-                key,
-                out,
-                (threads, Duration::from_secs_f64(grace)),
+                &f.pipeline,
+                &f.sets,
+                &f.stage,
+                &f.key,
+                &f.out,
+                (f.threads, Duration::from_secs_f64(f.grace)),
                 &CANCEL,
             )
         }
@@ -543,43 +578,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Schema => commands::schema(),
         Cmd::Kinds { json } => commands::kinds(json),
         Cmd::Selftest { names, list, json } => commands::selftest(&names, list, json),
-        Cmd::Rollout {
-            robot,
-            terrain,
-            env,
-            controller,
-            seconds,
-            envs,
-            seed,
-            threads,
-            push,
-            solver_iterations,
-            pgs_iterations,
-            physics,
-            record,
-            json,
-        } => {
-            let ws = ws()?;
-            let opts = hwcpipe::eval::rollout::RolloutOptions {
-                envs,
-                seconds,
-                seed,
-                threads,
-                push_n: push,
-                sim: hwcpipe::sim::world::SimOptions::with_iterations(
-                    physics,
-                    solver_iterations,
-                    pgs_iterations,
-                ),
-                terrain: hwcpipe::sim::terrain::load(&ws.root, &terrain, seed)?,
-                env: match &env {
-                    Some(p) => Some(hwcpipe::env::config::EnvConfig::load(p)?),
-                    None => None,
-                },
-                record,
-            };
-            commands::rollout(&ws, &robot, &controller, &opts, json)
-        }
+        Cmd::Rollout(f) => commands::rollout(&ws()?, &f.into()),
         Cmd::Robot { what } => match what {
             RobotCmd::Show { robot, json } => commands::robot_show(&ws()?, &robot, json),
             RobotCmd::Export {
@@ -602,39 +601,14 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 stages,
                 repeat,
                 json,
-            } => hwcpipe::bench::engine_cached(stages, repeat, json),
+            } => commands::bench_engine(stages, repeat, json),
             BenchCmd::Learn {
                 batch,
                 repeat,
                 only,
                 json,
-            } => hwcpipe::bench::learn(batch, repeat, only.as_deref(), json),
-            BenchCmd::Env {
-                robot,
-                terrain,
-                envs,
-                steps,
-                threads,
-                solver_iterations,
-                pgs_iterations,
-                physics,
-                bare,
-                json,
-            } => hwcpipe::bench::env(
-                &ws()?.root,
-                &robot,
-                &terrain,
-                envs,
-                steps,
-                threads,
-                bare,
-                hwcpipe::sim::world::SimOptions::with_iterations(
-                    Some(physics.unwrap_or_default()),
-                    solver_iterations,
-                    pgs_iterations,
-                ),
-                json,
-            ),
+            } => commands::bench_learn(batch, repeat, only.as_deref(), json),
+            BenchCmd::Env(f) => commands::bench_env(&ws()?, &f.into()),
         },
     }
 }

@@ -1,6 +1,8 @@
-//! The bodies of the CLI commands: load, plan, run, print. `main.rs` only parses flags.
-//! One file per concept: running a pipeline, looking at one, its report, the
-//! store, the stage kinds, and the tools for robots, motions, rollouts and self-tests.
+//! The bodies of the CLI commands: load, plan, run, print. `main.rs` only parses flags
+//! and calls one function here per subcommand, so the binary needs nothing else of the
+//! library. One file per concept: running a pipeline, looking at one, its report, the
+//! store, the stage kinds, and the tools for robots, motions, rollouts, self-tests and
+//! benchmarks.
 
 use std::path::{Path, PathBuf};
 
@@ -10,6 +12,7 @@ use crate::core::diag::Diagnostics;
 use crate::pipeline::config::{self, Pipeline};
 use crate::pipeline::graph::Dag;
 
+mod bench;
 mod kinds;
 mod motion;
 mod pipeline;
@@ -20,15 +23,19 @@ mod run;
 mod selftest;
 mod store;
 
+pub use bench::{BenchEnvArgs, bench_engine, bench_env, bench_learn};
 pub use kinds::{kinds, schema};
 pub use motion::motion_inspect;
 pub use pipeline::{dag, diff, show, status};
 pub use report::report;
 pub use robot::{robot_export, robot_show};
-pub use rollout::rollout;
+pub use rollout::{RolloutArgs, rollout};
 pub use run::{ExecutorChoice, RunArgs, run, stage_job};
 pub use selftest::selftest;
 pub use store::{gc, verify};
+
+/// The simulator a `--physics` flag names (clap parses it in `main.rs`).
+pub use crate::sim::world::Physics;
 
 /// Exit codes: 0 ok, 1 a stage or check failed, 2 bad configuration or usage, 130 interrupted.
 pub const EXIT_FAILED: i32 = 1;
