@@ -579,36 +579,51 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Kinds { json } => commands::kinds(json),
         Cmd::Selftest { names, list, json } => commands::selftest(&names, list, json),
         Cmd::Rollout(f) => commands::rollout(&ws()?, &f.into()),
-        Cmd::Robot { what } => match what {
-            RobotCmd::Show { robot, json } => commands::robot_show(&ws()?, &robot, json),
-            RobotCmd::Export {
-                robot,
-                mjcf,
-                stand_gains,
-            } => commands::robot_export(&ws()?, &robot, &mjcf, stand_gains),
-        },
-        Cmd::Motion { what } => match what {
-            MotionCmd::Inspect {
-                amc,
-                asf,
-                rate,
-                record,
-                json,
-            } => commands::motion_inspect(&amc, asf.as_deref(), rate, record.as_deref(), json),
-        },
-        Cmd::Bench { what } => match what {
-            BenchCmd::Engine {
-                stages,
-                repeat,
-                json,
-            } => commands::bench_engine(stages, repeat, json),
-            BenchCmd::Learn {
-                batch,
-                repeat,
-                only,
-                json,
-            } => commands::bench_learn(batch, repeat, only.as_deref(), json),
-            BenchCmd::Env(f) => commands::bench_env(&ws()?, &f.into()),
-        },
+        Cmd::Robot { what } => robot(what, &ws()?),
+        Cmd::Motion { what } => motion(what),
+        Cmd::Bench { what } => bench(what, ws),
+    }
+}
+
+/// `hwcpipe robot show|export`.
+fn robot(what: RobotCmd, ws: &Workspace) -> anyhow::Result<i32> {
+    match what {
+        RobotCmd::Show { robot, json } => commands::robot_show(ws, &robot, json),
+        RobotCmd::Export {
+            robot,
+            mjcf,
+            stand_gains,
+        } => commands::robot_export(ws, &robot, &mjcf, stand_gains),
+    }
+}
+
+/// `hwcpipe motion inspect`.
+fn motion(what: MotionCmd) -> anyhow::Result<i32> {
+    match what {
+        MotionCmd::Inspect {
+            amc,
+            asf,
+            rate,
+            record,
+            json,
+        } => commands::motion_inspect(&amc, asf.as_deref(), rate, record.as_deref(), json),
+    }
+}
+
+/// `hwcpipe bench ...`: only `bench env` reads the workspace; the others run anywhere.
+fn bench(what: BenchCmd, ws: impl Fn() -> anyhow::Result<Workspace>) -> anyhow::Result<i32> {
+    match what {
+        BenchCmd::Engine {
+            stages,
+            repeat,
+            json,
+        } => commands::bench_engine(stages, repeat, json),
+        BenchCmd::Learn {
+            batch,
+            repeat,
+            only,
+            json,
+        } => commands::bench_learn(batch, repeat, only.as_deref(), json),
+        BenchCmd::Env(f) => commands::bench_env(&ws()?, &f.into()),
     }
 }
