@@ -62,24 +62,6 @@ pub struct RunReport {
     pub lock_written: bool,
 }
 
-#[derive(Clone)]
-enum St {
-    Waiting,
-    Running,
-    Done(Box<IndexEntry>),
-    /// Failed, skipped or interrupted: descendants cannot run.
-    Broken,
-    /// Dry run: would run, so descendants' keys are unknown.
-    Pending,
-}
-
-struct Finished {
-    id: String,
-    key: String,
-    seconds: f64,
-    result: Result<(IndexEntry, bool)>,
-}
-
 pub fn check_ids(p: &Pipeline, ids: &[String], flag: &str) -> Result<()> {
     for id in ids {
         if !p.stages.contains_key(id) {
@@ -99,229 +81,474 @@ pub fn run(
     store: &Store,
     opts: &RunOptions,
     cancel: &AtomicBool,
-    mut report: impl FnMut(&StageReport, &MultiProgress),
+    report: impl FnMut(&StageReport, &MultiProgress),
 ) -> Result<RunReport> {
     check_ids(p, &opts.only, "--only")?;
     check_ids(p, &opts.force, "--force")?;
-    let selected: BTreeSet<String> = if opts.only.is_empty() {
-        dag.order.iter().cloned().collect()
-    } else {
-        dag.with_ancestors(&opts.only)
-    };
-    let force: BTreeSet<&String> = opts.force.iter().collect();
-    let planner = Planner::new(p);
-    let mp = MultiProgress::new();
-    let mut state: BTreeMap<String, St> = selected
-        .iter()
-        .map(|id| (id.clone(), St::Waiting))
-        .collect();
-    let mut out = RunReport::default();
-    let jobs = opts.jobs.max(1);
-
-    let mut emit = |r: StageReport, out: &mut RunReport, mp: &MultiProgress| {
-        report(&r, mp);
-        out.stages.push(r);
-    };
-
+    let mut sched = Scheduler::new(p, dag, store, opts, cancel, report);
     std::thread::scope(|scope| -> Result<()> {
         let (tx, rx) = mpsc::channel::<Finished>();
-        let mut running = 0usize;
         loop {
-            let mut progressed = true;
-            while progressed {
-                progressed = false;
-                for id in &dag.order {
-                    if !matches!(state.get(id), Some(St::Waiting)) {
-                        continue;
-                    }
-                    let def = &p.stages[id];
-                    let deps = def.dep_ids();
-                    let dep_states: Vec<&St> = deps.iter().filter_map(|d| state.get(d)).collect();
-                    if dep_states.iter().any(|s| matches!(s, St::Broken)) {
-                        state.insert(id.clone(), St::Broken);
-                        let failed: Vec<&String> = deps
-                            .iter()
-                            .filter(|d| matches!(state.get(*d), Some(St::Broken)))
-                            .collect();
-                        emit(
-                            simple(
-                                id,
-                                "skipped",
-                                None,
-                                Some(format!("upstream {failed:?} did not finish")),
-                            ),
-                            &mut out,
-                            &mp,
-                        );
-                        progressed = true;
-                        continue;
-                    }
-                    if dep_states.iter().any(|s| matches!(s, St::Pending)) {
-                        state.insert(id.clone(), St::Pending);
-                        emit(simple(id, "would-run", None, None), &mut out, &mp);
-                        progressed = true;
-                        continue;
-                    }
-                    if !dep_states.iter().all(|s| matches!(s, St::Done(_))) {
-                        continue;
-                    }
-                    if cancel.load(std::sync::atomic::Ordering::SeqCst) || running >= jobs {
-                        continue;
-                    }
-                    let upstream: BTreeMap<String, IndexEntry> = deps
-                        .iter()
-                        .filter_map(|d| match state.get(d) {
-                            Some(St::Done(e)) => Some((d.clone(), (**e).clone())),
-                            _ => None,
-                        })
-                        .collect();
-                    progressed = true;
-                    let keyed = match planner.key(def, store, &upstream) {
-                        Ok(k) => k,
-                        Err(e) => {
-                            state.insert(id.clone(), St::Broken);
-                            out.failed.push(id.clone());
-                            emit(
-                                simple(id, "failed", None, Some(format!("{e:#}"))),
-                                &mut out,
-                                &mp,
-                            );
-                            continue;
-                        }
-                    };
-                    let cached = (!force.contains(id))
-                        .then(|| store.lookup(&keyed.key))
-                        .flatten();
-                    if cached.is_none() && !force.contains(id) && store.has_index_file(&keyed.key) {
-                        mp.suspend(|| {
-                            eprintln!(
-                                "warning: the store's index entry for stage `{id}` (key {}) is unreadable; running `{id}` again",
-                                short(&keyed.key)
-                            )
-                        });
-                    }
-                    if let Some(entry) = cached {
-                        let Some(problem) = store.object_problem(&entry) else {
-                            emit(simple(id, "cached", Some(&entry), None), &mut out, &mp);
-                            state.insert(id.clone(), St::Done(Box::new(entry)));
-                            continue;
-                        };
-                        mp.suspend(|| {
-                            eprintln!(
-                                "warning: the stored output {} of stage `{id}` is {problem}; running `{id}` again",
-                                short(&entry.output)
-                            )
-                        });
-                        if !opts.dry_run {
-                            store.discard_object(&entry.output)?;
-                            store.remove_index(&keyed.key)?;
-                        }
-                    }
-                    if opts.dry_run {
-                        let resumable = store.work_dir(&keyed.key).is_dir();
-                        state.insert(id.clone(), St::Pending);
-                        let mut r = simple(
-                            id,
-                            if resumable {
-                                "would-resume"
-                            } else {
-                                "would-run"
-                            },
-                            None,
-                            None,
-                        );
-                        r.key = Some(keyed.key.clone());
-                        emit(r, &mut out, &mp);
-                        continue;
-                    }
-                    state.insert(id.clone(), St::Running);
-                    running += 1;
-                    let tx = tx.clone();
-                    let pb = mp.add(ProgressBar::new_spinner());
-                    pb.set_style(
-                        ProgressStyle::with_template(
-                            "{spinner} {msg} [{elapsed}] {wide_bar} {pos}/{len}",
-                        )
-                        .unwrap_or_else(|_| ProgressStyle::default_spinner()),
-                    );
-                    pb.set_message(id.clone());
-                    pb.enable_steady_tick(Duration::from_millis(120));
-                    scope.spawn(move || {
-                        let started = Instant::now();
-                        let key = keyed.key.clone();
-                        let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                            execute(def, &keyed, store, cancel, opts, pb.clone())
-                        }))
-                        .unwrap_or_else(|panic| {
-                            let msg = panic
-                                .downcast_ref::<String>()
-                                .cloned()
-                                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                                .unwrap_or_else(|| "unknown panic".into());
-                            Err(anyhow!("the stage panicked: {msg}"))
-                        });
-                        pb.finish_and_clear();
-                        let _ = tx.send(Finished {
-                            id: def.id.clone(),
-                            key,
-                            seconds: started.elapsed().as_secs_f64(),
-                            result,
-                        });
-                    });
+            // Everything that can move now (skips, dry-run verdicts, cache hits, launches)
+            // moves before waiting, so independent stages overlap up to `jobs`.
+            while let Some((id, inputs)) = sched.ready() {
+                if let Some(job) = sched.start(&id, inputs)? {
+                    launch(scope, job, tx.clone());
                 }
             }
-            if running == 0 {
+            if sched.running == 0 {
                 break;
             }
             let Ok(f) = rx.recv() else { break };
-            running -= 1;
-            match f.result {
-                Ok((entry, resumed)) => {
-                    let mut r = simple(
-                        &f.id,
-                        if resumed { "resumed" } else { "ran" },
-                        Some(&entry),
-                        None,
-                    );
-                    r.seconds = Some(f.seconds);
-                    emit(r, &mut out, &mp);
-                    state.insert(f.id, St::Done(Box::new(entry)));
-                }
-                Err(e) => {
-                    let interrupted = e.downcast_ref::<Interrupted>().is_some();
-                    let mut r = simple(
-                        &f.id,
-                        if interrupted { "interrupted" } else { "failed" },
-                        None,
-                        (!interrupted).then(|| format!("{e:#}")),
-                    );
-                    r.key = Some(f.key);
-                    r.seconds = Some(f.seconds);
-                    if interrupted {
-                        out.interrupted.push(f.id.clone());
-                    } else {
-                        out.failed.push(f.id.clone());
-                    }
-                    emit(r, &mut out, &mp);
-                    state.insert(f.id, St::Broken);
-                }
-            }
+            sched.finish(f);
         }
         Ok(())
     })?;
+    sched.mark_never_started_as_interrupted();
+    let mut out = sched.out;
+    if !opts.dry_run {
+        out.lock_written = write_lock(&sched.planner, dag, store)?;
+    }
+    Ok(out)
+}
 
-    // Stages that never started because of an interrupt count as interrupted too.
-    if cancel.load(std::sync::atomic::Ordering::SeqCst) {
-        for (id, s) in &state {
-            if matches!(s, St::Waiting) && !out.interrupted.contains(id) {
-                out.interrupted.push(id.clone());
+/// Where a stage of this run stands.
+enum Status {
+    /// Not started: its inputs are not all done, or no job is free.
+    Waiting,
+    /// Running on its thread (here or as a Slurm job).
+    Started,
+    Finished(Outcome),
+}
+
+impl Status {
+    fn finished_and(&self, test: fn(&Outcome) -> bool) -> bool {
+        matches!(self, Status::Finished(o) if test(o))
+    }
+}
+
+/// How a stage finished; each is the status its report line shows.
+enum Outcome {
+    Cached(Box<IndexEntry>),
+    Ran(Box<IndexEntry>),
+    Resumed(Box<IndexEntry>),
+    Failed,
+    /// An input did not finish.
+    Skipped,
+    Interrupted,
+    /// Dry run: would run (or resume), so descendants' keys are unknown.
+    WouldRun,
+    WouldResume,
+}
+
+impl Outcome {
+    fn label(&self) -> &'static str {
+        match self {
+            Outcome::Cached(_) => "cached",
+            Outcome::Ran(_) => "ran",
+            Outcome::Resumed(_) => "resumed",
+            Outcome::Failed => "failed",
+            Outcome::Skipped => "skipped",
+            Outcome::Interrupted => "interrupted",
+            Outcome::WouldRun => "would-run",
+            Outcome::WouldResume => "would-resume",
+        }
+    }
+
+    /// The output in the store, when descendants may use it.
+    fn entry(&self) -> Option<&IndexEntry> {
+        match self {
+            Outcome::Cached(e) | Outcome::Ran(e) | Outcome::Resumed(e) => Some(e),
+            _ => None,
+        }
+    }
+
+    /// Descendants cannot run.
+    fn is_broken(&self) -> bool {
+        matches!(
+            self,
+            Outcome::Failed | Outcome::Skipped | Outcome::Interrupted
+        )
+    }
+
+    /// Dry run: descendants would run too.
+    fn is_pending(&self) -> bool {
+        matches!(self, Outcome::WouldRun | Outcome::WouldResume)
+    }
+}
+
+/// What a stage's report line shows besides its status and output.
+#[derive(Default)]
+struct Detail {
+    key: Option<String>,
+    seconds: Option<f64>,
+    error: Option<String>,
+}
+
+/// Where a waiting stage's inputs stand.
+enum Inputs {
+    /// These upstream stages did not finish.
+    Broken(Vec<String>),
+    /// Dry run: an upstream stage would run.
+    Pending,
+    /// All done, with their outputs.
+    Done(BTreeMap<String, IndexEntry>),
+    /// Some still waiting or running.
+    NotYet,
+}
+
+/// A stage to run on a thread of its own.
+struct Job<'a> {
+    def: &'a StageDef,
+    keyed: Keyed,
+    store: &'a Store,
+    cancel: &'a AtomicBool,
+    opts: &'a RunOptions,
+    progress: ProgressBar,
+}
+
+/// What a stage's thread sends back.
+struct Finished {
+    id: String,
+    key: String,
+    seconds: f64,
+    result: Result<(IndexEntry, bool)>,
+}
+
+/// The run's state: every selected stage's status and the report so far.
+struct Scheduler<'a, R> {
+    p: &'a Pipeline,
+    dag: &'a Dag,
+    store: &'a Store,
+    opts: &'a RunOptions,
+    cancel: &'a AtomicBool,
+    planner: Planner<'a>,
+    force: BTreeSet<&'a str>,
+    mp: MultiProgress,
+    status: BTreeMap<String, Status>,
+    running: usize,
+    jobs: usize,
+    out: RunReport,
+    report: R,
+}
+
+impl<'a, R: FnMut(&StageReport, &MultiProgress)> Scheduler<'a, R> {
+    fn new(
+        p: &'a Pipeline,
+        dag: &'a Dag,
+        store: &'a Store,
+        opts: &'a RunOptions,
+        cancel: &'a AtomicBool,
+        report: R,
+    ) -> Self {
+        // `--only` runs the named stages and what they need.
+        let selected: BTreeSet<String> = if opts.only.is_empty() {
+            dag.order.iter().cloned().collect()
+        } else {
+            dag.with_ancestors(&opts.only)
+        };
+        Scheduler {
+            p,
+            dag,
+            store,
+            opts,
+            cancel,
+            planner: Planner::new(p),
+            force: opts.force.iter().map(String::as_str).collect(),
+            mp: MultiProgress::new(),
+            status: selected
+                .into_iter()
+                .map(|id| (id, Status::Waiting))
+                .collect(),
+            running: 0,
+            jobs: opts.jobs.max(1),
+            out: RunReport::default(),
+            report,
+        }
+    }
+
+    /// The first waiting stage, in DAG order, that can move now: an input broke or would
+    /// run, or all are done and a job is free (and no interrupt came).
+    fn ready(&self) -> Option<(String, Inputs)> {
+        for id in &self.dag.order {
+            if !matches!(self.status.get(id), Some(Status::Waiting)) {
+                continue;
+            }
+            let inputs = self.inputs(&self.p.stages[id]);
+            let movable = match inputs {
+                Inputs::Broken(_) | Inputs::Pending => true,
+                Inputs::Done(_) => !self.interrupted() && self.running < self.jobs,
+                Inputs::NotYet => false,
+            };
+            if movable {
+                return Some((id.clone(), inputs));
+            }
+        }
+        None
+    }
+
+    /// Where the inputs of `def` stand (stages outside the run do not count).
+    fn inputs(&self, def: &StageDef) -> Inputs {
+        let deps = def.dep_ids();
+        let states: Vec<(&String, &Status)> = deps
+            .iter()
+            .filter_map(|d| self.status.get(d).map(|s| (d, s)))
+            .collect();
+        let broken: Vec<String> = states
+            .iter()
+            .filter(|(_, s)| s.finished_and(Outcome::is_broken))
+            .map(|(d, _)| d.to_string())
+            .collect();
+        if !broken.is_empty() {
+            return Inputs::Broken(broken);
+        }
+        if states
+            .iter()
+            .any(|(_, s)| s.finished_and(Outcome::is_pending))
+        {
+            return Inputs::Pending;
+        }
+        let mut done = BTreeMap::new();
+        for (d, s) in states {
+            let Status::Finished(o) = s else {
+                return Inputs::NotYet;
+            };
+            let Some(entry) = o.entry() else {
+                return Inputs::NotYet;
+            };
+            done.insert(d.clone(), entry.clone());
+        }
+        Inputs::Done(done)
+    }
+
+    /// Moves a ready stage on: skipped or would-run after its inputs, failed when its key
+    /// cannot be computed, cached, would-run (dry run), or started: the job to launch.
+    fn start(&mut self, id: &str, inputs: Inputs) -> Result<Option<Job<'a>>> {
+        let upstream = match inputs {
+            Inputs::Broken(failed) => {
+                let error = Some(format!("upstream {failed:?} did not finish"));
+                self.record(
+                    id,
+                    Outcome::Skipped,
+                    Detail {
+                        error,
+                        ..Detail::default()
+                    },
+                );
+                return Ok(None);
+            }
+            Inputs::Pending => {
+                self.record(id, Outcome::WouldRun, Detail::default());
+                return Ok(None);
+            }
+            Inputs::Done(upstream) => upstream,
+            Inputs::NotYet => return Ok(None),
+        };
+        let (p, store) = (self.p, self.store);
+        let def = &p.stages[id];
+        let keyed = match self.planner.key(def, store, &upstream) {
+            Ok(k) => k,
+            Err(e) => {
+                let error = Some(format!("{e:#}"));
+                self.record(
+                    id,
+                    Outcome::Failed,
+                    Detail {
+                        error,
+                        ..Detail::default()
+                    },
+                );
+                return Ok(None);
+            }
+        };
+        if let Some(entry) = self.usable_cache(id, &keyed)? {
+            self.record(id, Outcome::Cached(Box::new(entry)), Detail::default());
+            return Ok(None);
+        }
+        if self.opts.dry_run {
+            // A checkpoint left by an interrupted run means it would resume.
+            let outcome = if store.work_dir(&keyed.key).is_dir() {
+                Outcome::WouldResume
+            } else {
+                Outcome::WouldRun
+            };
+            let key = Some(keyed.key.clone());
+            self.record(
+                id,
+                outcome,
+                Detail {
+                    key,
+                    ..Detail::default()
+                },
+            );
+            return Ok(None);
+        }
+        self.status.insert(id.to_string(), Status::Started);
+        self.running += 1;
+        Ok(Some(Job {
+            def,
+            keyed,
+            store,
+            cancel: self.cancel,
+            opts: self.opts,
+            progress: self.spinner(id),
+        }))
+    }
+
+    /// The stored output for `keyed`, unless the stage is forced or the output unusable.
+    /// An unreadable index entry or a damaged object is reported, and a damaged one
+    /// removed (outside a dry run), so that the stage runs again.
+    fn usable_cache(&self, id: &str, keyed: &Keyed) -> Result<Option<IndexEntry>> {
+        let store = self.store;
+        let forced = self.force.contains(id);
+        let cached = (!forced).then(|| store.lookup(&keyed.key)).flatten();
+        if cached.is_none() && !forced && store.has_index_file(&keyed.key) {
+            self.mp.suspend(|| {
+                eprintln!(
+                    "warning: the store's index entry for stage `{id}` (key {}) is unreadable; running `{id}` again",
+                    short(&keyed.key)
+                )
+            });
+        }
+        let Some(entry) = cached else {
+            return Ok(None);
+        };
+        let Some(problem) = store.object_problem(&entry) else {
+            return Ok(Some(entry));
+        };
+        self.mp.suspend(|| {
+            eprintln!(
+                "warning: the stored output {} of stage `{id}` is {problem}; running `{id}` again",
+                short(&entry.output)
+            )
+        });
+        if !self.opts.dry_run {
+            store.discard_object(&entry.output)?;
+            store.remove_index(&keyed.key)?;
+        }
+        Ok(None)
+    }
+
+    /// The progress line of a started stage.
+    fn spinner(&self, id: &str) -> ProgressBar {
+        let pb = self.mp.add(ProgressBar::new_spinner());
+        pb.set_style(
+            ProgressStyle::with_template("{spinner} {msg} [{elapsed}] {wide_bar} {pos}/{len}")
+                .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+        );
+        pb.set_message(id.to_string());
+        pb.enable_steady_tick(Duration::from_millis(120));
+        pb
+    }
+
+    /// Records what a started stage's thread sent back.
+    fn finish(&mut self, f: Finished) {
+        self.running -= 1;
+        match f.result {
+            Ok((entry, resumed)) => {
+                let entry = Box::new(entry);
+                let outcome = if resumed {
+                    Outcome::Resumed(entry)
+                } else {
+                    Outcome::Ran(entry)
+                };
+                let seconds = Some(f.seconds);
+                self.record(
+                    &f.id,
+                    outcome,
+                    Detail {
+                        seconds,
+                        ..Detail::default()
+                    },
+                );
+            }
+            Err(e) => {
+                let (outcome, error) = if e.downcast_ref::<Interrupted>().is_some() {
+                    (Outcome::Interrupted, None)
+                } else {
+                    (Outcome::Failed, Some(format!("{e:#}")))
+                };
+                let detail = Detail {
+                    key: Some(f.key),
+                    seconds: Some(f.seconds),
+                    error,
+                };
+                self.record(&f.id, outcome, detail);
             }
         }
     }
-    if !opts.dry_run {
-        out.lock_written = write_lock(&planner, dag, store)?;
+
+    /// Commits a stage's outcome: its status, its report line and the failure lists.
+    fn record(&mut self, id: &str, outcome: Outcome, detail: Detail) {
+        let mut r = simple(id, outcome.label(), outcome.entry(), detail.error);
+        if detail.key.is_some() {
+            r.key = detail.key;
+        }
+        r.seconds = detail.seconds;
+        match outcome {
+            Outcome::Failed => self.out.failed.push(id.to_string()),
+            Outcome::Interrupted => self.out.interrupted.push(id.to_string()),
+            _ => {}
+        }
+        (self.report)(&r, &self.mp);
+        self.out.stages.push(r);
+        self.status
+            .insert(id.to_string(), Status::Finished(outcome));
     }
-    Ok(out)
+
+    fn interrupted(&self) -> bool {
+        self.cancel.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    /// Stages that never started because of an interrupt count as interrupted too.
+    fn mark_never_started_as_interrupted(&mut self) {
+        if !self.interrupted() {
+            return;
+        }
+        for (id, s) in &self.status {
+            if matches!(s, Status::Waiting) && !self.out.interrupted.contains(id) {
+                self.out.interrupted.push(id.clone());
+            }
+        }
+    }
+}
+
+/// Runs `job` on a thread of `scope` and sends back how it went; a panic is the stage's
+/// failure, not the run's.
+fn launch<'scope, 'a: 'scope>(
+    scope: &'scope std::thread::Scope<'scope, '_>,
+    job: Job<'a>,
+    tx: mpsc::Sender<Finished>,
+) {
+    scope.spawn(move || {
+        let started = Instant::now();
+        let Job {
+            def,
+            keyed,
+            store,
+            cancel,
+            opts,
+            progress,
+        } = job;
+        let result = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            execute(def, &keyed, store, cancel, opts, progress.clone())
+        }))
+        .unwrap_or_else(|panic| {
+            let msg = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(anyhow!("the stage panicked: {msg}"))
+        });
+        progress.finish_and_clear();
+        let _ = tx.send(Finished {
+            id: def.id.clone(),
+            key: keyed.key,
+            seconds: started.elapsed().as_secs_f64(),
+            result,
+        });
+    });
 }
 
 fn simple(
