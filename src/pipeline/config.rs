@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use super::stage::{InputDecl, InputKind, Params, Registry, Stage};
+use super::stage::{InputDecl, InputKind, Params, Registered, Registry, Stage};
 use crate::core::diag::{Diagnostic, Diagnostics, Origin, Sources};
 use crate::core::value::{Node, SVal, Seg, parse_document, path_string};
 
@@ -395,6 +395,9 @@ fn valid_id(id: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
+/// One stage table into a stage: its kind, the keys every stage has (`needs`, `seed`,
+/// `resources`), the kind's own parameters and their resolved inputs. Errors of the
+/// common keys and the kind's parameters are reported together.
 fn build_stage(
     id: &str,
     entry: &crate::core::value::Entry,
@@ -404,118 +407,15 @@ fn build_stage(
     base_resources: &Resources,
 ) -> Result<StageDef, Vec<Diagnostic>> {
     let key = format!("stages.{}", path_string(&[Seg::Key(id.into())]));
-    if !valid_id(id) {
-        return Err(vec![Diagnostic::at(
-            sources,
-            &entry.key_origin,
-            &key,
-            "stage ids may use letters, digits, `_` and `-` only",
-        )]);
-    }
-    let Node::Table(table) = &entry.value.node else {
-        return Err(vec![Diagnostic::at(
-            sources,
-            &entry.value.origin,
-            &key,
-            format!("expected a table, found {}", entry.value.type_name()),
-        )]);
-    };
-    let known = || registry.names().join(", ");
-    let kind_entry = table.get("kind").ok_or_else(|| {
-        vec![
-            Diagnostic::at(sources, &entry.key_origin, &key, "missing key `kind`")
-                .note(format!("known stage kinds: {}", known())),
-        ]
-    })?;
-    let kind_name = kind_entry.value.as_str().ok_or_else(|| {
-        vec![Diagnostic::at(
-            sources,
-            &kind_entry.value.origin,
-            &format!("{key}.kind"),
-            format!("expected a string, found {}", kind_entry.value.type_name()),
-        )]
-    })?;
-    let registered = registry.find(kind_name).ok_or_else(|| {
-        vec![Diagnostic::at(
-            sources,
-            &kind_entry.value.origin,
-            &format!("{key}.kind"),
-            format!(
-                "unknown stage kind `{kind_name}` (known kinds: {})",
-                known()
-            ),
-        )]
-    })?;
+    let (table, registered) = stage_kind(id, entry, &key, sources, registry)?;
     let kind = registered.kind.as_ref();
 
     let mut errors = Vec::new();
-    let mut needs = Vec::new();
-    if let Some(n) = table.get("needs") {
-        match &n.value.node {
-            Node::Array(items) => {
-                for (i, item) in items.iter().enumerate() {
-                    match item.as_str() {
-                        Some(s) => needs.push(Dep {
-                            stage: s.to_string(),
-                            origin: item.origin.clone(),
-                            key: format!("{key}.needs[{i}]"),
-                        }),
-                        None => errors.push(Diagnostic::at(
-                            sources,
-                            &item.origin,
-                            &format!("{key}.needs[{i}]"),
-                            format!("expected a stage id (string), found {}", item.type_name()),
-                        )),
-                    }
-                }
-            }
-            _ => errors.push(Diagnostic::at(
-                sources,
-                &n.value.origin,
-                &format!("{key}.needs"),
-                format!(
-                    "expected an array of stage ids, found {}",
-                    n.value.type_name()
-                ),
-            )),
-        }
-    }
+    let needs = read_needs(table, &key, sources, &mut errors);
+    let seed = read_seed(table, &key, sources, &mut errors);
+    let resources = read_resources(table, id, sources, base_resources, &mut errors);
 
-    let mut seed = None;
-    if let Some(n) = table.get("seed") {
-        match &n.value.node {
-            Node::Leaf(toml::Value::Integer(i)) if *i >= 0 => seed = Some(*i as u64),
-            _ => errors.push(Diagnostic::at(
-                sources,
-                &n.value.origin,
-                &format!("{key}.seed"),
-                "expected a non-negative integer: the stage's own seed",
-            )),
-        }
-    }
-
-    let mut resources = base_resources.clone();
-    if let Some(r) = table.get("resources") {
-        match r.value.decode::<Resources>(
-            sources,
-            &[
-                Seg::Key("stages".into()),
-                Seg::Key(id.into()),
-                Seg::Key("resources".into()),
-            ],
-        ) {
-            Ok(own) => resources = own.over(base_resources),
-            Err(mut d) => errors.append(&mut d),
-        }
-    }
-
-    let mut rest = entry.value.clone();
-    if let Some(t) = rest.as_table_mut() {
-        t.remove("kind");
-        t.remove("needs");
-        t.remove("seed");
-        t.remove("resources");
-    }
+    let rest = kind_params(&entry.value);
     let params = Params {
         value: &rest,
         sources,
@@ -539,23 +439,192 @@ fn build_stage(
     if !errors.is_empty() {
         return Err(errors);
     }
-    let mut keyed = rest.to_toml();
-    if let Some(t) = keyed.as_table_mut() {
-        for k in kind.key_exempt() {
-            t.remove(*k);
-        }
-    }
     Ok(StageDef {
         id: id.to_string(),
         kind: kind.name().to_string(),
         code: registered.code.to_string(),
         seed,
         needs,
-        params: keyed,
+        params: keyed_params(&rest, kind),
         inputs,
         stage,
         resources,
     })
+}
+
+/// The stage table and its registered kind, once the id, the table and `kind` check out;
+/// without a kind nothing else can be checked, so these errors come alone.
+fn stage_kind<'e, 'r>(
+    id: &str,
+    entry: &'e crate::core::value::Entry,
+    key: &str,
+    sources: &Sources,
+    registry: &'r Registry,
+) -> Result<
+    (
+        &'e BTreeMap<String, crate::core::value::Entry>,
+        &'r Registered,
+    ),
+    Vec<Diagnostic>,
+> {
+    if !valid_id(id) {
+        return Err(vec![Diagnostic::at(
+            sources,
+            &entry.key_origin,
+            key,
+            "stage ids may use letters, digits, `_` and `-` only",
+        )]);
+    }
+    let Node::Table(table) = &entry.value.node else {
+        return Err(vec![Diagnostic::at(
+            sources,
+            &entry.value.origin,
+            key,
+            format!("expected a table, found {}", entry.value.type_name()),
+        )]);
+    };
+    let known = || registry.names().join(", ");
+    let kind_entry = table.get("kind").ok_or_else(|| {
+        vec![
+            Diagnostic::at(sources, &entry.key_origin, key, "missing key `kind`")
+                .note(format!("known stage kinds: {}", known())),
+        ]
+    })?;
+    let kind_name = kind_entry.value.as_str().ok_or_else(|| {
+        vec![Diagnostic::at(
+            sources,
+            &kind_entry.value.origin,
+            &format!("{key}.kind"),
+            format!("expected a string, found {}", kind_entry.value.type_name()),
+        )]
+    })?;
+    let registered = registry.find(kind_name).ok_or_else(|| {
+        vec![Diagnostic::at(
+            sources,
+            &kind_entry.value.origin,
+            &format!("{key}.kind"),
+            format!(
+                "unknown stage kind `{kind_name}` (known kinds: {})",
+                known()
+            ),
+        )]
+    })?;
+    Ok((table, registered))
+}
+
+/// `needs`: the stages this one waits for besides its `@` inputs, each with where it was
+/// written (a missing stage is reported there).
+fn read_needs(
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    key: &str,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> Vec<Dep> {
+    let mut needs = Vec::new();
+    let Some(n) = table.get("needs") else {
+        return needs;
+    };
+    let Node::Array(items) = &n.value.node else {
+        errors.push(Diagnostic::at(
+            sources,
+            &n.value.origin,
+            &format!("{key}.needs"),
+            format!(
+                "expected an array of stage ids, found {}",
+                n.value.type_name()
+            ),
+        ));
+        return needs;
+    };
+    for (i, item) in items.iter().enumerate() {
+        match item.as_str() {
+            Some(s) => needs.push(Dep {
+                stage: s.to_string(),
+                origin: item.origin.clone(),
+                key: format!("{key}.needs[{i}]"),
+            }),
+            None => errors.push(Diagnostic::at(
+                sources,
+                &item.origin,
+                &format!("{key}.needs[{i}]"),
+                format!("expected a stage id (string), found {}", item.type_name()),
+            )),
+        }
+    }
+    needs
+}
+
+/// The stage's own `seed`, when written.
+fn read_seed(
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    key: &str,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> Option<u64> {
+    let n = table.get("seed")?;
+    match &n.value.node {
+        Node::Leaf(toml::Value::Integer(i)) if *i >= 0 => Some(*i as u64),
+        _ => {
+            errors.push(Diagnostic::at(
+                sources,
+                &n.value.origin,
+                &format!("{key}.seed"),
+                "expected a non-negative integer: the stage's own seed",
+            ));
+            None
+        }
+    }
+}
+
+/// The stage's `resources` over the pipeline's.
+fn read_resources(
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    id: &str,
+    sources: &Sources,
+    base_resources: &Resources,
+    errors: &mut Vec<Diagnostic>,
+) -> Resources {
+    let Some(r) = table.get("resources") else {
+        return base_resources.clone();
+    };
+    match r.value.decode::<Resources>(
+        sources,
+        &[
+            Seg::Key("stages".into()),
+            Seg::Key(id.into()),
+            Seg::Key("resources".into()),
+        ],
+    ) {
+        Ok(own) => own.over(base_resources),
+        Err(mut d) => {
+            errors.append(&mut d);
+            base_resources.clone()
+        }
+    }
+}
+
+/// The stage table without the keys every stage has: what its kind decodes.
+fn kind_params(stage: &SVal) -> SVal {
+    let mut rest = stage.clone();
+    if let Some(t) = rest.as_table_mut() {
+        t.remove("kind");
+        t.remove("needs");
+        t.remove("seed");
+        t.remove("resources");
+    }
+    rest
+}
+
+/// The kind's parameters without its key-exempt ones (where or how, not what): what the
+/// cache key hashes.
+fn keyed_params(rest: &SVal, kind: &dyn super::stage::StageKind) -> toml::Value {
+    let mut keyed = rest.to_toml();
+    if let Some(t) = keyed.as_table_mut() {
+        for k in kind.key_exempt() {
+            t.remove(*k);
+        }
+    }
+    keyed
 }
 
 fn resolve_input(
