@@ -43,27 +43,51 @@ fn common_stage_keys(kinds: &[&str], resources: &Value) -> Value {
 
 /// The whole document's schema, from the kinds of `registry`.
 pub fn pipeline_schema(registry: &Registry) -> Value {
-    let mut generator = SchemaSettings::draft07().into_generator();
     let kinds: Vec<&str> = registry.names();
+    let (mut per_kind, mut definitions) = kind_schemas(registry);
+    let resources = json!({ "$ref": "#/definitions/Resources" });
+    let common = common_stage_keys(&kinds, &resources);
+    let branches = add_stage_per_kind(registry, &mut per_kind, &common, &mut definitions);
+    add_stage_and_var_ref(&common, branches, &mut definitions);
+    for (name, def) in definitions.iter_mut() {
+        if name != "var_ref" && name != "stage" {
+            loosen(def);
+        }
+    }
+    document(&kinds, &resources, definitions)
+}
+
+/// Each kind's parameter schema by kind name, and the definitions they refer to
+/// (`Resources` among them).
+fn kind_schemas(registry: &Registry) -> (Map<String, Value>, Map<String, Value>) {
+    let mut generator = SchemaSettings::draft07().into_generator();
     let mut per_kind = Map::new();
     for k in registry.kinds() {
         let s = k.kind.schema(&mut generator).to_value();
         per_kind.insert(k.kind.name().to_string(), s);
     }
     generator.subschema_for::<super::config::Resources>();
-    let mut definitions: Map<String, Value> = generator
+    let definitions: Map<String, Value> = generator
         .take_definitions(true)
         .into_iter()
         .collect::<Map<String, Value>>();
+    (per_kind, definitions)
+}
 
-    // Each kind's stage table: its parameters and the common keys, with the summary.
-    let resources = json!({ "$ref": "#/definitions/Resources" });
-    let common = common_stage_keys(&kinds, &resources);
+/// Each kind's stage table as `stage_<kind>`: its parameters and the common keys, with
+/// the kind's summary. Returns the `if kind = ... then stage_<kind>` branches that pick
+/// one by `kind`.
+fn add_stage_per_kind(
+    registry: &Registry,
+    per_kind: &mut Map<String, Value>,
+    common: &Value,
+    definitions: &mut Map<String, Value>,
+) -> Vec<Value> {
     let mut branches = Vec::new();
     for k in registry.kinds() {
         let name = k.kind.name();
         let params = per_kind.remove(name).unwrap_or_else(|| json!({}));
-        let mut table = resolve(&params, &definitions);
+        let mut table = resolve(&params, definitions);
         if let Some(props) = table.get_mut("properties").and_then(Value::as_object_mut) {
             for (key, v) in common.as_object().into_iter().flatten() {
                 props.entry(key.clone()).or_insert(v.clone());
@@ -80,6 +104,16 @@ pub fn pipeline_schema(registry: &Registry) -> Value {
             "then": { "$ref": format!("#/definitions/{def}") },
         }));
     }
+    branches
+}
+
+/// `stage` (the common keys, each maybe a variable, and the branch of its kind) and
+/// `var_ref` (a whole-string variable reference).
+fn add_stage_and_var_ref(
+    common: &Value,
+    branches: Vec<Value>,
+    definitions: &mut Map<String, Value>,
+) {
     let common_or_var: Map<String, Value> = common
         .as_object()
         .into_iter()
@@ -103,11 +137,11 @@ pub fn pipeline_schema(registry: &Registry) -> Value {
             "pattern": "^\\$\\{[^}]+\\}$",
         }),
     );
-    for (name, def) in definitions.iter_mut() {
-        if name != "var_ref" && name != "stage" {
-            loosen(def);
-        }
-    }
+}
+
+/// The document around the definitions: `[pipeline]`, `[vars]`, `[defaults.<kind>]`
+/// (each kind's stage table) and `[stages.<id>]`.
+fn document(kinds: &[&str], resources: &Value, definitions: Map<String, Value>) -> Value {
     let defaults: Map<String, Value> = kinds
         .iter()
         .map(|k| {
