@@ -35,9 +35,33 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
         return finish(errors);
     };
     let templates = std::mem::take(stages);
-    // Pass 1: every instance (its id, template and matrix values), and the partial tables
-    // that override one instance.
-    let mut instances: Vec<(String, Entry, BTreeMap<String, SVal>)> = Vec::new();
+    let (instances, mut overrides) = instances(templates, sources, &mut errors);
+    let mut out = instantiate(
+        instances,
+        &mut overrides,
+        &defaults,
+        &vars,
+        sources,
+        &mut errors,
+    );
+    // Partial tables that match no instance are left for the loader, which reports the
+    // missing `kind` at their line.
+    out.extend(overrides);
+    *stages = out;
+    finish(errors)
+}
+
+/// A stage to make: its id, its template and its matrix values.
+type Made = (String, Entry, BTreeMap<String, SVal>);
+
+/// Pass 1: every instance (its id, template and matrix values), and the partial tables
+/// that override one instance.
+fn instances(
+    templates: BTreeMap<String, Entry>,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> (Vec<Made>, BTreeMap<String, Entry>) {
+    let mut instances: Vec<Made> = Vec::new();
     let mut overrides: BTreeMap<String, Entry> = BTreeMap::new();
     for (id, entry) in templates {
         let matrix = entry
@@ -80,8 +104,19 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
             instances.push((inst_id, e, values));
         }
     }
-    // Pass 2: defaults of the kind under the template, the instance's override over it,
-    // then every `${...}` with the vars and the instance's matrix values.
+    (instances, overrides)
+}
+
+/// Pass 2: defaults of the kind under the template, the instance's override over it,
+/// then every `${...}` with the vars and the instance's matrix values.
+fn instantiate(
+    instances: Vec<Made>,
+    overrides: &mut BTreeMap<String, Entry>,
+    defaults: &BTreeMap<String, SVal>,
+    vars: &BTreeMap<String, SVal>,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> BTreeMap<String, Entry> {
     let mut out: BTreeMap<String, Entry> = BTreeMap::new();
     for (inst_id, mut e, values) in instances {
         let kind = e
@@ -106,11 +141,7 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
             Err(d) => errors.push(d),
         }
     }
-    // Partial tables that match no instance are left for the loader, which reports the
-    // missing `kind` at their line.
-    out.extend(overrides);
-    *stages = out;
-    finish(errors)
+    out
 }
 
 fn finish(errors: Vec<Diagnostic>) -> Result<(), Vec<Diagnostic>> {
