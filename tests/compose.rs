@@ -182,3 +182,216 @@ fn the_g1_pipelines_are_the_h1_ones_with_another_robot() {
     assert_eq!(stages.len(), 14);
     assert!(stages.iter().any(|s| s["stage"] == "train_g1_lower_nfpo_3"));
 }
+
+const WRITTEN_OUT: &str = r#"
+[pipeline]
+name = "frag"
+seed = 4
+
+[defaults.command]
+params = { from = "defaults", level = "defaults", kept = "defaults" }
+
+[stages.a]
+kind = "command"
+run = "echo $HWCPIPE_PARAM_FROM $HWCPIPE_PARAM_LEVEL > out.txt"
+params = { from = "own", level = "later", kept = "defaults", base = "yes", who = "hello-1", list = [3] }
+matrix = { n = [1] }
+
+[stages.b]
+kind = "command"
+run = "cat $HWCPIPE_IN_A > b.txt"
+inputs = { a = "@a_1/out.txt" }
+params = { from = "defaults", level = "earlier", kept = "defaults", base = "yes", list = [1, 2] }
+"#;
+
+/// WRITTEN_OUT with the shared keys in fragments: `base` used by `earlier`, and `a`
+/// stacking two fragments that both set `params.level` and `params.list`.
+const WITH_FRAGMENTS: &str = r#"
+[pipeline]
+name = "frag"
+seed = 4
+
+[vars]
+greeting = "hello"
+
+[defaults.command]
+params = { from = "defaults", level = "defaults", kept = "defaults" }
+
+[fragments.base]
+params.base = "yes"
+params.from = "base"
+
+[fragments.earlier]
+use = ["base"]
+params.level = "earlier"
+params.from = "defaults"
+params.list = [1, 2]
+
+[fragments.later]
+kind = "command"
+params = { level = "later", who = "${greeting}-${n}", list = [3] }
+
+[stages.a]
+use = ["earlier", "later"]
+run = "echo $HWCPIPE_PARAM_FROM $HWCPIPE_PARAM_LEVEL > out.txt"
+params.from = "own"
+matrix = { n = [1] }
+
+[stages.b]
+kind = "command"
+use = ["earlier"]
+run = "cat $HWCPIPE_IN_A > b.txt"
+inputs = { a = "@a_1/out.txt" }
+"#;
+
+fn dag_json(ws: &Ws, file: &str) -> serde_json::Value {
+    let r = ws.hw(&["dag", file, "--json"]);
+    assert_eq!(r.code, 0, "{file}: {}", r.stderr);
+    let mut v: serde_json::Value = serde_json::from_str(&r.stdout).expect("json");
+    v["description"] = serde_json::Value::Null;
+    v
+}
+
+#[test]
+fn fragments_stack_in_order_over_defaults_under_the_stage() {
+    let ws = Ws::new();
+    ws.write("pipelines/frag.toml", WITH_FRAGMENTS);
+    let v = dag_json(&ws, "pipelines/frag.toml");
+    let stage = |id: &str| {
+        v["stages"]
+            .as_array()
+            .expect("stages")
+            .iter()
+            .find(|s| s["stage"] == id)
+            .cloned()
+            .unwrap_or_else(|| panic!("no stage {id} in {v}"))
+    };
+    let a = stage("a_1");
+    // The later fragment wins over the earlier one; the stage's own key over both;
+    // fragments over defaults; what nothing overrides stays.
+    assert_eq!(a["params"]["params"]["level"], "later");
+    assert_eq!(a["params"]["params"]["from"], "own");
+    assert_eq!(a["params"]["params"]["kept"], "defaults");
+    // A fragment's own `use` goes under it: `base` reaches `a` through `earlier`.
+    assert_eq!(a["params"]["params"]["base"], "yes");
+    // Arrays are replaced whole; fragment strings are templates of the stage.
+    assert_eq!(a["params"]["params"]["list"], serde_json::json!([3]));
+    assert_eq!(a["params"]["params"]["who"], "hello-1");
+    assert!(a["params"].get("use").is_none(), "{a}");
+    let b = stage("b");
+    assert_eq!(b["params"]["params"]["from"], "defaults");
+    assert_eq!(b["params"]["params"]["level"], "earlier");
+    assert!(b["params"].get("use").is_none(), "{b}");
+}
+
+#[test]
+fn a_pipeline_with_fragments_has_the_stage_keys_of_the_one_written_out() {
+    let ws = Ws::new();
+    ws.write("pipelines/frag.toml", WITH_FRAGMENTS);
+    ws.write("pipelines/out.toml", WRITTEN_OUT);
+    assert_eq!(
+        dag_json(&ws, "pipelines/frag.toml"),
+        dag_json(&ws, "pipelines/out.toml")
+    );
+    let written = ws.run_ok(&["pipelines/out.toml"]);
+    assert_eq!(
+        written.with_status("ran"),
+        ["a_1", "b"],
+        "{}",
+        written.stdout
+    );
+    // The same keys: everything is cached.
+    let composed = ws.run_ok(&["pipelines/frag.toml"]);
+    assert_eq!(
+        composed.with_status("cached"),
+        ["a_1", "b"],
+        "{}",
+        composed.stdout
+    );
+    let key_of = |lock: &str| -> Vec<String> {
+        ws.read(lock)
+            .lines()
+            .filter(|l| l.starts_with("key = "))
+            .map(str::to_string)
+            .collect()
+    };
+    assert_eq!(key_of("pipelines/frag.lock"), key_of("pipelines/out.lock"));
+}
+
+#[test]
+fn an_included_file_of_fragments_is_shared_by_pipelines() {
+    let ws = Ws::new();
+    ws.write(
+        "pipelines/fragments/common.toml",
+        "[fragments.greet]\nkind = \"command\"\nrun = \"echo hi > out.txt\"\nparams.who = \"shared\"\n",
+    );
+    ws.write(
+        "pipelines/p.toml",
+        "[pipeline]\ninclude = [\"fragments/common.toml\"]\n\
+         [fragments.greet]\nparams.who = \"mine\"\n\
+         [stages.a]\nuse = [\"greet\"]\n",
+    );
+    let v = dag_json(&ws, "pipelines/p.toml");
+    let a = &v["stages"][0];
+    assert_eq!(a["stage"], "a");
+    assert_eq!(a["params"]["run"], "echo hi > out.txt");
+    // The file's own fragment of the same name goes over the included one.
+    assert_eq!(a["params"]["params"]["who"], "mine");
+}
+
+#[test]
+fn fragment_errors_point_at_the_use_entry_or_the_fragment() {
+    expect_error(
+        "[fragments.f]\nparams.x = 1\n[stages.a]\nkind = \"command\"\nrun = \"true\"\nuse = [\"f\", \"nope\"]\n",
+        "6:14",
+        "stages.a.use[1]: unknown fragment `nope`",
+    );
+    expect_error(
+        "[stages.a]\nkind = \"command\"\nrun = \"true\"\nuse = [\"nope\"]\n",
+        "4:8",
+        "no [fragments.<name>] tables are defined here",
+    );
+    expect_error(
+        "[fragments.x]\nuse = [\"y\"]\n[fragments.y]\nuse = [\"x\"]\n\
+         [stages.a]\nkind = \"command\"\nrun = \"true\"\nuse = [\"x\"]\n",
+        "4:8",
+        "fragments.y.use[0]: fragment cycle: x -> y -> x",
+    );
+    expect_error(
+        "[fragments]\nwalk = 3\n[stages.a]\nkind = \"command\"\nrun = \"true\"\n",
+        "2:8",
+        "fragments.walk: expected a table of stage keys, found integer",
+    );
+    expect_error(
+        "[fragments.f]\nparams.x = 1\n[stages.a]\nkind = \"command\"\nrun = \"true\"\nuse = \"f\"\n",
+        "6:7",
+        "stages.a.use: expected an array of fragment names, found string",
+    );
+    expect_error(
+        "[pipeline]\ninclude = [\"missing.toml\"]\n[stages.a]\nkind = \"command\"\nrun = \"true\"\n",
+        "2:12",
+        "pipeline.include[0]: file not found: pipelines/missing.toml",
+    );
+}
+
+#[test]
+fn an_included_file_holds_only_fragments() {
+    let ws = Ws::new();
+    ws.write(
+        "pipelines/lib.toml",
+        "[fragments.f]\nparams.x = 1\n\n[stages.b]\nkind = \"command\"\n",
+    );
+    ws.write(
+        "pipelines/bad.toml",
+        "[pipeline]\ninclude = [\"lib.toml\"]\n[stages.a]\nkind = \"command\"\nrun = \"true\"\n",
+    );
+    let r = ws.hw(&["dag", "pipelines/bad.toml"]);
+    assert_eq!(r.code, 2, "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        r.stderr.contains("pipelines/lib.toml:4:2:")
+            && r.stderr
+                .contains("an included file holds only [fragments.<name>] tables"),
+        "{}",
+        r.stderr
+    );
+}

@@ -1,5 +1,5 @@
-//! Loading a pipeline: parse the file, follow `extends`, apply `--set`, check the schema,
-//! let each stage kind check its own parameters, and resolve every input.
+//! Loading a pipeline: parse the file, follow `extends` and `include`, apply `--set`,
+//! check the schema, let each stage kind check its own parameters, and resolve every input.
 //!
 //! Every problem found is reported with file, line, column and key path; loading never
 //! panics and collects as many errors as it can in one pass.
@@ -198,6 +198,7 @@ fn load_with_extends(
     let id = sources.add(shown, text.clone());
     let mut doc = parse_document(sources, id, &text)?;
     chain.push(canonical(file));
+    include_fragments(&mut doc, file, root, sources)?;
 
     let extends = doc
         .as_table_mut()
@@ -247,6 +248,107 @@ fn load_with_extends(
     let mut base = load_with_extends(&base_path, root, sources, chain)?;
     base.merge(doc);
     Ok(base)
+}
+
+/// `[pipeline] include = ["fragments/walking.toml"]`: files of `[fragments.<name>]`
+/// tables (relative to the file that names them, like `extends`), merged under this file
+/// in the order listed, so that this file's own fragments win.
+fn include_fragments(
+    doc: &mut SVal,
+    file: &Path,
+    root: &Path,
+    sources: &mut Sources,
+) -> Result<(), Diagnostics> {
+    let include = doc
+        .as_table_mut()
+        .and_then(|t| t.get_mut("pipeline"))
+        .and_then(|p| p.value.as_table_mut())
+        .and_then(|p| p.remove("include"));
+    let Some(include) = include else {
+        return Ok(());
+    };
+    let Node::Array(items) = &include.value.node else {
+        return Err(Diagnostic::at(
+            sources,
+            &include.value.origin,
+            "pipeline.include",
+            format!(
+                "expected an array of file names, found {}",
+                include.value.type_name()
+            ),
+        )
+        .into());
+    };
+    let mut under: Option<SVal> = None;
+    for (i, item) in items.iter().enumerate() {
+        let key = format!("pipeline.include[{i}]");
+        let fragments = read_fragment_file(item, &key, file, root, sources)?;
+        match &mut under {
+            None => under = Some(fragments),
+            Some(u) => u.merge(fragments),
+        }
+    }
+    if let Some(mut merged) = under {
+        merged.origin = doc.origin.clone();
+        merged.merge(doc.clone());
+        *doc = merged;
+    }
+    Ok(())
+}
+
+/// One included file: a document of `[fragments.<name>]` tables and nothing else (it is
+/// not a pipeline: it has no stages, and includes nothing itself).
+fn read_fragment_file(
+    item: &SVal,
+    key: &str,
+    file: &Path,
+    root: &Path,
+    sources: &mut Sources,
+) -> Result<SVal, Diagnostics> {
+    let Some(name) = item.as_str() else {
+        return Err(Diagnostic::at(
+            sources,
+            &item.origin,
+            key,
+            format!("expected a file name (string), found {}", item.type_name()),
+        )
+        .into());
+    };
+    let path = file.parent().unwrap_or(Path::new(".")).join(name);
+    let shown = display_path(root, &path);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Err(Diagnostic::at(
+            sources,
+            &item.origin,
+            key,
+            format!("file not found: {shown}"),
+        )
+        .into());
+    };
+    let id = sources.add(shown.clone(), text.clone());
+    let included = parse_document(sources, id, &text)?;
+    let errors: Vec<Diagnostic> = included
+        .as_table()
+        .into_iter()
+        .flatten()
+        .filter(|(k, _)| *k != "fragments")
+        .map(|(k, e)| {
+            Diagnostic::at(
+                sources,
+                &e.key_origin,
+                k,
+                format!(
+                    "an included file holds only [fragments.<name>] tables ({shown} is included by {})",
+                    display_path(root, file)
+                ),
+            )
+        })
+        .collect();
+    if errors.is_empty() {
+        Ok(included)
+    } else {
+        Err(Diagnostics(errors))
+    }
 }
 
 fn canonical(p: &Path) -> PathBuf {

@@ -1,11 +1,15 @@
-//! Pipelines that compose: `[vars]`, `[defaults.<kind>]` and per-stage `matrix`, expanded
-//! into plain stages before any stage kind sees its parameters.
+//! Pipelines that compose: `[vars]`, `[fragments.<name>]` with a stage's `use`,
+//! `[defaults.<kind>]` and per-stage `matrix`, expanded into plain stages before any stage
+//! kind sees its parameters.
 //!
 //! - `[vars]`: named values. `"${name}"` as a whole string is replaced by the value itself
 //!   (any type, tables included); inside a longer string by its text. `${name.key}` reaches
 //!   into a table value.
 //! - `[defaults.<kind>]`: a table merged under every stage of that kind (the stage wins),
 //!   so shared blocks (a PPO configuration, a discriminator) are written once.
+//! - `[fragments.<name>]` and `use = ["a", "b"]` in a stage (or in `[defaults.<kind>]`):
+//!   named tables of stage keys merged under the stage, over its kind's defaults, in the
+//!   order listed (see `fragments.rs`).
 //! - `matrix = { robot = ["h1", "g1"], seed = [1, 2, 3] }` in a stage: one stage per
 //!   combination (DVC's `matrix`), named `<id>_<value>_<value>` in the order the keys are
 //!   written; matrix values are variables inside that stage. A table value names itself
@@ -17,24 +21,39 @@
 
 use std::collections::BTreeMap;
 
+use super::fragments::Fragments;
 use crate::core::diag::{Diagnostic, Origin, Sources};
 use crate::core::value::{Entry, Node, SVal};
 
-/// Expands the document's stages in place and removes `vars` and `defaults`.
+/// Expands the document's stages in place and removes `vars`, `fragments` and `defaults`.
 pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> {
     let mut errors = Vec::new();
     let Some(table) = doc.as_table_mut() else {
         return Ok(());
     };
     let vars = take_table(table, "vars", sources, &mut errors);
-    let defaults = take_table(table, "defaults", sources, &mut errors);
+    let mut fragments = Fragments::new(
+        take_table(table, "fragments", sources, &mut errors),
+        sources,
+    );
+    let mut defaults = take_table(table, "defaults", sources, &mut errors);
+    for (kind, d) in &mut defaults {
+        fragments.apply(d, &format!("defaults.{kind}"));
+    }
     let Some(stages_entry) = table.get_mut("stages") else {
+        errors.append(&mut fragments.errors);
         return finish(errors);
     };
     let Some(stages) = stages_entry.value.as_table_mut() else {
+        errors.append(&mut fragments.errors);
         return finish(errors);
     };
-    let templates = std::mem::take(stages);
+    let mut templates = std::mem::take(stages);
+    // Fragments first: they may bring `kind` and `matrix`, and their strings are templates.
+    for (id, entry) in &mut templates {
+        fragments.apply(&mut entry.value, &format!("stages.{id}"));
+    }
+    errors.append(&mut fragments.errors);
     let (instances, mut overrides) = instances(templates, sources, &mut errors);
     let mut out = instantiate(
         instances,

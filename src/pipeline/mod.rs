@@ -2,6 +2,7 @@
 
 pub mod config;
 pub mod expand;
+pub mod fragments;
 pub mod graph;
 pub mod hash;
 pub mod lock;

@@ -1,10 +1,11 @@
 //! The JSON Schema of the pipeline format (`hwcpipe schema`), for editors (Taplo / Even
 //! Better TOML) and CI checks. Each stage kind gives the schema of the type its `prepare`
 //! decodes; this assembles the document around them: `[pipeline]`, `[vars]`,
-//! `[defaults.<kind>]` and `[stages.<id>]`.
+//! `[fragments.<name>]`, `[defaults.<kind>]` and `[stages.<id>]`.
 //!
 //! The schema accepts what the loader accepts, so some checks stay the loader's:
-//! - no key is required, since `[defaults.<kind>]` and an `extends` base may supply it;
+//! - no key is required, since `[defaults.<kind>]`, a fragment and an `extends` base may
+//!   supply it;
 //! - any value may be a whole-string variable reference (`"${name}"`);
 //! - a stage without `kind` (an override of an `extends` base) is checked only for the
 //!   keys every stage has.
@@ -37,6 +38,11 @@ fn common_stage_keys(kinds: &[&str], resources: &Value) -> Value {
             "description": "One stage per combination of these values (DVC's matrix), named `<id>_<value>_...`; the values are variables inside the stage.",
             "type": "object",
             "additionalProperties": { "type": "array" },
+        },
+        "use": {
+            "description": "[fragments.<name>] merged under this table in this order (a later one wins), over [defaults.<kind>]; the table's own keys win.",
+            "type": "array",
+            "items": { "type": "string" },
         },
     })
 }
@@ -159,7 +165,7 @@ fn document(kinds: &[&str], resources: &Value, definitions: Map<String, Value>) 
         "additionalProperties": false,
         "properties": {
             "pipeline": {
-                "description": "The pipeline's name, seed and description, and the file it extends.",
+                "description": "The pipeline's name, seed and description, the file it extends and the fragment files it includes.",
                 "type": "object",
                 "additionalProperties": false,
                 "properties": {
@@ -169,12 +175,19 @@ fn document(kinds: &[&str], resources: &Value, definitions: Map<String, Value>) 
                     "description": { "type": "string" },
                     "extends": { "type": "string",
                                  "description": "A pipeline file (relative to this one) merged under this one." },
+                    "include": { "type": "array", "items": { "type": "string" },
+                                 "description": "Files of [fragments.<name>] tables only (relative to this one), merged under this one's fragments in this order." },
                     "resources": resources,
                 },
             },
             "vars": {
                 "description": "Named values; `\"${name}\"` as a whole string is replaced by the value, inside a string by its text.",
                 "type": "object",
+            },
+            "fragments": {
+                "description": "Named tables of stage keys (dotted keys as in a stage) that a stage, a [defaults.<kind>] or another fragment merges in with `use = [\"name\", ...]`.",
+                "type": "object",
+                "additionalProperties": { "$ref": "#/definitions/stage" },
             },
             "defaults": {
                 "description": "Per stage kind, a table merged under every stage of that kind (the stage wins).",
