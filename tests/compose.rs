@@ -343,7 +343,7 @@ fn an_included_file_of_fragments_is_shared_by_pipelines() {
 fn fragment_errors_point_at_the_use_entry_or_the_fragment() {
     expect_error(
         "[fragments.f]\nparams.x = 1\n[stages.a]\nkind = \"command\"\nrun = \"true\"\nuse = [\"f\", \"nope\"]\n",
-        "6:14",
+        "6:13",
         "stages.a.use[1]: unknown fragment `nope`",
     );
     expect_error(

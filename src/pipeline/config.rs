@@ -389,7 +389,7 @@ fn build(
                 &sources,
                 &entry.key_origin,
                 key,
-                "unknown key (a pipeline has [pipeline], [vars], [defaults.<kind>] and [stages.<id>] tables)",
+                "unknown key (a pipeline has [pipeline], [vars], [fragments.<name>], [defaults.<kind>] and [stages.<id>] tables)",
             ));
         }
     }
