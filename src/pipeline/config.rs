@@ -1,5 +1,5 @@
-//! Loading a pipeline: parse the file, follow `extends`, apply `--set`, check the schema,
-//! let each stage kind check its own parameters, and resolve every input.
+//! Loading a pipeline: parse the file, follow `extends` and `include`, apply `--set`,
+//! check the schema, let each stage kind check its own parameters, and resolve every input.
 //!
 //! Every problem found is reported with file, line, column and key path; loading never
 //! panics and collects as many errors as it can in one pass.
@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use super::stage::{InputDecl, InputKind, Params, Registry, Stage};
+use super::stage::{InputDecl, InputKind, Params, Registered, Registry, Stage};
 use crate::core::diag::{Diagnostic, Diagnostics, Origin, Sources};
 use crate::core::value::{Node, SVal, Seg, parse_document, path_string};
 
@@ -198,6 +198,7 @@ fn load_with_extends(
     let id = sources.add(shown, text.clone());
     let mut doc = parse_document(sources, id, &text)?;
     chain.push(canonical(file));
+    include_fragments(&mut doc, file, root, sources)?;
 
     let extends = doc
         .as_table_mut()
@@ -249,6 +250,107 @@ fn load_with_extends(
     Ok(base)
 }
 
+/// `[pipeline] include = ["fragments/walking.toml"]`: files of `[fragments.<name>]`
+/// tables (relative to the file that names them, like `extends`), merged under this file
+/// in the order listed, so that this file's own fragments win.
+fn include_fragments(
+    doc: &mut SVal,
+    file: &Path,
+    root: &Path,
+    sources: &mut Sources,
+) -> Result<(), Diagnostics> {
+    let include = doc
+        .as_table_mut()
+        .and_then(|t| t.get_mut("pipeline"))
+        .and_then(|p| p.value.as_table_mut())
+        .and_then(|p| p.remove("include"));
+    let Some(include) = include else {
+        return Ok(());
+    };
+    let Node::Array(items) = &include.value.node else {
+        return Err(Diagnostic::at(
+            sources,
+            &include.value.origin,
+            "pipeline.include",
+            format!(
+                "expected an array of file names, found {}",
+                include.value.type_name()
+            ),
+        )
+        .into());
+    };
+    let mut under: Option<SVal> = None;
+    for (i, item) in items.iter().enumerate() {
+        let key = format!("pipeline.include[{i}]");
+        let fragments = read_fragment_file(item, &key, file, root, sources)?;
+        match &mut under {
+            None => under = Some(fragments),
+            Some(u) => u.merge(fragments),
+        }
+    }
+    if let Some(mut merged) = under {
+        merged.origin = doc.origin.clone();
+        merged.merge(doc.clone());
+        *doc = merged;
+    }
+    Ok(())
+}
+
+/// One included file: a document of `[fragments.<name>]` tables and nothing else (it is
+/// not a pipeline: it has no stages, and includes nothing itself).
+fn read_fragment_file(
+    item: &SVal,
+    key: &str,
+    file: &Path,
+    root: &Path,
+    sources: &mut Sources,
+) -> Result<SVal, Diagnostics> {
+    let Some(name) = item.as_str() else {
+        return Err(Diagnostic::at(
+            sources,
+            &item.origin,
+            key,
+            format!("expected a file name (string), found {}", item.type_name()),
+        )
+        .into());
+    };
+    let path = file.parent().unwrap_or(Path::new(".")).join(name);
+    let shown = display_path(root, &path);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Err(Diagnostic::at(
+            sources,
+            &item.origin,
+            key,
+            format!("file not found: {shown}"),
+        )
+        .into());
+    };
+    let id = sources.add(shown.clone(), text.clone());
+    let included = parse_document(sources, id, &text)?;
+    let errors: Vec<Diagnostic> = included
+        .as_table()
+        .into_iter()
+        .flatten()
+        .filter(|(k, _)| *k != "fragments")
+        .map(|(k, e)| {
+            Diagnostic::at(
+                sources,
+                &e.key_origin,
+                k,
+                format!(
+                    "an included file holds only [fragments.<name>] tables ({shown} is included by {})",
+                    display_path(root, file)
+                ),
+            )
+        })
+        .collect();
+    if errors.is_empty() {
+        Ok(included)
+    } else {
+        Err(Diagnostics(errors))
+    }
+}
+
 fn canonical(p: &Path) -> PathBuf {
     std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf())
 }
@@ -287,7 +389,7 @@ fn build(
                 &sources,
                 &entry.key_origin,
                 key,
-                "unknown key (a pipeline has [pipeline], [vars], [defaults.<kind>] and [stages.<id>] tables)",
+                "unknown key (a pipeline has [pipeline], [vars], [fragments.<name>], [defaults.<kind>] and [stages.<id>] tables)",
             ));
         }
     }
@@ -395,6 +497,9 @@ fn valid_id(id: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
+/// One stage table into a stage: its kind, the keys every stage has (`needs`, `seed`,
+/// `resources`), the kind's own parameters and their resolved inputs. Errors of the
+/// common keys and the kind's parameters are reported together.
 fn build_stage(
     id: &str,
     entry: &crate::core::value::Entry,
@@ -404,118 +509,15 @@ fn build_stage(
     base_resources: &Resources,
 ) -> Result<StageDef, Vec<Diagnostic>> {
     let key = format!("stages.{}", path_string(&[Seg::Key(id.into())]));
-    if !valid_id(id) {
-        return Err(vec![Diagnostic::at(
-            sources,
-            &entry.key_origin,
-            &key,
-            "stage ids may use letters, digits, `_` and `-` only",
-        )]);
-    }
-    let Node::Table(table) = &entry.value.node else {
-        return Err(vec![Diagnostic::at(
-            sources,
-            &entry.value.origin,
-            &key,
-            format!("expected a table, found {}", entry.value.type_name()),
-        )]);
-    };
-    let known = || registry.names().join(", ");
-    let kind_entry = table.get("kind").ok_or_else(|| {
-        vec![
-            Diagnostic::at(sources, &entry.key_origin, &key, "missing key `kind`")
-                .note(format!("known stage kinds: {}", known())),
-        ]
-    })?;
-    let kind_name = kind_entry.value.as_str().ok_or_else(|| {
-        vec![Diagnostic::at(
-            sources,
-            &kind_entry.value.origin,
-            &format!("{key}.kind"),
-            format!("expected a string, found {}", kind_entry.value.type_name()),
-        )]
-    })?;
-    let registered = registry.find(kind_name).ok_or_else(|| {
-        vec![Diagnostic::at(
-            sources,
-            &kind_entry.value.origin,
-            &format!("{key}.kind"),
-            format!(
-                "unknown stage kind `{kind_name}` (known kinds: {})",
-                known()
-            ),
-        )]
-    })?;
+    let (table, registered) = stage_kind(id, entry, &key, sources, registry)?;
     let kind = registered.kind.as_ref();
 
     let mut errors = Vec::new();
-    let mut needs = Vec::new();
-    if let Some(n) = table.get("needs") {
-        match &n.value.node {
-            Node::Array(items) => {
-                for (i, item) in items.iter().enumerate() {
-                    match item.as_str() {
-                        Some(s) => needs.push(Dep {
-                            stage: s.to_string(),
-                            origin: item.origin.clone(),
-                            key: format!("{key}.needs[{i}]"),
-                        }),
-                        None => errors.push(Diagnostic::at(
-                            sources,
-                            &item.origin,
-                            &format!("{key}.needs[{i}]"),
-                            format!("expected a stage id (string), found {}", item.type_name()),
-                        )),
-                    }
-                }
-            }
-            _ => errors.push(Diagnostic::at(
-                sources,
-                &n.value.origin,
-                &format!("{key}.needs"),
-                format!(
-                    "expected an array of stage ids, found {}",
-                    n.value.type_name()
-                ),
-            )),
-        }
-    }
+    let needs = read_needs(table, &key, sources, &mut errors);
+    let seed = read_seed(table, &key, sources, &mut errors);
+    let resources = read_resources(table, id, sources, base_resources, &mut errors);
 
-    let mut seed = None;
-    if let Some(n) = table.get("seed") {
-        match &n.value.node {
-            Node::Leaf(toml::Value::Integer(i)) if *i >= 0 => seed = Some(*i as u64),
-            _ => errors.push(Diagnostic::at(
-                sources,
-                &n.value.origin,
-                &format!("{key}.seed"),
-                "expected a non-negative integer: the stage's own seed",
-            )),
-        }
-    }
-
-    let mut resources = base_resources.clone();
-    if let Some(r) = table.get("resources") {
-        match r.value.decode::<Resources>(
-            sources,
-            &[
-                Seg::Key("stages".into()),
-                Seg::Key(id.into()),
-                Seg::Key("resources".into()),
-            ],
-        ) {
-            Ok(own) => resources = own.over(base_resources),
-            Err(mut d) => errors.append(&mut d),
-        }
-    }
-
-    let mut rest = entry.value.clone();
-    if let Some(t) = rest.as_table_mut() {
-        t.remove("kind");
-        t.remove("needs");
-        t.remove("seed");
-        t.remove("resources");
-    }
+    let rest = kind_params(&entry.value);
     let params = Params {
         value: &rest,
         sources,
@@ -539,23 +541,192 @@ fn build_stage(
     if !errors.is_empty() {
         return Err(errors);
     }
-    let mut keyed = rest.to_toml();
-    if let Some(t) = keyed.as_table_mut() {
-        for k in kind.key_exempt() {
-            t.remove(*k);
-        }
-    }
     Ok(StageDef {
         id: id.to_string(),
         kind: kind.name().to_string(),
         code: registered.code.to_string(),
         seed,
         needs,
-        params: keyed,
+        params: keyed_params(&rest, kind),
         inputs,
         stage,
         resources,
     })
+}
+
+/// The stage table and its registered kind, once the id, the table and `kind` check out;
+/// without a kind nothing else can be checked, so these errors come alone.
+fn stage_kind<'e, 'r>(
+    id: &str,
+    entry: &'e crate::core::value::Entry,
+    key: &str,
+    sources: &Sources,
+    registry: &'r Registry,
+) -> Result<
+    (
+        &'e BTreeMap<String, crate::core::value::Entry>,
+        &'r Registered,
+    ),
+    Vec<Diagnostic>,
+> {
+    if !valid_id(id) {
+        return Err(vec![Diagnostic::at(
+            sources,
+            &entry.key_origin,
+            key,
+            "stage ids may use letters, digits, `_` and `-` only",
+        )]);
+    }
+    let Node::Table(table) = &entry.value.node else {
+        return Err(vec![Diagnostic::at(
+            sources,
+            &entry.value.origin,
+            key,
+            format!("expected a table, found {}", entry.value.type_name()),
+        )]);
+    };
+    let known = || registry.names().join(", ");
+    let kind_entry = table.get("kind").ok_or_else(|| {
+        vec![
+            Diagnostic::at(sources, &entry.key_origin, key, "missing key `kind`")
+                .note(format!("known stage kinds: {}", known())),
+        ]
+    })?;
+    let kind_name = kind_entry.value.as_str().ok_or_else(|| {
+        vec![Diagnostic::at(
+            sources,
+            &kind_entry.value.origin,
+            &format!("{key}.kind"),
+            format!("expected a string, found {}", kind_entry.value.type_name()),
+        )]
+    })?;
+    let registered = registry.find(kind_name).ok_or_else(|| {
+        vec![Diagnostic::at(
+            sources,
+            &kind_entry.value.origin,
+            &format!("{key}.kind"),
+            format!(
+                "unknown stage kind `{kind_name}` (known kinds: {})",
+                known()
+            ),
+        )]
+    })?;
+    Ok((table, registered))
+}
+
+/// `needs`: the stages this one waits for besides its `@` inputs, each with where it was
+/// written (a missing stage is reported there).
+fn read_needs(
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    key: &str,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> Vec<Dep> {
+    let mut needs = Vec::new();
+    let Some(n) = table.get("needs") else {
+        return needs;
+    };
+    let Node::Array(items) = &n.value.node else {
+        errors.push(Diagnostic::at(
+            sources,
+            &n.value.origin,
+            &format!("{key}.needs"),
+            format!(
+                "expected an array of stage ids, found {}",
+                n.value.type_name()
+            ),
+        ));
+        return needs;
+    };
+    for (i, item) in items.iter().enumerate() {
+        match item.as_str() {
+            Some(s) => needs.push(Dep {
+                stage: s.to_string(),
+                origin: item.origin.clone(),
+                key: format!("{key}.needs[{i}]"),
+            }),
+            None => errors.push(Diagnostic::at(
+                sources,
+                &item.origin,
+                &format!("{key}.needs[{i}]"),
+                format!("expected a stage id (string), found {}", item.type_name()),
+            )),
+        }
+    }
+    needs
+}
+
+/// The stage's own `seed`, when written.
+fn read_seed(
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    key: &str,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> Option<u64> {
+    let n = table.get("seed")?;
+    match &n.value.node {
+        Node::Leaf(toml::Value::Integer(i)) if *i >= 0 => Some(*i as u64),
+        _ => {
+            errors.push(Diagnostic::at(
+                sources,
+                &n.value.origin,
+                &format!("{key}.seed"),
+                "expected a non-negative integer: the stage's own seed",
+            ));
+            None
+        }
+    }
+}
+
+/// The stage's `resources` over the pipeline's.
+fn read_resources(
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    id: &str,
+    sources: &Sources,
+    base_resources: &Resources,
+    errors: &mut Vec<Diagnostic>,
+) -> Resources {
+    let Some(r) = table.get("resources") else {
+        return base_resources.clone();
+    };
+    match r.value.decode::<Resources>(
+        sources,
+        &[
+            Seg::Key("stages".into()),
+            Seg::Key(id.into()),
+            Seg::Key("resources".into()),
+        ],
+    ) {
+        Ok(own) => own.over(base_resources),
+        Err(mut d) => {
+            errors.append(&mut d);
+            base_resources.clone()
+        }
+    }
+}
+
+/// The stage table without the keys every stage has: what its kind decodes.
+fn kind_params(stage: &SVal) -> SVal {
+    let mut rest = stage.clone();
+    if let Some(t) = rest.as_table_mut() {
+        t.remove("kind");
+        t.remove("needs");
+        t.remove("seed");
+        t.remove("resources");
+    }
+    rest
+}
+
+/// The kind's parameters without its key-exempt ones (where or how, not what): what the
+/// cache key hashes.
+fn keyed_params(rest: &SVal, kind: &dyn super::stage::StageKind) -> toml::Value {
+    let mut keyed = rest.to_toml();
+    if let Some(t) = keyed.as_table_mut() {
+        for k in kind.key_exempt() {
+            t.remove(*k);
+        }
+    }
+    keyed
 }
 
 fn resolve_input(

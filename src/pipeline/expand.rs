@@ -1,11 +1,15 @@
-//! Pipelines that compose: `[vars]`, `[defaults.<kind>]` and per-stage `matrix`, expanded
-//! into plain stages before any stage kind sees its parameters.
+//! Pipelines that compose: `[vars]`, `[fragments.<name>]` with a stage's `use`,
+//! `[defaults.<kind>]` and per-stage `matrix`, expanded into plain stages before any stage
+//! kind sees its parameters.
 //!
 //! - `[vars]`: named values. `"${name}"` as a whole string is replaced by the value itself
 //!   (any type, tables included); inside a longer string by its text. `${name.key}` reaches
 //!   into a table value.
 //! - `[defaults.<kind>]`: a table merged under every stage of that kind (the stage wins),
 //!   so shared blocks (a PPO configuration, a discriminator) are written once.
+//! - `[fragments.<name>]` and `use = ["a", "b"]` in a stage (or in `[defaults.<kind>]`):
+//!   named tables of stage keys merged under the stage, over its kind's defaults, in the
+//!   order listed (see `fragments.rs`).
 //! - `matrix = { robot = ["h1", "g1"], seed = [1, 2, 3] }` in a stage: one stage per
 //!   combination (DVC's `matrix`), named `<id>_<value>_<value>` in the order the keys are
 //!   written; matrix values are variables inside that stage. A table value names itself
@@ -17,27 +21,66 @@
 
 use std::collections::BTreeMap;
 
+use super::fragments::Fragments;
 use crate::core::diag::{Diagnostic, Origin, Sources};
 use crate::core::value::{Entry, Node, SVal};
 
-/// Expands the document's stages in place and removes `vars` and `defaults`.
+/// Expands the document's stages in place and removes `vars`, `fragments` and `defaults`.
 pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> {
     let mut errors = Vec::new();
     let Some(table) = doc.as_table_mut() else {
         return Ok(());
     };
     let vars = take_table(table, "vars", sources, &mut errors);
-    let defaults = take_table(table, "defaults", sources, &mut errors);
+    let mut fragments = Fragments::new(
+        take_table(table, "fragments", sources, &mut errors),
+        sources,
+    );
+    let mut defaults = take_table(table, "defaults", sources, &mut errors);
+    for (kind, d) in &mut defaults {
+        fragments.apply(d, &format!("defaults.{kind}"));
+    }
     let Some(stages_entry) = table.get_mut("stages") else {
+        errors.append(&mut fragments.errors);
         return finish(errors);
     };
     let Some(stages) = stages_entry.value.as_table_mut() else {
+        errors.append(&mut fragments.errors);
         return finish(errors);
     };
-    let templates = std::mem::take(stages);
-    // Pass 1: every instance (its id, template and matrix values), and the partial tables
-    // that override one instance.
-    let mut instances: Vec<(String, Entry, BTreeMap<String, SVal>)> = Vec::new();
+    let mut templates = std::mem::take(stages);
+    // Fragments first: they may bring `kind` and `matrix`, and their strings are templates.
+    for (id, entry) in &mut templates {
+        fragments.apply(&mut entry.value, &format!("stages.{id}"));
+    }
+    errors.append(&mut fragments.errors);
+    let (instances, mut overrides) = instances(templates, sources, &mut errors);
+    let mut out = instantiate(
+        instances,
+        &mut overrides,
+        &defaults,
+        &vars,
+        sources,
+        &mut errors,
+    );
+    // Partial tables that match no instance are left for the loader, which reports the
+    // missing `kind` at their line.
+    out.extend(overrides);
+    *stages = out;
+    finish(errors)
+}
+
+/// A stage to make: its id, its template and its matrix values.
+type Made = (String, Entry, BTreeMap<String, SVal>);
+
+/// Pass 1: every instance (its id, template and matrix values), and the partial tables
+/// that override one instance.
+fn instances(
+    templates: BTreeMap<String, Entry>,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> (Vec<Made>, BTreeMap<String, Entry>) {
+    let mut instances: Vec<Made> = Vec::new();
     let mut overrides: BTreeMap<String, Entry> = BTreeMap::new();
     for (id, entry) in templates {
         let matrix = entry
@@ -80,8 +123,19 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
             instances.push((inst_id, e, values));
         }
     }
-    // Pass 2: defaults of the kind under the template, the instance's override over it,
-    // then every `${...}` with the vars and the instance's matrix values.
+    (instances, overrides)
+}
+
+/// Pass 2: defaults of the kind under the template, the instance's override over it,
+/// then every `${...}` with the vars and the instance's matrix values.
+fn instantiate(
+    instances: Vec<Made>,
+    overrides: &mut BTreeMap<String, Entry>,
+    defaults: &BTreeMap<String, SVal>,
+    vars: &BTreeMap<String, SVal>,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> BTreeMap<String, Entry> {
     let mut out: BTreeMap<String, Entry> = BTreeMap::new();
     for (inst_id, mut e, values) in instances {
         let kind = e
@@ -106,11 +160,7 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
             Err(d) => errors.push(d),
         }
     }
-    // Partial tables that match no instance are left for the loader, which reports the
-    // missing `kind` at their line.
-    out.extend(overrides);
-    *stages = out;
-    finish(errors)
+    out
 }
 
 fn finish(errors: Vec<Diagnostic>) -> Result<(), Vec<Diagnostic>> {
