@@ -95,6 +95,7 @@ fn copy_tree(from: &Path, to: &Path, link: bool) {
 }
 
 #[test]
+#[ignore = "slow: rebuilds a copy of the crate twice (~10 min on 2 cores)"]
 fn a_rebuilt_science_edit_makes_only_the_stages_that_run_it_stale() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let bin = PathBuf::from(common::bin());

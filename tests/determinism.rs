@@ -204,13 +204,21 @@ fn short_training_gives_the_committed_bits_on_any_x86_64_v3_or_v4_cpu() {
             "cannot make a mount namespace here (`unshare -m` failed)",
         ),
     }
+}
 
+#[test]
+#[ignore = "slow: replays the training on an emulated CPU (~150x slower)"]
+fn short_training_gives_the_committed_bits_on_an_emulated_avx2_only_cpu() {
+    let committed = std::fs::read_to_string(repo().join(LOCK)).expect("committed lock");
     if !cfg!(target_arch = "x86_64") {
         return skip("the AVX2-only run", "not an x86-64 host");
     }
     if have("qemu-x86_64", &["-version"]) {
         // Emulation is ~150x slower: the mocap stages (no SIMD dispatch) stay cached from
-        // the native run; the training stages run again on the emulated CPU.
+        // a native run; the training stages run again on the emulated CPU.
+        let native = workspace();
+        let (run, lock) = lock_via(&native, &[], &[]);
+        assert_same_lock("native run", &run, &lock, &committed);
         let (run, lock) = lock_via(
             &native,
             &["qemu-x86_64", "-cpu", "Haswell"],

@@ -300,7 +300,7 @@ fn a_changed_shipped_file_is_an_error_naming_it() {
     // An explicit `local` that does not exist is a located error.
     let ws = ws_with(&["01"], "local = \"no/such/dir\"\n");
     let r = run(&ws, None);
-    assert_eq!(r.code, 1);
+    assert_eq!(r.code, 2, "a config error");
     assert!(
         r.stderr.contains("fetch.toml:") && r.stderr.contains("local copy not found"),
         "{}",

@@ -331,3 +331,56 @@ fn no_import_circle_inside_a_module() {
         circles.join("\n")
     );
 }
+
+/// The slow checks the fast tier leaves out: `file: test (reason)` for each
+/// `#[ignore = "slow: ..."]` in tests/.
+fn slow_tests() -> String {
+    let tests = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests");
+    let mut files: Vec<_> = std::fs::read_dir(&tests)
+        .expect("tests/")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "rs"))
+        .collect();
+    files.sort();
+    let mut out = String::new();
+    for f in files {
+        let text = std::fs::read_to_string(&f).expect("read");
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let Some(why) = line
+                .trim()
+                .strip_prefix("#[ignore = \"slow: ")
+                .and_then(|r| r.strip_suffix("\"]"))
+            else {
+                continue;
+            };
+            let name = lines[i + 1..]
+                .iter()
+                .find_map(|l| l.trim().strip_prefix("fn "))
+                .and_then(|l| l.split('(').next())
+                .unwrap_or("?");
+            let file = f.file_name().and_then(|n| n.to_str()).unwrap_or("?");
+            out.push_str(&format!("- `tests/{file}`, `{name}`: {why}\n"));
+        }
+    }
+    out
+}
+
+#[test]
+fn the_testing_page_lists_every_slow_check() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/testing.md");
+    let text = std::fs::read_to_string(&path).expect("docs/testing.md");
+    let (begin, end) = ("<!-- slow:begin -->\n", "<!-- slow:end -->");
+    let start = text.find(begin).expect("slow:begin marker") + begin.len();
+    let stop = text[start..].find(end).expect("slow:end marker") + start;
+    let want = slow_tests();
+    assert!(
+        want.lines().count() >= 5,
+        "the slow tier lost its checks:\n{want}"
+    );
+    assert!(
+        text[start..stop] == want,
+        "docs/testing.md's list of slow checks differs from the #[ignore]s in tests/; it should read:\n{want}"
+    );
+}

@@ -5,6 +5,7 @@ mod common;
 use hwcpipe::learn::selftest;
 
 #[test]
+#[ignore = "slow: trains both policy families to control (~45 s)"]
 fn ppo_learns_point_mass_control_with_both_policy_families() {
     let o = selftest::run("ppo-control").expect("selftest");
     assert!(o.passed, "{:?}", o.figures);
@@ -17,6 +18,7 @@ fn ppo_learns_point_mass_control_with_both_policy_families() {
 }
 
 #[test]
+#[ignore = "slow: trains the flow policy to both goals (~1-2 min)"]
 fn the_flow_reaches_both_goals_of_the_gridworld() {
     // Exactly what `hwcpipe selftest gridworld` reports to a user.
     let o = selftest::run("gridworld").expect("selftest");

@@ -138,6 +138,7 @@ fn find(dir: &Path, name: &str) -> bool {
 }
 
 #[test]
+#[ignore = "slow: needs a Slurm cluster (sudo scripts/slurm-one-node.sh)"]
 fn stages_run_as_slurm_jobs_to_the_local_lock_and_a_cancelled_job_resumes() {
     if !cluster() {
         return;
@@ -227,6 +228,7 @@ fn stages_run_as_slurm_jobs_to_the_local_lock_and_a_cancelled_job_resumes() {
 }
 
 #[test]
+#[ignore = "slow: needs a Slurm cluster (sudo scripts/slurm-one-node.sh)"]
 fn a_failing_job_is_a_failed_stage_with_its_job_and_log_and_is_retried_when_asked() {
     if !cluster() {
         return;

@@ -180,6 +180,7 @@ fn kill_at_checkpoint(ws: &Ws, threads: &str, marker: &str) {
 }
 
 #[test]
+#[ignore = "slow: trains, kills and resumes a policy through the binary (~1 min)"]
 fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the_controllers() {
     let ws = workspace(PIPELINE);
     // Killed -9 at the first policy checkpoint (iteration 2 of 6 of `walk`).

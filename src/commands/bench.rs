@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 
-use super::Workspace;
+use super::workspace::Workspace;
 use crate::sim::world::{Physics, SimOptions};
 
 /// `hwcpipe bench engine`: wall time of a fully cached `hwcpipe run`.

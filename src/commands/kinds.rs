@@ -3,7 +3,7 @@
 use anyhow::Result;
 use serde_json::json;
 
-use super::print_json;
+use super::workspace::print_json;
 use crate::pipeline::hash::short;
 
 /// `hwcpipe schema`: the pipeline format's JSON Schema.

@@ -4,14 +4,6 @@
 //! store, the stage kinds, and the tools for robots, motions, rollouts, self-tests and
 //! benchmarks.
 
-use std::path::{Path, PathBuf};
-
-use anyhow::{Result, bail};
-
-use crate::core::diag::Diagnostics;
-use crate::pipeline::config::{self, Pipeline};
-use crate::pipeline::graph::Dag;
-
 mod bench;
 mod kinds;
 mod motion;
@@ -22,6 +14,7 @@ mod rollout;
 mod run;
 mod selftest;
 mod store;
+mod workspace;
 
 pub use bench::{BenchEnvArgs, bench_engine, bench_env, bench_learn};
 pub use kinds::{kinds, schema};
@@ -33,78 +26,7 @@ pub use rollout::{RolloutArgs, rollout};
 pub use run::{ExecutorChoice, RunArgs, run, stage_job};
 pub use selftest::selftest;
 pub use store::{gc, verify};
+pub use workspace::{ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, Workspace};
 
 /// The simulator a `--physics` flag names (clap parses it in `main.rs`).
 pub use crate::sim::world::Physics;
-
-/// Exit codes: 0 ok, 1 a stage or check failed, 2 bad configuration or usage, 130 interrupted.
-pub const EXIT_FAILED: i32 = 1;
-pub const EXIT_CONFIG: i32 = 2;
-pub const EXIT_INTERRUPTED: i32 = 130;
-
-/// A configuration error already printed in full; carries the exit code.
-#[derive(Debug)]
-pub struct ConfigError(pub Diagnostics);
-
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}", self.0)
-    }
-}
-
-impl std::error::Error for ConfigError {}
-
-pub struct Workspace {
-    pub root: PathBuf,
-    pub store_dir: PathBuf,
-}
-
-impl Workspace {
-    pub fn new(root: Option<PathBuf>, store: Option<PathBuf>) -> Result<Workspace> {
-        let root = match root {
-            Some(r) => std::path::absolute(&r)?,
-            None => std::env::current_dir()?,
-        };
-        if !root.is_dir() {
-            bail!("--root {}: not a directory", root.display());
-        }
-        let store_dir = match store {
-            Some(s) => std::path::absolute(s)?,
-            None => root.join(".hwcpipe"),
-        };
-        Ok(Workspace { root, store_dir })
-    }
-
-    /// A pipeline argument: as given (relative to the current directory), else under the root.
-    pub fn pipeline_path(&self, arg: Option<&Path>) -> PathBuf {
-        let arg = arg.map_or_else(
-            || PathBuf::from("pipelines/quickstart.toml"),
-            Path::to_path_buf,
-        );
-        if arg.is_absolute() || arg.exists() {
-            arg
-        } else {
-            self.root.join(arg)
-        }
-    }
-
-    pub fn load(&self, pipeline: Option<&Path>, sets: &[String]) -> Result<(Pipeline, Dag)> {
-        let file = self.pipeline_path(pipeline);
-        let p = config::load(
-            &file,
-            &config::LoadOptions {
-                root: &self.root,
-                sets,
-                registry: &crate::stages::registry(),
-            },
-        )
-        .map_err(ConfigError)?;
-        let dag = Dag::build(&p).map_err(ConfigError)?;
-        Ok((p, dag))
-    }
-}
-
-fn print_json(v: &impl serde::Serialize) -> Result<()> {
-    println!("{}", serde_json::to_string_pretty(v)?);
-    Ok(())
-}

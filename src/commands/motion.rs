@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use serde_json::json;
 
-use super::print_json;
+use super::workspace::print_json;
 
 /// `hwcpipe motion inspect`: what a clip holds, from the real parse and forward kinematics.
 pub fn motion_inspect(

@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{Result, bail};
 use serde_json::json;
 
-use super::{EXIT_FAILED, Workspace, print_json};
+use super::workspace::{EXIT_FAILED, Workspace, print_json};
 use crate::pipeline::config::display_path;
 use crate::pipeline::hash::short;
 use crate::pipeline::lock::{self, LockFile};

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 
-use super::Workspace;
+use super::workspace::Workspace;
 use crate::pipeline::config::display_path;
 use crate::pipeline::hash::short;
 use crate::pipeline::lock::{self, LockFile};

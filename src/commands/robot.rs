@@ -6,7 +6,7 @@ use anyhow::Result;
 use nalgebra::{Isometry3, Point3};
 use serde_json::json;
 
-use super::{Workspace, print_json};
+use super::workspace::{Workspace, print_json};
 use crate::robot::spec::Robot;
 
 /// `hwcpipe robot export --mjcf FILE`.

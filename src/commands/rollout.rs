@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
-use super::{Workspace, print_json};
+use super::workspace::{Workspace, print_json};
 use crate::env::config::EnvConfig;
 use crate::eval::rollout::{RolloutOptions, RolloutReport};
 use crate::sim::world::{Physics, SimOptions};

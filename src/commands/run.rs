@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 
-use super::{EXIT_FAILED, EXIT_INTERRUPTED, Workspace, print_json};
+use super::workspace::{EXIT_FAILED, EXIT_INTERRUPTED, Workspace, print_json};
 use crate::pipeline::config::display_path;
 use crate::pipeline::hash::short;
 use crate::pipeline::plan::{Planner, StageStatus, statuses};

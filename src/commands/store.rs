@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use serde_json::json;
 
-use super::{EXIT_FAILED, Workspace, print_json};
+use super::workspace::{EXIT_FAILED, Workspace, print_json};
 use crate::pipeline::lock::{self, LockFile};
 use crate::pipeline::store::{Store, WorkspaceLock, remove_dir_all_forced};
 

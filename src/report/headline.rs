@@ -7,7 +7,8 @@ use std::fmt::Write as _;
 
 use anyhow::Result;
 
-use super::{Source, esc, read_json};
+use super::html::esc;
+use super::source::{Source, read_json};
 
 /// The acceptance check: at least this share of the robots up for the whole episode ...
 pub const WALK_SUCCESS: f64 = 0.9;

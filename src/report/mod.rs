@@ -6,7 +6,13 @@
 
 pub mod filmstrip;
 pub mod headline;
+mod html;
 pub mod plots;
+mod source;
+
+pub use html::esc;
+pub use source::Source;
+use source::read_json;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -16,13 +22,6 @@ use anyhow::{Context, Result};
 
 use plots::Series;
 
-/// One stage output to report on.
-pub struct Source {
-    /// The stage name (`goal_tracking`, `eval`, ...).
-    pub label: String,
-    pub dir: PathBuf,
-}
-
 /// What `build` made.
 pub struct Built {
     pub html: String,
@@ -31,13 +30,6 @@ pub struct Built {
     pub plots: usize,
     /// Plots that had no data, by title.
     pub empty: Vec<String>,
-}
-
-pub fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
 }
 
 /// Builds the page; it ends in a marker where `hwcpipe report` puts the run facts (stage
@@ -332,11 +324,6 @@ impl Builder {
         }
         self.finish(s, "metrics", String::new(), 12)
     }
-}
-
-fn read_json(p: &Path) -> Result<serde_json::Value> {
-    let t = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-    serde_json::from_str(&t).with_context(|| format!("{}", p.display()))
 }
 
 fn floats(v: &serde_json::Value) -> Vec<f64> {
