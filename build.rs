@@ -132,9 +132,7 @@ fn closure(start: &str, texts: &BTreeMap<String, String>) -> BTreeSet<String> {
 /// The files one source file imports. Its `#[cfg(test)]` module is left out: tests do not
 /// run in a stage, and their `super::*` names the file itself, not its parent.
 fn imports(file: &str, text: &str, texts: &BTreeMap<String, String>) -> BTreeSet<String> {
-    let text = text
-        .find("\n#[cfg(test)]")
-        .map_or(text, |end| &text[..end]);
+    let text = text.find("\n#[cfg(test)]").map_or(text, |end| &text[..end]);
     let mut out = BTreeSet::new();
     let dir = match file.rsplit_once('/') {
         Some((d, _)) => d.to_string(),
