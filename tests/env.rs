@@ -728,3 +728,89 @@ fn a_warm_started_policy_acts_as_the_one_it_starts_from_and_then_learns_on() {
         .expect("refused");
     assert!(err.to_string().contains("this env has"), "{err}");
 }
+
+/// A gain rule of the preset, as (kp, kd).
+fn gain(cfg: &EnvConfig, pattern: &str) -> Option<(f64, f64)> {
+    cfg.gains
+        .iter()
+        .find(|g| g.pattern == pattern)
+        .map(|g| (g.stiffness, g.damping))
+}
+
+#[test]
+fn the_embedded_presets_carry_their_sources_numbers() {
+    use hwcpipe::env::config::{Noise, Rewards, SwingPoint};
+    use hwcpipe::learn::policy::PolicySpec;
+    use hwcpipe::learn::ppo::PpoConfig;
+
+    // presets/urg.toml, [robots.h1]: h1_config.py's gains and H1-only reward scales.
+    let h1 = EnvConfig::urg("h1_lower");
+    assert_eq!(gain(&h1, "knee"), Some((200.0, 4.0)));
+    assert_eq!(gain(&h1, "torso"), Some((300.0, 6.0)));
+    assert_eq!(h1.gains.len(), 6);
+    assert_eq!(h1.rewards.base_height_target, Some(1.05));
+    assert_eq!(h1.rewards.weights["collision"], -1.0);
+    assert_eq!(h1.rewards.weights["torques"], 0.0);
+    // [robots.g1]: g1_config.py's, for G1 and every robot not named h1*.
+    let g1 = EnvConfig::urg("g1_lower");
+    assert_eq!(gain(&g1, "knee"), Some((150.0, 4.0)));
+    assert_eq!(gain(&g1, "hip"), Some((100.0, 2.0)));
+    assert_eq!(g1.gains.len(), 3);
+    assert_eq!(g1.rewards.weights["dof_vel"], -1e-3);
+    assert_eq!(g1.rewards.weights["torques"], -1e-5);
+    assert_eq!(EnvConfig::urg("other").gains, g1.gains);
+    // [env], shared by both: unitree_rl_gym's rate, randomization, kicks; legged_gym's resets.
+    for cfg in [&h1, &g1] {
+        assert_eq!(cfg.profile, Profile::Urg);
+        assert_eq!(cfg.control_hz, Some(50.0));
+        assert_eq!(cfg.history, 1);
+        assert_eq!(cfg.randomization.friction, [0.1, 1.25]);
+        assert_eq!(cfg.randomization.base_mass, [-1.0, 3.0]);
+        assert_eq!((cfg.kicks.interval_s, cfg.kicks.max_speed), (5.0, 1.5));
+        assert_eq!(cfg.init.dof_pos_scale, [0.5, 1.5]);
+        assert!(cfg.init.random_episode_start);
+        assert!(cfg.commands.heading);
+        // The URG weights are the task's whole table: none of HWC-LoCo's is left over.
+        assert!(!cfg.rewards.weights.contains_key("torque_norm"));
+        assert_eq!(cfg.rewards.weights["dof_pos_excess"], -5.0);
+        assert_eq!(cfg.rewards.weights["contact"], 0.18);
+        assert_eq!(cfg.rewards.swing_height_of, SwingPoint::Link);
+        assert_eq!(cfg.rewards.soft_dof_limit, 0.9);
+        assert!(cfg.problems().is_empty(), "{:?}", cfg.problems());
+    }
+    assert_eq!(Rewards::urg(true).weights, h1.rewards.weights);
+    assert_eq!(Rewards::urg(false).weights, g1.rewards.weights);
+    // [env.noise]: unitree_rl_gym's levels, in raw units.
+    let n = Noise::unitree_rl_gym();
+    assert_eq!(
+        (n.dof_pos, n.dof_vel, n.ang_vel, n.gravity),
+        (0.01, 1.5, 0.2, 0.05)
+    );
+    assert_eq!(h1.noise.dof_vel, 1.5);
+    // [ppo]: NFPO Table S1's Unitree RL Gym column.
+    let ppo = PpoConfig::urg();
+    assert_eq!(
+        ppo.policy,
+        PolicySpec::Gaussian {
+            hidden: vec![96, 96, 64],
+            init_std: 0.8
+        }
+    );
+    assert_eq!(ppo.critic_hidden, vec![32]);
+    assert_eq!(ppo.learning_rate, 5e-4);
+    assert_eq!(ppo.entropy_coef, 1e-3);
+    assert!(ppo.problems().is_empty());
+
+    // presets/hwcloco.toml: r_T's alphas (A.2), Table 6's terms, Table 7's noise.
+    let r = Rewards::hwcloco();
+    assert_eq!(r.weights["tracking_lin_vel"], 1.0);
+    assert_eq!(r.weights["tracking_ang_vel"], 0.5);
+    assert_eq!(r.weights["dof_pos_limits"], -1e2);
+    assert_eq!(r.weights["collision"], -10.0);
+    assert_eq!(r.weights["stand"], 0.0);
+    assert_eq!(r.weights.len(), 9);
+    assert_eq!(EnvConfig::default().rewards.weights, r.weights);
+    let t7 = Noise::table7();
+    assert_eq!((t7.dof_pos, t7.ang_vel, t7.pd_gains), (0.04, 1.00, 0.20));
+    assert!(EnvConfig::uncertainty_set().problems().is_empty());
+}

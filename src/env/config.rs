@@ -182,70 +182,15 @@ impl EnvConfig {
     /// differ in a few reward scales and the PD gains; other robots get G1's): 50 Hz
     /// control, its rewards, noise, commands (+-1 m/s, heading mode), domain
     /// randomization (friction and base mass only), kicks every 5 s, reset ranges and
-    /// its random initial episode lengths.
+    /// its random initial episode lengths. The numbers are in `presets/urg.toml`.
     pub fn urg(robot: &str) -> EnvConfig {
-        let h1 = robot.starts_with("h1");
-        let gains: &[(&str, f64, f64)] = if h1 {
-            &[
-                ("hip", 150.0, 2.0),
-                ("knee", 200.0, 4.0),
-                ("ankle", 40.0, 2.0),
-                ("torso", 300.0, 6.0),
-                ("shoulder", 150.0, 2.0),
-                ("elbow", 100.0, 2.0),
-            ]
-        } else {
-            &[
-                ("hip", 100.0, 2.0),
-                ("knee", 150.0, 4.0),
-                ("ankle", 40.0, 2.0),
-            ]
-        };
-        EnvConfig {
-            profile: Profile::Urg,
-            control_hz: Some(50.0),
-            gains: gains
-                .iter()
-                .map(|(m, kp, kd)| GainRule {
-                    pattern: m.to_string(),
-                    stiffness: *kp,
-                    damping: *kd,
-                })
-                .collect(),
-            rewards: Rewards::urg(h1),
-            noise: Noise::unitree_rl_gym(),
-            history: 1,
-            commands: Commands {
-                vx: [-1.0, 1.0],
-                vy: [-1.0, 1.0],
-                wz: [-1.0, 1.0],
-                heading: true,
-                ..Commands::default()
-            },
-            randomization: Randomization {
-                friction: [0.1, 1.25],
-                base_mass: [-1.0, 3.0],
-                base_com: 0.0,
-                motor_strength: [1.0, 1.0],
-                action_delay: [0, 0],
-                link_mass: [1.0, 1.0],
-                gravity: 0.0,
-                ..Randomization::default()
-            },
-            kicks: Kicks {
-                interval_s: 5.0,
-                max_speed: 1.5,
-            },
-            init: Init {
-                yaw: 0.0,
-                position: 1.0,
-                dof_pos_scale: [0.5, 1.5],
-                base_velocity: 0.5,
-                random_episode_start: true,
-                ..Init::default()
-            },
-            ..EnvConfig::default()
-        }
+        // The preset's weights are the task's whole table, not additions to HWC-LoCo's.
+        super::presets::URG.decode_over(
+            &["env", super::presets::urg_robot(robot)],
+            &[],
+            &EnvConfig::default(),
+            &["rewards.weights"],
+        )
     }
 
     /// Reads an env file (the keys of this struct at the top level); errors name the
@@ -638,30 +583,20 @@ impl Default for Noise {
 }
 
 impl Noise {
-    /// HWC-LoCo Table 7: the uncertainty set's high-intensity sensor and PD-gain noise.
+    /// HWC-LoCo Table 7: the uncertainty set's high-intensity sensor and PD-gain noise
+    /// (`presets/hwcloco.toml`).
     pub fn table7() -> Noise {
-        Noise {
-            dof_pos: 0.04,
-            dof_vel: 0.30,
-            ang_vel: 1.00,
-            imu: 0.40,
-            gravity: 0.10,
-            pd_gains: 0.20,
-            ..Noise::default()
-        }
+        super::presets::HWCLOCO.decode_over(
+            &["uncertainty_set"],
+            &["noise"],
+            &Noise::default(),
+            &[],
+        )
     }
 
-    /// unitree_rl_gym's levels (the NFPO URG tasks), in raw units.
+    /// unitree_rl_gym's levels (the NFPO URG tasks), in raw units (`presets/urg.toml`).
     pub fn unitree_rl_gym() -> Noise {
-        Noise {
-            dof_pos: 0.01,
-            dof_vel: 1.5,
-            ang_vel: 0.2,
-            imu: 0.0,
-            gravity: 0.05,
-            pd_gains: 0.0,
-            ..Noise::default()
-        }
+        super::presets::URG.decode_over(&["env"], &["noise"], &Noise::default(), &[])
     }
 }
 
@@ -897,5 +832,100 @@ impl HeightSamples {
         xs.iter()
             .flat_map(|x| ys.iter().map(move |y| (*x, *y)))
             .collect()
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod old_presets {
+    use super::*;
+
+    pub(crate) fn urg(robot: &str) -> EnvConfig {
+        let h1 = robot.starts_with("h1");
+        let gains: &[(&str, f64, f64)] = if h1 {
+            &[
+                ("hip", 150.0, 2.0),
+                ("knee", 200.0, 4.0),
+                ("ankle", 40.0, 2.0),
+                ("torso", 300.0, 6.0),
+                ("shoulder", 150.0, 2.0),
+                ("elbow", 100.0, 2.0),
+            ]
+        } else {
+            &[
+                ("hip", 100.0, 2.0),
+                ("knee", 150.0, 4.0),
+                ("ankle", 40.0, 2.0),
+            ]
+        };
+        EnvConfig {
+            profile: Profile::Urg,
+            control_hz: Some(50.0),
+            gains: gains
+                .iter()
+                .map(|(m, kp, kd)| GainRule {
+                    pattern: m.to_string(),
+                    stiffness: *kp,
+                    damping: *kd,
+                })
+                .collect(),
+            rewards: crate::env::reward::old_presets::urg(h1),
+            noise: unitree_rl_gym(),
+            history: 1,
+            commands: Commands {
+                vx: [-1.0, 1.0],
+                vy: [-1.0, 1.0],
+                wz: [-1.0, 1.0],
+                heading: true,
+                ..Commands::default()
+            },
+            randomization: Randomization {
+                friction: [0.1, 1.25],
+                base_mass: [-1.0, 3.0],
+                base_com: 0.0,
+                motor_strength: [1.0, 1.0],
+                action_delay: [0, 0],
+                link_mass: [1.0, 1.0],
+                gravity: 0.0,
+                ..Randomization::default()
+            },
+            kicks: Kicks {
+                interval_s: 5.0,
+                max_speed: 1.5,
+            },
+            init: Init {
+                yaw: 0.0,
+                position: 1.0,
+                dof_pos_scale: [0.5, 1.5],
+                base_velocity: 0.5,
+                random_episode_start: true,
+                ..Init::default()
+            },
+            ..EnvConfig::default()
+        }
+    }
+
+    pub(crate) fn table7() -> Noise {
+        Noise {
+            dof_pos: 0.04,
+            dof_vel: 0.30,
+            ang_vel: 1.00,
+            imu: 0.40,
+            gravity: 0.10,
+            pd_gains: 0.20,
+            ..Noise::default()
+        }
+    }
+
+    /// unitree_rl_gym's levels (the NFPO URG tasks), in raw units.
+    pub(crate) fn unitree_rl_gym() -> Noise {
+        Noise {
+            dof_pos: 0.01,
+            dof_vel: 1.5,
+            ang_vel: 0.2,
+            imu: 0.0,
+            gravity: 0.05,
+            pd_gains: 0.0,
+            ..Noise::default()
+        }
     }
 }

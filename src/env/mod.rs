@@ -5,6 +5,7 @@
 
 pub mod config;
 pub mod locomotion;
+pub mod presets;
 pub mod reward;
 pub mod start_states;
 pub mod vec_env;

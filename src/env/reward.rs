@@ -64,19 +64,25 @@ impl Default for Rewards {
 
 impl Rewards {
     /// r_T (A.2) with alpha_1 = 1, alpha_2 = 0.5, and Table 6's safety and energy terms;
-    /// the stand reward is off (the recovery policy turns it on).
+    /// the stand reward is off (the recovery policy turns it on). The weights are in
+    /// `presets/hwcloco.toml`.
     pub fn hwcloco() -> Rewards {
-        let weights = [
-            ("tracking_lin_vel", 1.0),
-            ("tracking_ang_vel", 0.5),
-            ("dof_pos_limits", -1e2),
-            ("dof_acc", -1e-7),
-            ("dof_vel", -5e-4),
-            ("action_rate", -2e-3),
-            ("torque_norm", -1e-5),
-            ("collision", -10.0),
-            ("stand", 0.0),
-        ];
+        // Only the weights table is decoded: decoding a whole `Rewards` starts from its
+        // `Default`, which is this function.
+        Rewards {
+            weights: super::presets::HWCLOCO.decode_over(
+                &["rewards"],
+                &["weights"],
+                &BTreeMap::new(),
+                &[],
+            ),
+            ..Rewards::unweighted()
+        }
+    }
+
+    /// The settings every preset starts from, with no term weighted (`Default` is
+    /// HWC-LoCo's preset, so the presets cannot start from it).
+    fn unweighted() -> Rewards {
         Rewards {
             sigma_lin: 0.25,
             sigma_ang: 0.25,
@@ -90,46 +96,21 @@ impl Rewards {
             gait_period: 0.8,
             soft_dof_limit: 1.0,
             collision_force: 1.0,
-            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+            weights: BTreeMap::new(),
         }
     }
 
     /// unitree_rl_gym's reward scales (the NFPO URG tasks): its H1 config's, or G1's,
-    /// which adds torque and joint-velocity penalties and drops the collision one.
+    /// which adds torque and joint-velocity penalties and drops the collision one
+    /// (`presets/urg.toml`, over HWC-LoCo's settings but with only its own weights).
     pub fn urg(h1: bool) -> Rewards {
-        let (torques, dof_vel, collision) = if h1 {
-            (0.0, 0.0, -1.0)
-        } else {
-            (-1e-5, -1e-3, 0.0)
-        };
-        let weights = [
-            ("tracking_lin_vel", 1.0),
-            ("tracking_ang_vel", 0.5),
-            ("lin_vel_z", -2.0),
-            ("ang_vel_xy", -0.05),
-            ("orientation", -1.0),
-            ("base_height", -10.0),
-            ("dof_acc", -2.5e-7),
-            ("dof_vel", dof_vel),
-            ("action_rate", -0.01),
-            ("torques", torques),
-            ("collision", collision),
-            ("dof_pos_excess", -5.0),
-            ("alive", 0.15),
-            ("hip_pos", -1.0),
-            ("contact_no_vel", -0.2),
-            ("feet_swing_height", -20.0),
-            ("contact", 0.18),
-        ];
-        Rewards {
-            soft_dof_limit: 0.9,
-            base_height_target: Some(if h1 { 1.05 } else { 0.78 }),
-            swing_height_of: SwingPoint::Link,
-            foot_contact_force: 1.0,
-            collision_force: 0.1,
-            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
-            ..Rewards::hwcloco()
-        }
+        let robot = if h1 { "h1" } else { "g1" };
+        super::presets::URG.decode_over(
+            &["env", super::presets::urg_robot(robot)],
+            &["rewards"],
+            &Rewards::hwcloco(),
+            &["weights"],
+        )
     }
 }
 
@@ -487,5 +468,79 @@ mod tests {
         let excess = eval_term("dof_pos_excess", [0.0; 3], &[], q);
         assert!((excess - 0.7).abs() < 1e-12, "{excess}");
         assert_eq!(eval_term("dof_pos_excess", [0.0; 3], &[], [0.9, -0.9]), 0.0);
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod old_presets {
+    use super::*;
+
+    /// r_T (A.2) with alpha_1 = 1, alpha_2 = 0.5, and Table 6's safety and energy terms;
+    /// the stand reward is off (the recovery policy turns it on).
+    pub(crate) fn hwcloco() -> Rewards {
+        let weights = [
+            ("tracking_lin_vel", 1.0),
+            ("tracking_ang_vel", 0.5),
+            ("dof_pos_limits", -1e2),
+            ("dof_acc", -1e-7),
+            ("dof_vel", -5e-4),
+            ("action_rate", -2e-3),
+            ("torque_norm", -1e-5),
+            ("collision", -10.0),
+            ("stand", 0.0),
+        ];
+        Rewards {
+            sigma_lin: 0.25,
+            sigma_ang: 0.25,
+            scale_by_dt: true,
+            only_positive: true,
+            base_height_target: None,
+            feet_swing_height: 0.08,
+            swing_height_of: SwingPoint::Sole,
+            foot_contact_force: crate::sim::zmp::CONTACT_FORCE_N,
+            air_time_target: 0.5,
+            gait_period: 0.8,
+            soft_dof_limit: 1.0,
+            collision_force: 1.0,
+            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        }
+    }
+
+    /// unitree_rl_gym's reward scales (the NFPO URG tasks): its H1 config's, or G1's,
+    /// which adds torque and joint-velocity penalties and drops the collision one.
+    pub(crate) fn urg(h1: bool) -> Rewards {
+        let (torques, dof_vel, collision) = if h1 {
+            (0.0, 0.0, -1.0)
+        } else {
+            (-1e-5, -1e-3, 0.0)
+        };
+        let weights = [
+            ("tracking_lin_vel", 1.0),
+            ("tracking_ang_vel", 0.5),
+            ("lin_vel_z", -2.0),
+            ("ang_vel_xy", -0.05),
+            ("orientation", -1.0),
+            ("base_height", -10.0),
+            ("dof_acc", -2.5e-7),
+            ("dof_vel", dof_vel),
+            ("action_rate", -0.01),
+            ("torques", torques),
+            ("collision", collision),
+            ("dof_pos_excess", -5.0),
+            ("alive", 0.15),
+            ("hip_pos", -1.0),
+            ("contact_no_vel", -0.2),
+            ("feet_swing_height", -20.0),
+            ("contact", 0.18),
+        ];
+        Rewards {
+            soft_dof_limit: 0.9,
+            base_height_target: Some(if h1 { 1.05 } else { 0.78 }),
+            swing_height_of: SwingPoint::Link,
+            foot_contact_force: 1.0,
+            collision_force: 0.1,
+            weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+            ..hwcloco()
+        }
     }
 }
