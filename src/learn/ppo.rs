@@ -1142,21 +1142,3 @@ impl Ppo {
         Ok(())
     }
 }
-
-#[cfg(test)]
-pub(crate) mod old_presets {
-    use super::*;
-
-    /// NFPO Table S1's Unitree RL Gym column: a Gaussian actor [96, 96, 64] (initial std
-    /// 0.8, unitree_rl_gym's), a [32] critic, learning rate 5e-4.
-    pub(crate) fn urg() -> PpoConfig {
-        PpoConfig {
-            critic_hidden: vec![32],
-            learning_rate: 5e-4,
-            ..PpoConfig::nfpo(PolicySpec::Gaussian {
-                hidden: vec![96, 96, 64],
-                init_std: 0.8,
-            })
-        }
-    }
-}
