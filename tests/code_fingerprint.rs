@@ -104,7 +104,7 @@ fn a_rebuilt_science_edit_makes_only_the_stages_that_run_it_stale() {
     let profile = profile_dir.file_name().expect("profile").to_owned();
     let scratch = tempfile::tempdir().expect("tempdir");
     let copy = scratch.path().join("hwcpipe");
-    for dir in ["src", "vendor"] {
+    for dir in ["src", "vendor", "presets"] {
         copy_tree(&repo.join(dir), &copy.join(dir), false);
     }
     for f in ["build.rs", "Cargo.lock", "Cargo.toml"] {

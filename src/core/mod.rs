@@ -6,5 +6,6 @@ pub mod cancel;
 pub mod diag;
 pub mod files;
 pub mod permutation;
+pub mod preset;
 pub mod seed;
 pub mod value;

@@ -21,6 +21,7 @@ use super::nn::{
 use super::normalizer::Normalizer;
 use super::policy::{Actor, Critic, PolicySpec, noise};
 use crate::core::permutation::SignedPermutation;
+use crate::core::preset::Preset;
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -203,7 +204,7 @@ impl PpoConfig {
     /// 0.8, unitree_rl_gym's), a [32] critic, learning rate 5e-4 (`presets/urg.toml`'s
     /// `[ppo]`, over Table 10's defaults; its `policy` replaces the default's whole).
     pub fn urg() -> PpoConfig {
-        decode_embedded_preset(URG_PRESET, "ppo", &PpoConfig::default(), "policy")
+        URG_PRESET.decode_over(&["ppo"], &[], &PpoConfig::default(), &["policy"])
     }
 
     /// NFPO Table S1 (shared part), with the given policy.
@@ -223,46 +224,12 @@ impl PpoConfig {
     }
 }
 
-/// `presets/urg.toml` (its path from the repository root, and its text), whose `[ppo]`
-/// table is NFPO's URG column; `env::presets` embeds it too for the env half (the layers
-/// keep this module from importing `env`, hence the second embedding and the helper below).
-const URG_PRESET: (&str, &str) = ("presets/urg.toml", include_str!("../../presets/urg.toml"));
-
-/// Decodes the embedded preset's table `key` over `base` with the merge and decode the
-/// stage tables use (`core::value`); the preset's `replace_whole` entry replaces `base`'s
-/// rather than merging into it. Only for the embedded presets, never for user input: the
-/// files are ours, so a preset that does not decode is a bug (the tests decode it), and
-/// this panics naming the file, line and key rather than returning an error.
-fn decode_embedded_preset<T: Serialize + serde::de::DeserializeOwned>(
-    (file, text): (&str, &str),
-    key: &str,
-    base: &T,
-    replace_whole: &str,
-) -> T {
-    use crate::core::diag::{Diagnostics, Sources};
-    use crate::core::value::{SVal, Seg, parse_document};
-    let fail = |msg: String| -> ! { panic!("embedded preset {file}: {msg}") };
-    let mut sources = Sources::default();
-    let id = sources.add(file, text);
-    let root = parse_document(&sources, id, text)
-        .unwrap_or_else(|d| fail(Diagnostics::from(d).to_string()));
-    let over = root
-        .get(key)
-        .map(|e| e.value.clone())
-        .unwrap_or_else(|| fail(format!("no table {key}")));
-    let mut base_v = toml::Value::try_from(base)
-        .unwrap_or_else(|e| fail(format!("cannot apply the preset: {e}")));
-    if over.get(replace_whole).is_some()
-        && let Some(t) = base_v.as_table_mut()
-    {
-        t.remove(replace_whole);
-    }
-    let mut merged = SVal::from_toml(&base_v, &over.origin);
-    merged.merge(over);
-    merged
-        .decode(&sources, &[Seg::Key(key.into())])
-        .unwrap_or_else(|d| fail(Diagnostics(d).to_string()))
-}
+/// `presets/urg.toml`, whose `[ppo]` table is NFPO's URG column; `env::presets` embeds it
+/// too for the env half (the layers keep this module from importing `env`).
+const URG_PRESET: Preset = Preset {
+    file: "presets/urg.toml",
+    text: include_str!("../../presets/urg.toml"),
+};
 
 /// Per-frame encoder and the merger over all frames' encodings.
 #[derive(Module, Debug)]
