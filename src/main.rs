@@ -303,13 +303,8 @@ struct RolloutFlags {
     /// in +- FORCE_N, resampled every second. 0 (the default) pushes nothing.
     #[arg(long, default_value_t = 0.0, value_name = "FORCE_N", value_parser = non_negative)]
     push: f64,
-    /// Solver iterations per physics step (each rebuilds the multibody mass matrix).
-    #[arg(long, default_value_t = 1, value_parser = at_least_one)]
-    solver_iterations: usize,
-    /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
-    /// step on tree (default 30).
-    #[arg(long, value_parser = at_least_one)]
-    pgs_iterations: Option<usize>,
+    #[command(flatten)]
+    solver: SolverFlags,
     /// The simulator (tree or rapier); default: the env's `physics` key (for a trained
     /// policy, the backend it trained on). The other one is the sim2sim check.
     #[arg(long)]
@@ -319,6 +314,18 @@ struct RolloutFlags {
     record: Option<PathBuf>,
     #[arg(long)]
     json: bool,
+}
+
+/// The physics solver's effort, shared by `rollout` and `bench env`.
+#[derive(Args)]
+struct SolverFlags {
+    /// Solver iterations per physics step (each rebuilds the multibody mass matrix).
+    #[arg(long, default_value_t = 1, value_parser = at_least_one)]
+    solver_iterations: usize,
+    /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
+    /// step on tree (default 30).
+    #[arg(long, value_parser = at_least_one)]
+    pgs_iterations: Option<usize>,
 }
 
 #[derive(Args)]
@@ -334,12 +341,8 @@ struct BenchEnvFlags {
     steps: u64,
     #[arg(long, default_value_t = 0)]
     threads: usize,
-    #[arg(long, default_value_t = 1, value_parser = at_least_one)]
-    solver_iterations: usize,
-    /// Gauss-Seidel passes: per solver iteration on rapier (default 4), per physics
-    /// step on tree (default 30).
-    #[arg(long, value_parser = at_least_one)]
-    pgs_iterations: Option<usize>,
+    #[command(flatten)]
+    solver: SolverFlags,
     /// The simulator: tree or rapier (default: the default backend).
     #[arg(long)]
     physics: Option<Physics>,
@@ -394,8 +397,8 @@ impl From<RolloutFlags> for RolloutArgs {
             seed: f.seed,
             threads: f.threads,
             push: f.push,
-            solver_iterations: f.solver_iterations,
-            pgs_iterations: f.pgs_iterations,
+            solver_iterations: f.solver.solver_iterations,
+            pgs_iterations: f.solver.pgs_iterations,
             physics: f.physics,
             record: f.record,
             json: f.json,
@@ -411,8 +414,8 @@ impl From<BenchEnvFlags> for BenchEnvArgs {
             envs: f.envs,
             steps: f.steps,
             threads: f.threads,
-            solver_iterations: f.solver_iterations,
-            pgs_iterations: f.pgs_iterations,
+            solver_iterations: f.solver.solver_iterations,
+            pgs_iterations: f.solver.pgs_iterations,
             physics: f.physics,
             bare: f.bare,
             json: f.json,
