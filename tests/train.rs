@@ -501,6 +501,17 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
         "the page opens on the headline"
     );
     assert!(html.contains("<h3>eval: does it walk?</h3>") && html.contains("<h3>Budget</h3>"));
+    // Tables 2 and 3 as the paper lays them out, each beside the paper's rows.
+    for table in [
+        "<h3>eval: Table 2, terrains x speeds</h3>",
+        "<h3>eval: Table 3, pushes while standing</h3>",
+    ] {
+        assert!(html.contains(table), "no {table} in the headline");
+    }
+    assert!(
+        html.contains("<td>HWC-LoCo (paper)</td><td>99.13</td>"),
+        "Table 3 lacks the paper's row"
+    );
     let walks = if eval["stand"]["flat_forward"]["success_rate"].as_f64() >= Some(0.9)
         && eval["stand"]["flat_forward"]["vx_abs_error"].as_f64() <= Some(0.25)
     {

@@ -22,24 +22,30 @@ struct Frame {
 
 /// Seconds between the panels of a strip.
 pub const EVERY_S: f64 = 0.5;
-/// The longest stretch a strip shows (s).
-const MAX_S: f64 = 12.0;
+/// The longest stretch a full strip shows (s): an evaluation episode.
+pub const EPISODE_S: f64 = 12.0;
 /// A gap this long between scene messages ends the first episode (the retargeting
 /// preview puts its clips 1 s apart).
 const GAP_S: f64 = 0.5;
 
-/// The strip of `path`'s first episode on `scene_topic`, or None when the recording has
-/// no such scene. `contacts_topic` carries `{"feet": [{"position", "in_contact"}]}`.
-pub fn from_recording(
-    path: &Path,
-    scene_topic: &str,
-    contacts_topic: Option<&str>,
-) -> Result<Option<String>> {
-    let frames = read(path, scene_topic, contacts_topic)?;
+/// What a strip is drawn from: a recording's scene and contact topics, and how much of
+/// its first episode to show.
+pub struct StripSpec<'a> {
+    pub scene_topic: &'a str,
+    /// Carries `{"feet": [{"position", "in_contact"}]}`.
+    pub contacts_topic: Option<&'a str>,
+    /// The strip ends after this many seconds.
+    pub seconds: f64,
+}
+
+/// The strip of `path`'s first episode, or None when the recording has no such scene.
+pub fn from_recording(path: &Path, spec: &StripSpec<'_>) -> Result<Option<String>> {
+    let frames = read(path, spec)?;
     Ok(draw(&frames))
 }
 
-fn read(path: &Path, scene_topic: &str, contacts_topic: Option<&str>) -> Result<Vec<Frame>> {
+fn read(path: &Path, spec: &StripSpec<'_>) -> Result<Vec<Frame>> {
+    let (scene_topic, contacts_topic) = (spec.scene_topic, spec.contacts_topic);
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let mut frames: Vec<Frame> = Vec::new();
     let mut contacts: Vec<(u64, Vec<[f64; 3]>)> = Vec::new();
@@ -63,7 +69,7 @@ fn read(path: &Path, scene_topic: &str, contacts_topic: Option<&str>) -> Result<
         if topic != scene_topic {
             continue;
         }
-        if last_s.is_some_and(|l| t - l > GAP_S) || t > MAX_S + 1e-9 {
+        if last_s.is_some_and(|l| t - l > GAP_S) || t > spec.seconds + 1e-9 {
             break;
         }
         last_s = Some(t);

@@ -7,8 +7,10 @@
 pub mod filmstrip;
 pub mod headline;
 mod html;
+mod paper;
 pub mod plots;
 mod source;
+mod tables;
 
 pub use html::esc;
 pub use source::Source;
@@ -30,15 +32,22 @@ pub struct Built {
     pub plots: usize,
     /// Plots that had no data, by title.
     pub empty: Vec<String>,
+    /// The headline's filmstrip of the walking controller (SVG), where there is one.
+    pub filmstrip: Option<String>,
 }
 
 /// Builds the page; it ends in a marker where `hwcpipe report` puts the run facts (stage
 /// keys, cache status, run times) with `with_run_section`.
 pub fn build(title: &str, sources: &[Source]) -> Result<Built> {
     let mut b = Builder::default();
-    if let Some((html, md)) = headline::section(sources)? {
-        b.sections.push(("Headline".into(), html));
-        let _ = writeln!(b.markdown, "## Headline\n\n{md}");
+    let mut filmstrip = None;
+    if let Some(h) = headline::section(sources)? {
+        b.sections.push(("Headline".into(), h.html));
+        let _ = writeln!(b.markdown, "## Headline\n\n{}", h.markdown);
+        if let Some(svg) = h.filmstrip {
+            b.plots += 1;
+            filmstrip = Some(svg);
+        }
     }
     for s in sources {
         b.source(s)
@@ -69,6 +78,7 @@ pub fn build(title: &str, sources: &[Source]) -> Result<Built> {
         markdown,
         plots: b.plots,
         empty: b.empty,
+        filmstrip,
     })
 }
 
@@ -83,7 +93,9 @@ const STYLE: &str = "body{font-family:sans-serif;margin:24px auto;max-width:1200
 nav a{margin-right:10px}section{margin-top:28px}.plots{display:flex;flex-wrap:wrap;gap:8px}figure{margin:0}\
 table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #bbb;padding:3px 8px;\
 text-align:right;font-size:13px}th{background:#eee}td:first-child,th:first-child{text-align:left}\
-.note{color:#666;font-size:13px}.strip{overflow-x:auto;margin:6px 0}";
+.note{color:#666;font-size:13px}.strip{overflow-x:auto;margin:6px 0}\
+tr.group td{background:#f6f6f6;font-style:italic;text-align:left}tr.ref td{color:#777}\
+table.paper th{font-weight:normal}";
 
 #[derive(Default)]
 struct Builder {
@@ -222,7 +234,11 @@ impl Builder {
 
     fn evaluation(&mut self, s: &Source) -> Result<()> {
         let md = std::fs::read_to_string(s.dir.join("tables.md"))?;
-        let mut body = markdown_tables_to_html(&md);
+        // Table 2 and 3 are in the headline; every cell with its spread folds away here.
+        let mut body = format!(
+            "<details><summary>every scenario, with its spread over seeds</summary>{}</details>",
+            markdown_tables_to_html(&md)
+        );
         // Figure 2: the share of goal-tracking steps against the selector's alpha.
         let m: serde_json::Value = read_json(&s.dir.join("metrics.json"))?;
         let mut by_scenario: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
@@ -296,7 +312,12 @@ impl Builder {
         {
             let name = f.file_stem().and_then(|n| n.to_str()).unwrap_or("?");
             let title = format!("{name}: filmstrip");
-            let svg = filmstrip::from_recording(f, "/robot/scene", Some("/robot/contacts"))?;
+            let spec = filmstrip::StripSpec {
+                scene_topic: "/robot/scene",
+                contacts_topic: Some("/robot/contacts"),
+                seconds: filmstrip::EPISODE_S,
+            };
+            let svg = filmstrip::from_recording(f, &spec)?;
             self.strip(&mut body, &title, svg);
         }
         let _ = writeln!(self.markdown, "## {}\n\n{md}\n", s.label);
@@ -307,24 +328,72 @@ impl Builder {
 
     fn metrics_only(&mut self, s: &Source) -> Result<()> {
         if s.dir.join("clips.json").is_file() {
-            // The whole-set figures in view; the per-clip ones fold away below them.
-            let m = flat_metrics(&s.dir)?;
-            let mut body = String::from("<table><tr><th>metric</th><th>value</th></tr>");
-            for (k, v) in m.iter().filter(|(k, _)| !k.starts_with("per_clip.")) {
-                let _ = write!(body, "<tr><td>{}</td><td>{}</td></tr>", esc(k), fmt_num(*v));
-            }
-            body.push_str("</table>");
-            let preview = s.dir.join("preview.mcap");
-            if preview.is_file() {
-                let title = "first recorded clip: the robot (blue) and the scaled human (orange)";
-                let svg = filmstrip::from_recording(&preview, "/retarget/scene", None)?;
-                self.strip(&mut body, title, svg);
-            }
-            return self.finish(s, "retargeting quality", body, 12);
+            return self.retargeting(s);
         }
         self.finish(s, "metrics", String::new(), 12)
     }
+
+    /// Retargeting as a picture: the robot beside the scaled human, the error per
+    /// keypoint, a few whole-set figures; every metric folds away below.
+    fn retargeting(&mut self, s: &Source) -> Result<()> {
+        let m = flat_metrics(&s.dir)?;
+        let mut body = String::new();
+        let preview = s.dir.join("preview.mcap");
+        if preview.is_file() {
+            let title = "first recorded clip: the robot (blue) and the scaled human (orange)";
+            let spec = filmstrip::StripSpec {
+                scene_topic: "/retarget/scene",
+                contacts_topic: None,
+                seconds: filmstrip::EPISODE_S,
+            };
+            let svg = filmstrip::from_recording(&preview, &spec)?;
+            self.strip(&mut body, title, svg);
+        }
+        let per_keypoint: Vec<(String, f64)> = m
+            .iter()
+            .filter_map(|(k, v)| {
+                let name = k.strip_prefix("overall.keypoint_errors_m.")?;
+                Some((name.replace('_', " "), *v))
+            })
+            .collect();
+        let title = "keypoint error over all frames (m)";
+        body.push_str("<div class=\"plots\">");
+        let svg = plots::bars(
+            title,
+            "mean distance to the scaled human (m)",
+            &per_keypoint,
+        )?;
+        self.plot(&mut body, title, svg);
+        body.push_str("</div><table><tr><th>whole set</th><th>value</th></tr>");
+        for (key, what) in RETARGET_FIGURES {
+            if let Some(v) = m.get(*key) {
+                let _ = write!(body, "<tr><td>{what}</td><td>{}</td></tr>", fmt_num(*v));
+            }
+        }
+        body.push_str("</table>");
+        self.finish(s, "retargeting quality", body, 12)
+    }
 }
+
+/// The retargeting figures the report shows in view (key, what it means).
+const RETARGET_FIGURES: &[(&str, &str)] = &[
+    ("clips", "clips"),
+    ("frames", "frames"),
+    ("overall.mean_keypoint_error_m", "mean keypoint error (m)"),
+    (
+        "overall.mean_fitted_keypoint_error_m",
+        "mean error of the fitted keypoints (m)",
+    ),
+    (
+        "overall.frames_at_joint_limit",
+        "share of frames with a joint at its limit",
+    ),
+    ("overall.stance_skating_mps", "stance-foot skating (m/s)"),
+    (
+        "overall.max_penetration_m",
+        "deepest ground penetration (m)",
+    ),
+];
 
 fn floats(v: &serde_json::Value) -> Vec<f64> {
     v.as_array()

@@ -163,3 +163,59 @@ pub fn histograms(title: &str, edges: &[f64], sets: &[(&str, &[u64])]) -> Result
     )?;
     Ok(Some(svg))
 }
+
+/// Horizontal bars, one labelled bar per entry (retargeting's per-keypoint errors);
+/// `None` when no value is finite.
+pub fn bars(title: &str, x_desc: &str, entries: &[(String, f64)]) -> Result<Option<String>> {
+    let top = entries
+        .iter()
+        .map(|(_, v)| *v)
+        .filter(|v| v.is_finite())
+        .fold(f64::NAN, f64::max);
+    if !top.is_finite() {
+        return Ok(None);
+    }
+    let n = entries.len();
+    let label = |y: &f64| {
+        let i = y.round();
+        let near = (y - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < n;
+        if near {
+            entries[i as usize].0.clone()
+        } else {
+            String::new()
+        }
+    };
+    let mut svg = String::new();
+    {
+        let size = (SIZE.0, 70 + 20 * n as u32);
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut c = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(110)
+            .build_cartesian_2d(0.0..(top.max(1e-9) * 1.1), -0.5..(n as f64 - 0.5))
+            .map_err(err)?;
+        c.configure_mesh()
+            .x_desc(x_desc)
+            .y_labels(2 * n)
+            .y_label_formatter(&label)
+            .disable_y_mesh()
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(err)?;
+        let col = COLORS[0].mix(0.8).filled();
+        let rects = entries
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.1.is_finite())
+            .map(|(i, e)| {
+                let y = i as f64;
+                Rectangle::new([(0.0, y - 0.35), (e.1, y + 0.35)], col)
+            });
+        c.draw_series(rects).map_err(err)?;
+        root.present().map_err(err)?;
+    }
+    Ok(Some(svg))
+}

@@ -2,8 +2,9 @@
 //! curves, uncertainty-set distributions, retargeting quality) as one self-contained HTML
 //! page and a Markdown summary, from the outputs of the stages it names.
 //!
-//! Outputs: `report.html`, `summary.md`, and `metrics.json` (`plots`, `empty_plots`:
-//! plots left out for want of data). `hwcpipe report PIPELINE` adds the run facts
+//! Outputs: `report.html`, `summary.md`, `filmstrip.svg` (the best walker on flat
+//! ground, where an evaluation recorded one) and `metrics.json` (`plots`,
+//! `empty_plots`: plots left out for want of data). `hwcpipe report PIPELINE` adds the run facts
 //! (stage keys, cache status, run times), which are not content and so stay out of the
 //! artifact.
 
@@ -94,6 +95,10 @@ impl Stage for ReportStage {
         let out = &ctx.out_dir;
         crate::core::files::write(out.join("report.html"), &built.html)?;
         crate::core::files::write(out.join("summary.md"), &built.markdown)?;
+        // The walking controller's filmstrip on its own, for a README or a paper draft.
+        if let Some(svg) = &built.filmstrip {
+            crate::core::files::write(out.join("filmstrip.svg"), svg)?;
+        }
         crate::core::files::write(
             out.join("metrics.json"),
             serde_json::to_string_pretty(&json!({
