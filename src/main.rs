@@ -89,6 +89,17 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Copies a trained controller's acting files (weights, env settings, ONNX actor; not
+    /// its curves, metrics or discriminator) out of the store into DIR, with a
+    /// provenance.toml naming the stage and the lock whose hashes vouch for them.
+    Export {
+        pipeline: PathBuf,
+        stage: String,
+        /// A new or empty folder (e.g. models/quickstart/hwcloco).
+        dir: PathBuf,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
     /// Re-hash every stored object; fail naming any that is corrupted.
     Verify {
         #[arg(long)]
@@ -286,8 +297,10 @@ struct RolloutFlags {
     /// no randomization.
     #[arg(long, value_name = "ENV.toml")]
     env: Option<PathBuf>,
-    /// stand (PD to the default pose), zero (no joint torque), or a policy checkpoint
-    /// directory.
+    /// stand (PD to the standing pose, stand gains), hold (PD to the default pose with
+    /// the walking gains: a policy that outputs zero), zero (no joint torque), or a
+    /// trained controller's folder: a train_policy or train_selector output (such as
+    /// models/quickstart/hwcloco) or a checkpoint.
     #[arg(long, default_value = "stand")]
     controller: String,
     #[arg(long, default_value_t = 10.0, value_parser = positive)]
@@ -572,6 +585,12 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
             ref sets,
             json,
         } => commands::show(&ws()?, Some(pipeline), sets, stage, json),
+        Cmd::Export {
+            ref pipeline,
+            ref stage,
+            ref dir,
+            ref sets,
+        } => commands::export(&ws()?, pipeline, sets, stage, dir),
         Cmd::Verify { json } => commands::verify(&ws()?, json),
         Cmd::Gc {
             ref pipelines,

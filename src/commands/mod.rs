@@ -1,10 +1,11 @@
 //! The bodies of the CLI commands: load, plan, run, print. `main.rs` only parses flags
 //! and calls one function here per subcommand, so the binary needs nothing else of the
 //! library. One file per concept: running a pipeline, looking at one, its report, the
-//! store, the stage kinds, and the tools for robots, motions, rollouts, self-tests and
+//! store, the stage kinds, exporting a trained controller, and the tools for robots, motions, rollouts, self-tests and
 //! benchmarks.
 
 mod bench;
+mod export;
 mod kinds;
 mod motion;
 mod pipeline;
@@ -17,6 +18,7 @@ mod store;
 mod workspace;
 
 pub use bench::{BenchEnvArgs, bench_engine, bench_env, bench_learn};
+pub use export::{PROVENANCE, Provenance, export, is_training_record};
 pub use kinds::{kinds, schema};
 pub use motion::motion_inspect;
 pub use pipeline::{dag, diff, show, status};
