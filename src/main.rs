@@ -209,6 +209,21 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Training throughput on a pipeline's own recipe: one train_policy stage for a few
+    /// iterations in a temporary store; samples/s and where the time went.
+    Train {
+        #[arg(default_value = "pipelines/quickstart.toml")]
+        pipeline: PathBuf,
+        #[arg(long, default_value = "goal_tracking")]
+        stage: String,
+        #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u64).range(1..))]
+        iterations: u64,
+        /// Worker threads (default: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Simulation throughput: env steps/s and physics steps/s of the stand controller.
     Env(BenchEnvFlags),
     /// Wall time of a fully cached `hwcpipe run`.
@@ -632,7 +647,8 @@ fn motion(what: MotionCmd) -> anyhow::Result<i32> {
     }
 }
 
-/// `hwcpipe bench ...`: only `bench env` reads the workspace; the others run anywhere.
+/// `hwcpipe bench ...`: `bench env` and `bench train` read the workspace; the others run
+/// anywhere.
 fn bench(what: BenchCmd, ws: impl Fn() -> anyhow::Result<Workspace>) -> anyhow::Result<i32> {
     match what {
         BenchCmd::Engine {
@@ -646,6 +662,13 @@ fn bench(what: BenchCmd, ws: impl Fn() -> anyhow::Result<Workspace>) -> anyhow::
             only,
             json,
         } => commands::bench_learn(batch, repeat, only.as_deref(), json),
+        BenchCmd::Train {
+            pipeline,
+            stage,
+            iterations,
+            threads,
+            json,
+        } => commands::bench_train(&ws()?, &pipeline, &stage, iterations, threads, json),
         BenchCmd::Env(f) => commands::bench_env(&ws()?, &f.into()),
     }
 }

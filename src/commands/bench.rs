@@ -15,6 +15,25 @@ pub fn bench_learn(batch: usize, repeat: usize, only: Option<&str>, json: bool) 
     crate::bench::learn(batch, repeat, only, json)
 }
 
+/// `hwcpipe bench train`: a training stage of a pipeline for a few iterations.
+pub fn bench_train(
+    ws: &Workspace,
+    pipeline: &std::path::Path,
+    stage: &str,
+    iterations: u64,
+    threads: usize,
+    json: bool,
+) -> Result<i32> {
+    crate::bench::train(&crate::bench::TrainBench {
+        root: &ws.root,
+        pipeline,
+        stage,
+        iterations,
+        threads,
+        json,
+    })
+}
+
 /// `hwcpipe bench env`'s flags, as the command line gives them.
 pub struct BenchEnvArgs {
     pub robot: String,

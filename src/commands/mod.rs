@@ -17,7 +17,7 @@ mod selftest;
 mod store;
 mod workspace;
 
-pub use bench::{BenchEnvArgs, bench_engine, bench_env, bench_learn};
+pub use bench::{BenchEnvArgs, bench_engine, bench_env, bench_learn, bench_train};
 pub use export::{PROVENANCE, Provenance, export, is_training_record};
 pub use kinds::{kinds, schema};
 pub use motion::motion_inspect;

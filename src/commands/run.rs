@@ -83,6 +83,7 @@ pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32
         grace: args.grace,
         threads: args.threads,
         executor,
+        write_lock: true,
     };
     let report = run::run(&p, &dag, &store, &opts, cancel, |r: &StageReport, mp| {
         if json_out {

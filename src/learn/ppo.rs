@@ -19,7 +19,7 @@ use super::nn::{
     train_device, values, vector,
 };
 use super::normalizer::Normalizer;
-use super::policy::{Actor, Critic, PolicySpec, noise};
+use super::policy::{Actor, Critic, PolicySpec};
 use crate::core::permutation::SignedPermutation;
 use crate::core::preset::Preset;
 
@@ -346,6 +346,20 @@ fn normalized_advantages(adv: &[f32]) -> Vec<f32> {
         + 1e-8;
     adv.iter()
         .map(|v| ((*v as f64 - mean_adv) / std_adv) as f32)
+        .collect()
+}
+
+/// Rows per block when a batch is split for inference: enough for the matrix kernels to
+/// run at speed, few enough that 2 to 16 cores share a rollout's 512 envs.
+const INFERENCE_ROWS: usize = 64;
+
+/// `f(start, end)` on consecutive row blocks of `0..n`, in parallel, in order.
+fn by_row_blocks<T: Send>(n: usize, f: impl Fn(usize, usize) -> T + Sync) -> Vec<T> {
+    use rayon::prelude::*;
+    let blocks = n.div_ceil(INFERENCE_ROWS).max(1);
+    (0..blocks)
+        .into_par_iter()
+        .map(|k| f(k * INFERENCE_ROWS, ((k + 1) * INFERENCE_ROWS).min(n)))
         .collect()
 }
 
@@ -717,22 +731,39 @@ impl Ppo {
     }
 
     /// Stochastic actions and their log-probabilities for a batch of actor observations.
+    /// The noise is drawn for the whole batch first (one stream, in env order); the
+    /// networks then run on row blocks in parallel, which changes no bit: every op acts on
+    /// a row alone and a product's sums follow its depth only (`crate::numerics`).
     pub fn act(&mut self, actor_obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let d = self.obs_norm.dim();
         let n = actor_obs.len() / d.max(1);
-        let obs = matrix(
-            self.normalized(&self.obs_norm, actor_obs),
-            n,
-            d,
-            &self.device,
-        );
-        let z = noise(&mut self.rng, n, self.act_dim, &self.device);
+        let z = super::nn::normals(&mut self.rng, n * self.act_dim);
         let model = self.model.valid();
-        let feats = self.actor_input(&model, obs);
-        let a = model.actor.act(feats.clone(), z, self.cfg.temperature);
-        let a_vals = values(a.clone());
-        let (lp, _) = model.actor.log_prob(feats, a);
-        (a_vals, values(lp))
+        let parts = by_row_blocks(n, |a, b| {
+            let obs = matrix(
+                self.normalized(&self.obs_norm, &actor_obs[a * d..b * d]),
+                b - a,
+                d,
+                &self.device,
+            );
+            let z = matrix(
+                z[a * self.act_dim..b * self.act_dim].to_vec(),
+                b - a,
+                self.act_dim,
+                &self.device,
+            );
+            let feats = self.actor_input(&model, obs);
+            let act = model.actor.act(feats.clone(), z, self.cfg.temperature);
+            let a_vals = values(act.clone());
+            let (lp, _) = model.actor.log_prob(feats, act);
+            (a_vals, values(lp))
+        });
+        let (mut actions, mut log_probs) = (Vec::with_capacity(n * self.act_dim), Vec::with_capacity(n));
+        for (a, lp) in parts {
+            actions.extend(a);
+            log_probs.extend(lp);
+        }
+        (actions, log_probs)
     }
 
     /// Deterministic actions (the Gaussian mean, the flow at z = 0).
@@ -750,16 +781,21 @@ impl Ppo {
         values(model.actor.act(self.actor_input(&model, obs), z, 1.0))
     }
 
+    /// The critic's values of a batch, on row blocks in parallel (as `act`).
     pub fn values(&self, critic_obs: &[f32]) -> Vec<f32> {
         let d = self.critic_norm.dim();
         let n = critic_obs.len() / d.max(1);
-        let obs = matrix(
-            self.normalized(&self.critic_norm, critic_obs),
-            n,
-            d,
-            &self.device,
-        );
-        values(self.model.valid().critic.value(obs))
+        let model = self.model.valid();
+        by_row_blocks(n, |a, b| {
+            let obs = matrix(
+                self.normalized(&self.critic_norm, &critic_obs[a * d..b * d]),
+                b - a,
+                d,
+                &self.device,
+            );
+            values(model.critic.value(obs))
+        })
+        .concat()
     }
 
     /// Folds a rollout's observations into the normalizers. `update` calls it after

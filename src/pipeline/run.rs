@@ -31,6 +31,8 @@ pub struct RunOptions {
     pub threads: usize,
     /// Where stages run.
     pub executor: Executor,
+    /// Write the lock file beside the pipeline (a benchmark's variant run does not).
+    pub write_lock: bool,
 }
 
 /// Where the stages that must run are run.
@@ -106,7 +108,7 @@ pub fn run(
     })?;
     sched.mark_never_started_as_interrupted();
     let mut out = sched.out;
-    if !opts.dry_run {
+    if !opts.dry_run && opts.write_lock {
         out.lock_written = write_lock(&sched.planner, dag, store)?;
     }
     Ok(out)

@@ -473,8 +473,17 @@ fn train_logged(ctx: &StageCtx<'_>, spec: &TrainSpec) -> Result<train::Trained> 
         cancel: ctx.cancel,
         progress: &progress,
     };
-    ctx.pool()?.install(|| train::train(spec, &hooks))
+    let trained = ctx.pool()?.install(|| train::train(spec, &hooks))?;
+    // One machine-readable line for `hwcpipe bench train`, after the human ones.
+    ctx.log(&format!(
+        "{PHASES_PREFIX}{}",
+        serde_json::to_string(&trained.phases)?
+    ));
+    Ok(trained)
 }
+
+/// The stage log's line of phase times (`hwcpipe bench train` reads it).
+pub const PHASES_PREFIX: &str = "wall time by phase (s): ";
 
 /// Means over the last tenth of the iterations (at least one).
 fn metrics(

@@ -76,6 +76,8 @@ pub struct Trained {
     pub curves: Vec<CurveRow>,
     /// The iteration a checkpoint was resumed from, if any.
     pub resumed_from: Option<u64>,
+    /// Where this run's wall time went (the iterations it ran, not resumed ones).
+    pub phases: PhaseTimes,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -173,6 +175,7 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
     let steps = ppo.cfg.steps_per_env;
     let mut restart_due = true;
     let mut timing = PhaseTimes::default();
+    let started = std::time::Instant::now();
     while state.iteration < spec.iterations {
         let it = state.iteration;
         if it.is_multiple_of(every) && !restart_due {
@@ -185,14 +188,20 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
             restart_due = false;
         }
         let mut row = CurveRow::new(it + 1);
-        let t0 = std::time::Instant::now();
         let ends_epoch = (it + 1).is_multiple_of(every);
         let Collected {
             mut ro,
             feats,
             costs,
             acc,
-        } = collect_rollout(spec, hooks, &mut ppo, &mut vec, disc.is_some(), ends_epoch)?;
+        } = collect_rollout(
+            spec,
+            hooks,
+            (&mut ppo, &mut vec),
+            disc.is_some(),
+            ends_epoch,
+            &mut timing,
+        )?;
         let t1 = std::time::Instant::now();
         if let (Some(lag), Some(_)) = (state.lagrangian.as_mut(), spec.constraint.as_ref()) {
             constraint_step(lag, &costs, &mut ro, dt_scale, &mut row);
@@ -204,7 +213,9 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
         let t2 = std::time::Instant::now();
         let last_values = ppo.values(&vec.critic_obs);
         let st = ppo.update(&ro, &last_values)?;
-        timing.add(t0, t1, t2);
+        timing.prior_s += (t2 - t1).as_secs_f64();
+        timing.update_s += t2.elapsed().as_secs_f64();
+        timing.iterations += 1;
         if (it + 1).is_multiple_of(10) {
             timing.log();
         }
@@ -220,6 +231,10 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
         lagrangian: state.lagrangian,
         curves: state.curves,
         resumed_from,
+        phases: PhaseTimes {
+            loop_s: started.elapsed().as_secs_f64(),
+            ..timing
+        },
     })
 }
 
@@ -314,10 +329,10 @@ struct Collected {
 fn collect_rollout(
     spec: &TrainSpec,
     hooks: &Hooks<'_>,
-    ppo: &mut Ppo,
-    vec: &mut VecEnv,
+    (ppo, vec): (&mut Ppo, &mut VecEnv),
     with_features: bool,
     ends_epoch: bool,
+    timing: &mut PhaseTimes,
 ) -> Result<Collected> {
     let shared = &spec.shared;
     let (a_dim, c_dim, n) = (shared.actor_dim, shared.critic_dim, shared.dofs());
@@ -340,11 +355,15 @@ fn collect_rollout(
         if hooks.cancel.load(Ordering::SeqCst) {
             return Err(Interrupted.into());
         }
+        let t0 = std::time::Instant::now();
         let (actions, log_probs) = ppo.act(&vec.actor_obs);
         ro.values.extend(ppo.values(&vec.critic_obs));
+        let t1 = std::time::Instant::now();
         ro.actor_obs.extend_from_slice(&vec.actor_obs);
         ro.critic_obs.extend_from_slice(&vec.critic_obs);
         vec.step(&actions)?;
+        timing.act_s += (t1 - t0).as_secs_f64();
+        timing.env_s += t1.elapsed().as_secs_f64();
         ro.actions.extend(actions);
         ro.log_probs.extend(log_probs);
         // The last step of an epoch is cut by the restart: a timeout, bootstrapped.
@@ -387,25 +406,31 @@ fn constraint_step(
     row.multiplier = Some(lag.update(mean_cost));
 }
 
-/// Wall time per phase (rollout, motion prior, PPO update), for the log only (never in
-/// an artifact).
-#[derive(Default)]
-struct PhaseTimes([f64; 3]);
+/// Wall time per phase of the training loop, for the log and `hwcpipe bench train`
+/// (never in an artifact: it is a fact about the machine, not the result).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct PhaseTimes {
+    pub iterations: u64,
+    /// The whole loop: the phases below, the rollout's bookkeeping and the checkpoints.
+    pub loop_s: f64,
+    /// The policy acting during the rollout: actions, log-probabilities and values.
+    pub act_s: f64,
+    /// The envs stepping: physics, observations, rewards, resets.
+    pub env_s: f64,
+    /// The constraint and the motion prior (style reward and discriminator update).
+    pub prior_s: f64,
+    /// The PPO update (with the estimator's).
+    pub update_s: f64,
+}
 
 impl PhaseTimes {
-    /// Adds an iteration whose phases started at `t0`, `t1` and `t2` (the update ends now).
-    fn add(&mut self, t0: std::time::Instant, t1: std::time::Instant, t2: std::time::Instant) {
-        self.0[0] += (t1 - t0).as_secs_f64();
-        self.0[1] += (t2 - t1).as_secs_f64();
-        self.0[2] += t2.elapsed().as_secs_f64();
-    }
-
     fn log(&self) {
         tracing::info!(
-            "time so far: rollout {:.1} s, motion prior {:.1} s, PPO update {:.1} s",
-            self.0[0],
-            self.0[1],
-            self.0[2]
+            "time so far: act {:.1} s, envs {:.1} s, prior {:.1} s, PPO update {:.1} s",
+            self.act_s,
+            self.env_s,
+            self.prior_s,
+            self.update_s
         );
     }
 }

@@ -1,5 +1,9 @@
 //! `hwcpipe bench ...`: throughput and latency figures, never asserted by tests.
 
+mod train;
+
+pub use train::{TrainBench, train};
+
 use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
