@@ -491,9 +491,13 @@ impl EnvConfig {
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ObsScales {
+    #[schemars(range(min = 0))]
     pub lin_vel: f64,
+    #[schemars(range(min = 0))]
     pub ang_vel: f64,
+    #[schemars(range(min = 0))]
     pub dof_pos: f64,
+    #[schemars(range(min = 0))]
     pub dof_vel: f64,
     /// v_x, v_y, w_z.
     pub command: [f64; 3],
@@ -557,13 +561,20 @@ impl Default for Commands {
 pub struct Noise {
     pub enabled: bool,
     /// Multiplies every level (legged_gym's `noise_level`).
+    #[schemars(range(min = 0))]
     pub scale: f64,
+    #[schemars(range(min = 0))]
     pub dof_pos: f64,
+    #[schemars(range(min = 0))]
     pub dof_vel: f64,
+    #[schemars(range(min = 0))]
     pub ang_vel: f64,
     /// Roll and pitch (rad).
+    #[schemars(range(min = 0))]
     pub imu: f64,
+    #[schemars(range(min = 0))]
     pub gravity: f64,
+    #[schemars(range(min = 0))]
     pub pd_gains: f64,
 }
 
@@ -643,12 +654,17 @@ impl Default for Randomization {
 #[serde(deny_unknown_fields, default)]
 pub struct Disturbances {
     pub enabled: bool,
+    #[schemars(range(min = 0))]
     pub force_n: f64,
+    #[schemars(range(min = 0))]
     pub torque_nm: f64,
+    /// Draws per second.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub hz: f64,
     /// How long each draw acts (s), from the start of its period; none: the whole period
     /// (A.4). Short draws are impulses like Table 3's pushes.
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub duration_s: Option<f64>,
     /// `all` bodies or only the `base`.
     pub bodies: DisturbedBodies,
@@ -756,11 +772,15 @@ impl Default for ExtremeInit {
 #[serde(deny_unknown_fields, default)]
 pub struct Terminations {
     /// Contact of a robot.toml `[termination]` link with the ground above this force (N).
+    #[schemars(range(min = 0))]
     pub contact_force: f64,
     /// |roll| and |pitch| limits (rad; unitree_rl_gym's 0.8 and 1.0).
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub max_roll: f64,
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub max_pitch: f64,
     /// Base height above the terrain below this fraction of nominal.
+    #[schemars(range(min = 0, max = 1))]
     pub min_height_fraction: f64,
 }
 
@@ -781,7 +801,9 @@ impl Default for Terminations {
 #[serde(deny_unknown_fields, default)]
 pub struct Curriculum {
     pub enabled: bool,
+    #[schemars(range(min = 0, max = 1))]
     pub up: f64,
+    #[schemars(range(min = 0, max = 1))]
     pub down: f64,
     /// Envs start on a level in [0, this].
     pub max_init_level: usize,

@@ -37,19 +37,24 @@ pub enum ScaleBound {
 pub enum PolicySpec {
     Gaussian {
         #[serde(default = "default_hidden")]
+        #[schemars(length(min = 1), inner(range(min = 1)))]
         hidden: Vec<usize>,
         #[serde(default = "default_init_std")]
+        #[schemars(extend("exclusiveMinimum" = 0))]
         init_std: f64,
     },
     Flow {
         /// Coupling layers (NFPO: 4).
         #[serde(default = "default_layers")]
+        #[schemars(range(min = 1))]
         layers: usize,
         /// Hidden widths of each coupling network (NFPO Table S1: [64] on URG).
         #[serde(default = "default_flow_hidden")]
+        #[schemars(length(min = 1), inner(range(min = 1)))]
         hidden: Vec<usize>,
         /// l of the bound (NFPO: 0.5).
         #[serde(default = "default_scale_limit")]
+        #[schemars(extend("exclusiveMinimum" = 0))]
         scale_limit: f64,
         #[serde(default)]
         scale_bound: ScaleBound,

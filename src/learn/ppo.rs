@@ -27,6 +27,7 @@ use crate::core::preset::Preset;
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
     pub policy: PolicySpec,
+    #[schemars(length(min = 1), inner(range(min = 1)))]
     pub critic_hidden: Vec<usize>,
     /// Discount per control step.
     #[schemars(range(min = 0.0, max = 1.0))]
@@ -87,10 +88,13 @@ pub struct PpoConfig {
 #[serde(deny_unknown_fields)]
 pub struct HistorySpec {
     /// Frames in the actor input (the current one first).
+    #[schemars(range(min = 1))]
     pub frames: usize,
     /// Encoder widths per frame; the last is the encoding size.
+    #[schemars(length(min = 1), inner(range(min = 1)))]
     pub encoder: Vec<usize>,
     /// Merger widths; the last is the merged feature size.
+    #[schemars(length(min = 1), inner(range(min = 1)))]
     pub merger: Vec<usize>,
 }
 
@@ -758,7 +762,8 @@ impl Ppo {
             let (lp, _) = model.actor.log_prob(feats, act);
             (a_vals, values(lp))
         });
-        let (mut actions, mut log_probs) = (Vec::with_capacity(n * self.act_dim), Vec::with_capacity(n));
+        let (mut actions, mut log_probs) =
+            (Vec::with_capacity(n * self.act_dim), Vec::with_capacity(n));
         for (a, lp) in parts {
             actions.extend(a);
             log_probs.extend(lp);

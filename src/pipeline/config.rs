@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+pub use super::resources::Resources;
 use super::stage::{InputDecl, InputKind, Params, Registered, Registry, Stage};
+use super::validate::RangeCheck;
 use crate::core::diag::{Diagnostic, Diagnostics, Origin, Sources};
 use crate::core::value::{Node, SVal, Seg, parse_document, path_string};
 
@@ -44,47 +46,6 @@ pub struct StageDef {
     /// What a cluster job of the stage asks for (`[stages.<id>.resources]` over
     /// `[pipeline.resources]`); where and how it runs, so outside the key.
     pub resources: Resources,
-}
-
-/// A stage's cluster resources, named as Snakemake's Slurm executor names them; each
-/// becomes the sbatch option beside it. Unset: the cluster's default.
-#[derive(Clone, Debug, Default, PartialEq, Deserialize, serde::Serialize, schemars::JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct Resources {
-    /// CPUs of the job's task (`--cpus-per-task`); the stage uses that many threads.
-    #[schemars(range(min = 1))]
-    pub cpus_per_task: Option<u32>,
-    /// Memory in MB (`--mem`).
-    #[schemars(range(min = 1))]
-    pub mem_mb: Option<u64>,
-    /// Wall-time limit in minutes (`--time`); a job past it is a failed stage that
-    /// resumes from its checkpoint on the next run.
-    #[schemars(range(min = 1))]
-    pub runtime: Option<u64>,
-    /// `--partition`.
-    pub slurm_partition: Option<String>,
-    /// `--account`.
-    pub slurm_account: Option<String>,
-    /// GPUs (`--gpus`).
-    #[schemars(range(min = 0))]
-    pub gpu: Option<u32>,
-    /// Node features (`--constraint`).
-    pub constraint: Option<String>,
-}
-
-impl Resources {
-    /// These settings, the unset ones taken from `base`.
-    pub fn over(self, base: &Resources) -> Resources {
-        Resources {
-            cpus_per_task: self.cpus_per_task.or(base.cpus_per_task),
-            mem_mb: self.mem_mb.or(base.mem_mb),
-            runtime: self.runtime.or(base.runtime),
-            slurm_partition: self.slurm_partition.or(base.slurm_partition.clone()),
-            slurm_account: self.slurm_account.or(base.slurm_account.clone()),
-            gpu: self.gpu.or(base.gpu),
-            constraint: self.constraint.or(base.constraint.clone()),
-        }
-    }
 }
 
 #[derive(Clone, Debug)]
@@ -380,19 +341,11 @@ fn build(
     registry: &Registry,
 ) -> Result<Pipeline, Diagnostics> {
     let mut doc = doc;
+    check_default_kinds(&doc, &sources, registry)?;
     super::expand::expand(&mut doc, &sources).map_err(Diagnostics)?;
-    let mut errors = Vec::new();
+    let ranges = RangeCheck::new(registry)?;
     let table = doc.as_table().cloned().unwrap_or_default();
-    for (key, entry) in &table {
-        if key != "pipeline" && key != "stages" {
-            errors.push(Diagnostic::at(
-                &sources,
-                &entry.key_origin,
-                key,
-                "unknown key (a pipeline has [pipeline], [vars], [fragments.<name>], [defaults.<kind>] and [stages.<id>] tables)",
-            ));
-        }
-    }
+    let mut errors = unknown_top_level_keys(&table, &sources);
 
     let header = match table.get("pipeline") {
         Some(e) => match e
@@ -432,7 +385,7 @@ fn build(
             )),
             Some(st) => {
                 for (id, e) in st {
-                    match build_stage(id, e, root, &sources, registry, &base_resources) {
+                    match build_stage(id, e, root, &sources, (registry, &ranges), &base_resources) {
                         Ok(def) => {
                             stages.insert(id.clone(), def);
                         }
@@ -497,6 +450,58 @@ fn valid_id(id: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
+/// After expansion only `[pipeline]` and `[stages.<id>]` are left; anything else is a typo.
+fn unknown_top_level_keys(
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    sources: &Sources,
+) -> Vec<Diagnostic> {
+    table
+        .iter()
+        .filter(|(key, _)| *key != "pipeline" && *key != "stages")
+        .map(|(key, entry)| {
+            Diagnostic::at(
+                sources,
+                &entry.key_origin,
+                key,
+                "unknown key (a pipeline has [pipeline], [vars], [fragments.<name>], [defaults.<kind>] and [stages.<id>] tables)",
+            )
+        })
+        .collect()
+}
+
+/// `[defaults.<kind>]` names a kind this build knows (a misspelt one would apply to none).
+fn check_default_kinds(
+    doc: &SVal,
+    sources: &Sources,
+    registry: &Registry,
+) -> Result<(), Diagnostics> {
+    let defaults = doc
+        .as_table()
+        .and_then(|t| t.get("defaults"))
+        .and_then(|d| d.value.as_table());
+    let errors: Vec<Diagnostic> = defaults
+        .into_iter()
+        .flatten()
+        .filter(|(kind, _)| registry.find(kind).is_none())
+        .map(|(kind, e)| {
+            Diagnostic::at(
+                sources,
+                &e.key_origin,
+                &format!("defaults.{kind}"),
+                format!(
+                    "unknown stage kind `{kind}` (known: {})",
+                    registry.names().join(", ")
+                ),
+            )
+        })
+        .collect();
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(Diagnostics(errors))
+    }
+}
+
 /// One stage table into a stage: its kind, the keys every stage has (`needs`, `seed`,
 /// `resources`), the kind's own parameters and their resolved inputs. Errors of the
 /// common keys and the kind's parameters are reported together.
@@ -505,7 +510,7 @@ fn build_stage(
     entry: &crate::core::value::Entry,
     root: &Path,
     sources: &Sources,
-    registry: &Registry,
+    (registry, ranges): (&Registry, &RangeCheck),
     base_resources: &Resources,
 ) -> Result<StageDef, Vec<Diagnostic>> {
     let key = format!("stages.{}", path_string(&[Seg::Key(id.into())]));
@@ -524,10 +529,18 @@ fn build_stage(
         prefix: vec![Seg::Key("stages".into()), Seg::Key(id.into())],
         root,
     };
+    let mut out_of_range = ranges.check(kind.name(), &rest, &params.prefix, sources);
     let stage = match kind.prepare(&params) {
-        Ok(s) => s,
+        Ok(s) if out_of_range.is_empty() => s,
+        Ok(_) => {
+            errors.append(&mut out_of_range);
+            return Err(errors);
+        }
         Err(mut d) => {
+            // The kind's own message for a key wins over the range's.
+            out_of_range.retain(|r| !d.iter().any(|e| e.key == r.key));
             errors.append(&mut d);
+            errors.append(&mut out_of_range);
             return Err(errors);
         }
     };
@@ -765,6 +778,16 @@ fn resolve_input(
             return Err(params.error(
                 &decl.key,
                 format!("{what} not found: {}", display_path(root, &path)),
+            ));
+        }
+        // A FIFO blocks in open() and a device never ends: hashing either would hang.
+        if !(path.is_file() || path.is_dir()) {
+            return Err(params.error(
+                &decl.key,
+                format!(
+                    "{} is not a regular file or a directory (a pipe or device cannot be hashed)",
+                    display_path(root, &path)
+                ),
             ));
         }
         let companions = match decl.kind {

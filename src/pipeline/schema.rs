@@ -57,10 +57,29 @@ pub fn pipeline_schema(registry: &Registry) -> Value {
     add_stage_and_var_ref(&common, branches, &mut definitions);
     for (name, def) in definitions.iter_mut() {
         if name != "var_ref" && name != "stage" {
-            loosen(def);
+            loosen(def, true);
         }
     }
     document(&kinds, &resources, definitions)
+}
+
+/// What the loader validates each expanded stage against (`pipeline::validate`): per
+/// kind, `#/definitions/params_<kind>` is the type its `prepare` decodes, with no
+/// variable references (they are substituted by then) and no required field, so a
+/// partial table over a preset passes; ranges and list lengths stay.
+pub fn load_schema(registry: &Registry) -> Value {
+    let (per_kind, mut definitions) = kind_schemas(registry);
+    for (name, params) in per_kind {
+        let table = resolve(&params, &definitions);
+        definitions.insert(format!("params_{name}"), table);
+    }
+    for (_, def) in definitions.iter_mut() {
+        loosen(def, false);
+    }
+    json!({
+        "$schema": "http://json-schema.org/draft-07/schema#",
+        "definitions": definitions,
+    })
 }
 
 /// Each kind's parameter schema by kind name, and the definitions they refer to
@@ -72,7 +91,7 @@ fn kind_schemas(registry: &Registry) -> (Map<String, Value>, Map<String, Value>)
         let s = k.kind.schema(&mut generator).to_value();
         per_kind.insert(k.kind.name().to_string(), s);
     }
-    generator.subschema_for::<super::config::Resources>();
+    generator.subschema_for::<super::resources::Resources>();
     let definitions: Map<String, Value> = generator
         .take_definitions(true)
         .into_iter()
@@ -222,8 +241,9 @@ fn resolve(schema: &Value, definitions: &Map<String, Value>) -> Value {
 
 /// What the loader checks after merging (see the module's comment), made so here:
 /// objects with fields take no other keys (the loader reports unknown keys), no field is
-/// required but a variant's tag, and every field and item may be a variable reference.
-fn loosen(schema: &mut Value) {
+/// required but a variant's tag, and (with `vars`, for editors) every field and item may
+/// be a variable reference.
+fn loosen(schema: &mut Value, vars: bool) {
     let Some(obj) = schema.as_object_mut() else {
         return;
     };
@@ -251,8 +271,8 @@ fn loosen(schema: &mut Value) {
     }
     if let Some(props) = obj.get_mut("properties").and_then(Value::as_object_mut) {
         for (_, p) in props.iter_mut() {
-            loosen(p);
-            if p.get("const").is_none() {
+            loosen(p, vars);
+            if vars && p.get("const").is_none() {
                 *p = or_var(p.take());
             }
         }
@@ -261,13 +281,15 @@ fn loosen(schema: &mut Value) {
         if let Some(p) = obj.get_mut(key)
             && p.is_object()
         {
-            loosen(p);
-            *p = or_var(p.take());
+            loosen(p, vars);
+            if vars {
+                *p = or_var(p.take());
+            }
         }
     }
     for key in ["oneOf", "anyOf", "allOf"] {
         if let Some(list) = obj.get_mut(key).and_then(Value::as_array_mut) {
-            list.iter_mut().for_each(loosen);
+            list.iter_mut().for_each(|s| loosen(s, vars));
         }
     }
 }

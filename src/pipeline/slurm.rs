@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 
-use super::config::Resources;
+use super::resources::Resources;
 use crate::core::cancel::Interrupted;
 
 /// How jobs are submitted: the command line that runs `hwcpipe` on a node, and policy.

@@ -1,0 +1,190 @@
+//! The ranges declared on the parameter types, enforced where the value was written.
+//!
+//! A stage kind's parameter types carry their bounds as schemars attributes
+//! (`#[schemars(range(min = 1))]`, `extend("exclusiveMinimum" = 0)`, list lengths); the
+//! same attributes make `hwcpipe schema`. At load every expanded stage is checked against
+//! its kind's schema ([`schema::load_schema`]) by the `jsonschema` crate, and every number
+//! in it must be finite, so a bad value fails `--dry-run` at its file, line and key as it
+//! would fail the run. Type mismatches and unknown keys are left to the stage's decoder,
+//! whose messages name the expected type and the keys it knows.
+
+use std::collections::BTreeMap;
+
+use serde_json::Value;
+
+use super::schema;
+use super::stage::Registry;
+use crate::core::diag::{Diagnostic, Sources};
+use crate::core::value::{Node, SVal, Seg, path_string};
+
+/// The compiled per-kind validators.
+pub struct RangeCheck {
+    validators: BTreeMap<String, jsonschema::Validator>,
+}
+
+impl RangeCheck {
+    /// One validator per kind of `registry`, from the kinds' own schemas.
+    pub fn new(registry: &Registry) -> Result<RangeCheck, Diagnostic> {
+        let doc = schema::load_schema(registry);
+        let mut validators = BTreeMap::new();
+        for name in registry.names() {
+            let mut s = doc.clone();
+            if let Some(o) = s.as_object_mut() {
+                o.insert(
+                    "$ref".into(),
+                    Value::String(format!("#/definitions/params_{name}")),
+                );
+            }
+            let v = jsonschema::draft7::new(&s).map_err(|e| {
+                Diagnostic::new(format!(
+                    "internal: the schema of `{name}` does not compile: {e}"
+                ))
+            })?;
+            validators.insert(name.to_string(), v);
+        }
+        Ok(RangeCheck { validators })
+    }
+
+    /// The problems of stage `prefix` (of kind `kind`, parameters `params`), each at its
+    /// key: non-finite numbers, then values outside their declared range.
+    pub fn check(
+        &self,
+        kind: &str,
+        params: &SVal,
+        prefix: &[Seg],
+        sources: &Sources,
+    ) -> Vec<Diagnostic> {
+        let mut out = Vec::new();
+        non_finite(params, &mut Vec::new(), &mut |path, v| {
+            out.push(located(
+                params,
+                prefix,
+                path,
+                sources,
+                format!("{v} is not a finite number"),
+            ));
+        });
+        if !out.is_empty() {
+            return out;
+        }
+        let Some(validator) = self.validators.get(kind) else {
+            return out;
+        };
+        let Ok(json) = serde_json::to_value(params.to_toml()) else {
+            return out;
+        };
+        let mut found = Vec::new();
+        for e in validator.iter_errors(&json) {
+            out_of_range(&e, &mut found);
+        }
+        found.sort();
+        found.dedup();
+        for (path, msg) in found {
+            let segs = segments(params, &path);
+            out.push(located(params, prefix, &segs, sources, msg));
+        }
+        out
+    }
+}
+
+/// Calls `f` with the path and text of every NaN or infinite float under `v`.
+fn non_finite(v: &SVal, path: &mut Vec<Seg>, f: &mut dyn FnMut(&[Seg], f64)) {
+    match &v.node {
+        Node::Leaf(toml::Value::Float(x)) if !x.is_finite() => f(path, *x),
+        Node::Leaf(_) => {}
+        Node::Array(items) => {
+            for (i, item) in items.iter().enumerate() {
+                path.push(Seg::Index(i));
+                non_finite(item, path, f);
+                path.pop();
+            }
+        }
+        Node::Table(t) => {
+            for (k, e) in t {
+                path.push(Seg::Key(k.clone()));
+                non_finite(&e.value, path, f);
+                path.pop();
+            }
+        }
+    }
+}
+
+/// The range and length errors of `e` as (JSON pointer, message); for `anyOf` / `oneOf`
+/// those of the branches whose only failures are such errors (the branch the value's
+/// shape picked).
+fn out_of_range(e: &jsonschema::ValidationError<'_>, found: &mut Vec<(String, String)>) {
+    use jsonschema::error::ValidationErrorKind as K;
+    let at = e.instance_path().as_str().to_string();
+    let msg = match e.kind() {
+        K::Minimum { limit } => format!("must be at least {limit}"),
+        K::Maximum { limit } => format!("must be at most {limit}"),
+        K::ExclusiveMinimum { limit } => format!("must be greater than {limit}"),
+        K::ExclusiveMaximum { limit } => format!("must be less than {limit}"),
+        K::MinItems { limit } => format!("needs at least {limit} item(s)"),
+        K::MaxItems { limit } => format!("takes at most {limit} item(s)"),
+        K::AnyOf { context } | K::OneOfNotValid { context } => {
+            for branch in context {
+                let mut inner = Vec::new();
+                let all_ranges = branch.iter().all(|b| {
+                    let before = inner.len();
+                    out_of_range(b, &mut inner);
+                    inner.len() > before
+                });
+                if all_ranges && !branch.is_empty() {
+                    found.extend(inner);
+                }
+            }
+            return;
+        }
+        _ => return,
+    };
+    found.push((at, msg));
+}
+
+/// A JSON pointer into `v` as key path segments (tables by key, arrays by index).
+fn segments(v: &SVal, pointer: &str) -> Vec<Seg> {
+    let mut out = Vec::new();
+    let mut node = v;
+    for raw in pointer.split('/').filter(|p| !p.is_empty()) {
+        let part = raw.replace("~1", "/").replace("~0", "~");
+        match &node.node {
+            Node::Table(t) => match t.get(&part) {
+                Some(e) => {
+                    out.push(Seg::Key(part));
+                    node = &e.value;
+                }
+                None => break,
+            },
+            Node::Array(items) => match part
+                .parse::<usize>()
+                .ok()
+                .and_then(|i| items.get(i).map(|x| (i, x)))
+            {
+                Some((i, x)) => {
+                    out.push(Seg::Index(i));
+                    node = x;
+                }
+                None => break,
+            },
+            Node::Leaf(_) => break,
+        }
+    }
+    out
+}
+
+fn located(
+    params: &SVal,
+    prefix: &[Seg],
+    path: &[Seg],
+    sources: &Sources,
+    msg: String,
+) -> Diagnostic {
+    let mut full = prefix.to_vec();
+    full.extend_from_slice(path);
+    Diagnostic::at(
+        sources,
+        params.origin_of(path, false),
+        &path_string(&full),
+        msg,
+    )
+}
