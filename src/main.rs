@@ -219,7 +219,7 @@ enum BenchCmd {
         #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u64).range(1..))]
         iterations: u64,
         /// Worker threads (default: one per core).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, value_parser = thread_count)]
         threads: usize,
         #[arg(long)]
         json: bool,
@@ -266,7 +266,7 @@ struct RunFlags {
     #[arg(long, default_value_t = 30.0, value_name = "SECONDS", value_parser = non_negative)]
     grace: f64,
     /// Threads each stage may use (default: one per core); outputs do not depend on it.
-    #[arg(long, default_value_t = 0, value_name = "N")]
+    #[arg(long, default_value_t = 0, value_name = "N", value_parser = thread_count)]
     threads: usize,
     /// Where stages run: here, or as Slurm batch jobs on the shared store (each with
     /// its `resources`; see the README). The lock is the same either way.
@@ -294,7 +294,7 @@ struct StageJobFlags {
     out: PathBuf,
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = thread_count)]
     threads: usize,
     #[arg(long, default_value_t = 30.0, value_parser = non_negative)]
     grace: f64,
@@ -325,7 +325,7 @@ struct RolloutFlags {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Worker threads (default: one per core); results do not depend on it.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = thread_count)]
     threads: usize,
     /// A continuous random force on the base (not an impulse): each component uniform
     /// in +- FORCE_N, resampled every second. 0 (the default) pushes nothing.
@@ -367,7 +367,7 @@ struct BenchEnvFlags {
     /// Control steps per env.
     #[arg(long, default_value_t = 200)]
     steps: u64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = thread_count)]
     threads: usize,
     #[command(flatten)]
     solver: SolverFlags,
@@ -482,6 +482,20 @@ fn positive(s: &str) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("`{s}` must be positive"))
+    }
+}
+
+/// A worker-thread count: 0 (one per core) up to four per core (at least 1024); more is a
+/// typo, and spawning that many threads fails only after seconds, naming no flag.
+fn thread_count(s: &str) -> Result<usize, String> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let max = (4 * cores).max(1024);
+    match s.trim().parse::<usize>() {
+        Ok(n) if n <= max => Ok(n),
+        Ok(n) => Err(format!(
+            "{n} threads is more than {max} (four per core of this machine's {cores}, at least 1024)"
+        )),
+        Err(_) => Err(format!("`{s}` is not a whole number")),
     }
 }
 

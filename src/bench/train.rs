@@ -116,14 +116,19 @@ fn run_stage(b: &TrainBench<'_>, store: &Store) -> Result<Measured> {
     };
     let cancel = AtomicBool::new(false);
     let report = run::run(&p, &dag, store, &opts, &cancel, |_, _| {})?;
-    let Some(r) = report.stages.iter().find(|r| r.stage == id && r.status == "ran") else {
+    let Some(r) = report
+        .stages
+        .iter()
+        .find(|r| r.stage == id && r.status == "ran")
+    else {
         let why = report.stages.iter().find_map(|r| r.error.clone());
         bail!("stage `{id}` did not run: {}", why.unwrap_or_default());
     };
     let planner = Planner::new(&p);
-    let Some((_, StageStatus::UpToDate { key, entry })) = statuses(&planner, &dag, store, None, true)
-        .into_iter()
-        .find(|(s, _)| s == id)
+    let Some((_, StageStatus::UpToDate { key, entry })) =
+        statuses(&planner, &dag, store, None, true)
+            .into_iter()
+            .find(|(s, _)| s == id)
     else {
         bail!("stage `{id}` left no output");
     };
@@ -136,7 +141,8 @@ fn run_stage(b: &TrainBench<'_>, store: &Store) -> Result<Measured> {
 
 /// The phase times the stage logged last.
 fn read_phases(log: &Path) -> Result<PhaseTimes> {
-    let text = std::fs::read_to_string(log).with_context(|| format!("reading {}", log.display()))?;
+    let text =
+        std::fs::read_to_string(log).with_context(|| format!("reading {}", log.display()))?;
     let line = text
         .lines()
         .rev()

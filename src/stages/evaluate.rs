@@ -123,6 +123,11 @@ impl StageKind for EvaluateKind {
         need(p.envs >= 1, "envs", "need at least one env");
         need(p.seeds >= 1, "seeds", "need at least one seed");
         need(
+            (!p.terrains.is_empty() && !p.speeds.is_empty()) || !p.pushes.is_empty(),
+            "terrains",
+            "no scenario to evaluate: name a terrain and a speed, or a push",
+        );
+        need(
             p.seconds > 0.0 && p.seconds.is_finite(),
             "seconds",
             "must be a positive duration (s)",

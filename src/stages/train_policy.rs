@@ -201,6 +201,9 @@ impl StageKind for TrainPolicyKind {
             (env.as_ref(), ppo.as_ref(), disc.as_ref()),
             &mut errors,
         );
+        if let Some(ppo) = &ppo {
+            check_minibatches(p.envs, ppo, params, &mut errors);
+        }
         if !errors.is_empty() {
             return Err(errors);
         }
@@ -286,6 +289,38 @@ fn check_counts(p: &TrainParams, params: &Params<'_>, errors: &mut Vec<Diagnosti
         "checkpoint_every",
         "must be at least 1",
     );
+}
+
+/// Every slice of every minibatch gets at least one sample of the rollout.
+fn check_minibatches(
+    envs: usize,
+    ppo: &PpoConfig,
+    params: &Params<'_>,
+    errors: &mut Vec<Diagnostic>,
+) {
+    let samples = envs.saturating_mul(ppo.steps_per_env);
+    let rows = ppo.minibatches.saturating_mul(ppo.slices);
+    if envs >= 1 && rows > samples {
+        // At the slices when the stage wrote them, else at the minibatches.
+        let wrote_slices = params
+            .value
+            .get("ppo")
+            .and_then(|p| p.value.get("slices"))
+            .is_some();
+        let key = if wrote_slices {
+            "slices"
+        } else {
+            "minibatches"
+        };
+        errors.push(params.error(
+            &[Seg::Key("ppo".into()), Seg::Key(key.into())],
+            format!(
+                "{} minibatches of {} slices need at least {rows} samples per update; \
+                 the rollout has envs x ppo.steps_per_env = {envs} x {} = {samples}",
+                ppo.minibatches, ppo.slices, ppo.steps_per_env
+            ),
+        ));
+    }
 }
 
 /// The decoded env, PPO (with its estimator) and discriminator tables' own checks, each

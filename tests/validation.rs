@@ -1,0 +1,220 @@
+//! Values the loader must refuse where they are written: each bad setting below, given to
+//! the quickstart pipeline, fails `--dry-run` with exit 2 at its key with a clear
+//! message (the ranges declared on the parameter types, finiteness, the relations between
+//! settings), and the real run refuses it the same way before anything runs.
+
+mod common;
+
+use common::Ws;
+
+fn workspace() -> Ws {
+    let ws = Ws::new();
+    ws.copy_from_repo(&["robots", "motions", "terrains", "pipelines", "presets"]);
+    ws
+}
+
+/// `--set` overrides of the quickstart (several separated by a space), the key the error
+/// must name, and a word of its message.
+const BAD_SETTINGS: &[(&str, &str, &str)] = &[
+    (
+        "stages.goal_tracking.ppo.policy.init_std=-1.0",
+        "ppo.policy.init_std",
+        "greater than 0",
+    ),
+    (
+        "stages.goal_tracking.ppo.policy.init_std=nan",
+        "ppo.policy.init_std",
+        "not a finite number",
+    ),
+    (
+        "stages.goal_tracking.ppo.critic_hidden=[0]",
+        "ppo.critic_hidden[0]",
+        "at least 1",
+    ),
+    (
+        "stages.goal_tracking.ppo.policy.hidden=[0]",
+        "ppo.policy.hidden[0]",
+        "at least 1",
+    ),
+    (
+        "stages.goal_tracking.ppo.policy.hidden=[]",
+        "ppo.policy.hidden",
+        "at least 1 item",
+    ),
+    (
+        "stages.recovery.constraint.cost_limit=nan",
+        "constraint.cost_limit",
+        "not a finite number",
+    ),
+    (
+        "stages.goal_tracking.ppo.minibatches=100000",
+        "ppo.minibatches",
+        "samples per update",
+    ),
+    (
+        "stages.goal_tracking.ppo.slices=100000",
+        "ppo.slices",
+        "samples per update",
+    ),
+    (
+        "stages.goal_tracking.env.obs_scales.dof_vel=nan",
+        "env.obs_scales.dof_vel",
+        "finite",
+    ),
+    (
+        "stages.goal_tracking.env.obs_scales.dof_vel=-1.0",
+        "env.obs_scales.dof_vel",
+        "at least 0",
+    ),
+    (
+        "stages.goal_tracking.env.terminations.max_roll=-1.0",
+        "env.terminations.max_roll",
+        "greater than 0",
+    ),
+    (
+        "stages.goal_tracking.env.curriculum.up=nan",
+        "env.curriculum.up",
+        "finite",
+    ),
+    (
+        "stages.goal_tracking.env.curriculum.up=2.0",
+        "env.curriculum.up",
+        "at most 1",
+    ),
+    (
+        "stages.goal_tracking.env.noise.scale=-1.0",
+        "env.noise.scale",
+        "at least 0",
+    ),
+    (
+        "stages.goal_tracking.env.disturbances={enabled=true,hz=0.0}",
+        "env.disturbances.hz",
+        "greater than 0",
+    ),
+    (
+        "stages.goal_tracking.env.disturbances.force_n=inf",
+        "env.disturbances.force_n",
+        "finite",
+    ),
+    (
+        "stages.goal_tracking.ppo.history={frames=0,encoder=[64],merger=[32]}",
+        "ppo.history.frames",
+        "at least 1",
+    ),
+    (
+        "stages.goal_tracking.ppo.history={frames=5,encoder=[],merger=[32]}",
+        "ppo.history.encoder",
+        "at least 1 item",
+    ),
+    (
+        "stages.goal_tracking.ppo.steps_per_env=0",
+        "ppo.steps_per_env",
+        "at least 1",
+    ),
+    (
+        "stages.eval.terrains=[] stages.eval.pushes=[]",
+        "stages.eval.terrains",
+        "no scenario",
+    ),
+];
+
+#[test]
+fn bad_settings_fail_the_dry_run_at_their_key() {
+    let ws = workspace();
+    for (set, key, words) in BAD_SETTINGS {
+        for dry in [true, false] {
+            let mut args = vec!["run", "pipelines/quickstart.toml"];
+            for one in set.split(' ') {
+                args.extend(["--set", one]);
+            }
+            if dry {
+                args.push("--dry-run");
+            } else {
+                // The real run must refuse before it runs anything (no store is made).
+                args.extend(["--only", "motions"]);
+            }
+            let r = ws.hw(&args);
+            assert_eq!(
+                r.code, 2,
+                "{set} (dry run {dry}): exit {}\n{}",
+                r.code, r.stderr
+            );
+            assert!(
+                r.stderr.contains("--set #1:1:")
+                    && r.stderr.contains(key)
+                    && r.stderr.contains(words),
+                "{set}: expected `{key}` and `{words}` at its location in:\n{}",
+                r.stderr
+            );
+            assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+        }
+    }
+    assert!(
+        !ws.path(".hwcpipe/objects").exists()
+            || std::fs::read_dir(ws.path(".hwcpipe/objects")).map_or(0, |d| d.count()) == 0,
+        "a refused setting ran a stage"
+    );
+}
+
+#[test]
+fn a_misspelt_defaults_kind_is_an_error() {
+    let ws = workspace();
+    ws.write(
+        "pipelines/bad.toml",
+        "[defaults.train_polcy]\nenvs = 8\n[stages.a]\nkind = \"command\"\nrun = \"true\"\n",
+    );
+    let r = ws.hw(&["run", "pipelines/bad.toml", "--dry-run"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("pipelines/bad.toml:1:")
+            && r.stderr.contains("defaults.train_polcy")
+            && r.stderr.contains("unknown stage kind"),
+        "{}",
+        r.stderr
+    );
+}
+
+#[test]
+fn a_pipe_or_device_is_no_stage_input() {
+    let ws = workspace();
+    let fifo = ws.path("data/fifo");
+    std::fs::create_dir_all(ws.path("data")).expect("mkdir");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(made, "mkfifo");
+    for input in ["data/fifo", "/dev/zero"] {
+        ws.write(
+            "pipelines/dev.toml",
+            &format!(
+                "[stages.a]\nkind = \"command\"\nrun = \"true\"\ninputs = {{ x = \"{input}\" }}\n"
+            ),
+        );
+        let r = ws.hw(&["run", "pipelines/dev.toml", "--dry-run"]);
+        assert_eq!(r.code, 2, "{input}: {}", r.stderr);
+        assert!(
+            r.stderr.contains("stages.a.inputs.x") && r.stderr.contains("not a regular file"),
+            "{input}: {}",
+            r.stderr
+        );
+    }
+}
+
+#[test]
+fn a_thread_count_past_the_machine_is_refused_by_name() {
+    let ws = workspace();
+    let r = ws.hw(&[
+        "run",
+        "pipelines/quickstart.toml",
+        "--dry-run",
+        "--threads",
+        "1000000",
+    ]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("--threads") && r.stderr.contains("1000000 threads is more than"),
+        "{}",
+        r.stderr
+    );
+}
