@@ -42,6 +42,15 @@ enum Cmd {
     /// script calls it; not for direct use).
     #[command(hide = true)]
     StageJob(StageJobFlags),
+    /// Runs a command stage's program as the leader of its process group, and kills the
+    /// group when hwcpipe dies (the command stage starts it; not for direct use).
+    #[command(hide = true, name = "stage-guard")]
+    StageGuard {
+        /// The pid of the hwcpipe that started it.
+        runner: u32,
+        #[arg(last = true, required = true)]
+        program: Vec<String>,
+    },
     /// Per stage: up-to-date, never run, or stale and why.
     Status {
         pipeline: Option<PathBuf>,
@@ -586,6 +595,10 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
                 &CANCEL,
             )
         }
+        Cmd::StageGuard {
+            runner,
+            ref program,
+        } => commands::stage_guard(runner, program),
         Cmd::Status {
             ref pipeline,
             ref sets,

@@ -522,3 +522,80 @@ fn a_file_size_limit_error_names_the_file_and_loses_nothing() {
         again.stdout
     );
 }
+
+/// The pids whose command line contains `token`.
+fn processes_with(token: &str) -> Vec<u32> {
+    std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+            let text = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+            text.contains(token).then_some(pid)
+        })
+        .collect()
+}
+
+/// A command stage whose program leaves grandchildren: a background sleep and a pipeline.
+fn grandchildren(token: &str) -> Ws {
+    let ws = Ws::new();
+    ws.write(
+        "pipelines/g.toml",
+        &format!(
+            "[stages.a]\nkind = \"command\"\nrun = \"sleep {token}1 & (sleep {token}2 && echo x) | cat; wait\"\n"
+        ),
+    );
+    ws
+}
+
+/// kill -9 or SIGTERM of `hwcpipe run` while a command stage's grandchildren run: none
+/// of them outlives it (the guard that leads the command's group kills the whole group).
+#[test]
+fn a_command_stages_grandchildren_end_with_hwcpipe() {
+    for (signal, token) in [(libc::SIGKILL, "63.71"), (libc::SIGTERM, "63.72")] {
+        let ws = grandchildren(token);
+        let mut child = ws
+            .cmd(&["run", "pipelines/g.toml"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn");
+        wait_for(
+            "the grandchildren to start",
+            Duration::from_secs(10),
+            || processes_with(&format!("sleep {token}")).len() >= 2,
+        );
+        // SAFETY: signalling the hwcpipe process we started (not its group).
+        unsafe { libc::kill(child.id() as i32, signal) };
+        let _ = child.wait();
+        wait_for(
+            &format!("sleep {token}* to end after signal {signal}"),
+            Duration::from_secs(5),
+            || processes_with(&format!("sleep {token}")).is_empty(),
+        );
+    }
+}
+
+/// A command that leaves a background child finishes when it exits (the child does not
+/// hold the stage through its stderr), and the child is gone then: nothing writes into
+/// an output after it is committed.
+#[test]
+fn a_background_child_does_not_hold_a_command_stage() {
+    let ws = Ws::new();
+    ws.write(
+        "pipelines/bg.toml",
+        "[stages.a]\nkind = \"command\"\nrun = \"(sleep 63.73 && touch late) & echo started\"\n",
+    );
+    let t = Instant::now();
+    ws.run_ok(&["pipelines/bg.toml"]);
+    assert!(
+        t.elapsed() < Duration::from_secs(20),
+        "the stage waited for its background child"
+    );
+    assert!(
+        processes_with("sleep 63.73").is_empty(),
+        "the background child outlived its stage"
+    );
+}

@@ -25,7 +25,7 @@ pub use pipeline::{dag, diff, show, status};
 pub use report::report;
 pub use robot::{robot_export, robot_show};
 pub use rollout::{RolloutArgs, rollout};
-pub use run::{ExecutorChoice, RunArgs, run, stage_job};
+pub use run::{ExecutorChoice, RunArgs, run, stage_guard, stage_job};
 pub use selftest::selftest;
 pub use store::{gc, verify};
 pub use workspace::{ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, Workspace};

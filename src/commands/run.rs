@@ -120,6 +120,11 @@ pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32
     Ok(0)
 }
 
+/// `hwcpipe stage-guard PID -- program...`: a command stage's program under its guard.
+pub fn stage_guard(runner: u32, program: &[String]) -> Result<i32> {
+    crate::stages::command::guard(runner, program)
+}
+
 /// `hwcpipe stage-job`: what a Slurm job of `hwcpipe run --executor slurm` runs. It keys
 /// the stage again from the workspace and the store (its inputs are committed there),
 /// refuses when that key is not the one it was submitted for, takes the checkpoint's

@@ -7,8 +7,10 @@
 //! inputs = { metrics = "@evaluate/metrics.json", script = "scripts/plot.py" }
 //! params = { smoothing = 0.9 }
 //! ```
-//! The command runs under `bash -c` in the fresh output directory. On an interrupt it gets
-//! SIGTERM and `grace` to save its checkpoint, then SIGKILL.
+//! The command runs under `bash -c` in the fresh output directory, in a process group led
+//! by a guard (`hwcpipe stage-guard`). On an interrupt the group gets SIGTERM and `grace`
+//! to save its checkpoint, then SIGKILL; when the command exits, what it left running is
+//! killed; when hwcpipe dies, the guard kills the group.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, Write};
@@ -131,13 +133,18 @@ impl Stage for CommandStage {
         own_process_group(&mut cmd, ctx);
         let mut child = cmd
             .spawn()
-            .context("cannot start bash (is it installed?)")?;
+            .context("cannot start the command's guard (the hwcpipe binary) and bash")?;
         let pid = child.id() as libc::pid_t;
         // The group to stop if a later run finds the lock still held.
         let mut holder = ctx.writer;
         let _ = holder.set_len(0).and_then(|()| write!(holder, "{pid}"));
         let stderr = StderrTail::follow(child.stderr.take(), log);
-        let status = wait_or_stop(child, pid, ctx)?;
+        let status = wait_or_stop(child, pid, ctx);
+        // What the command left running in the background ends with it: nothing writes
+        // into the output after it is committed, and no child keeps its stderr open.
+        // SAFETY: kill(2) on the command's own process group has no memory effects.
+        unsafe { libc::kill(-pid, libc::SIGKILL) };
+        let status = status?;
         let tail = stderr.finish();
         if status.success() {
             return Ok(());
@@ -153,10 +160,8 @@ impl CommandStage {
     /// `bash -c <run>` in the output directory, stdout to the log, with the stage's
     /// context, inputs and parameters as `HWCPIPE_*` environment variables.
     fn command(&self, ctx: &StageCtx<'_>, log: &std::fs::File) -> Result<Command> {
-        let mut cmd = Command::new("bash");
-        cmd.arg("-c")
-            .arg(&self.run)
-            .current_dir(&ctx.out_dir)
+        let mut cmd = guarded(&["bash", "-c", &self.run])?;
+        cmd.current_dir(&ctx.out_dir)
             .stdin(Stdio::null())
             .stdout(Stdio::from(log.try_clone()?))
             .stderr(Stdio::piped())
@@ -175,10 +180,25 @@ impl CommandStage {
     }
 }
 
-/// The command runs in a process group of its own, so a terminal's Ctrl-C reaches only
+/// The hidden subcommand that runs a command stage's program under its guard.
+pub const GUARD_COMMAND: &str = "stage-guard";
+
+/// `program` run by its guard: `hwcpipe stage-guard <hwcpipe's pid> -- program...`.
+fn guarded(program: &[&str]) -> Result<Command> {
+    let exe = std::env::current_exe().context("cannot find the hwcpipe binary")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg(GUARD_COMMAND)
+        .arg(std::process::id().to_string())
+        .arg("--")
+        .args(program);
+    Ok(cmd)
+}
+
+/// The guard leads the command's process group, so a terminal's Ctrl-C reaches only
 /// hwcpipe, which stops the group with SIGTERM and the grace period (one path for both
-/// interrupts). It dies with the thread that started it (a kill -9 of hwcpipe included),
-/// and it and all it starts hold the checkpoint's writer lock.
+/// interrupts). When the thread that started it ends (a kill -9 of hwcpipe included) the
+/// guard gets SIGUSR1 and kills the whole group, grandchildren too: a parent-death signal
+/// reaches only a direct child. The group holds the checkpoint's writer lock.
 fn own_process_group(cmd: &mut Command, ctx: &StageCtx<'_>) {
     let parent = std::process::id();
     let writer = ctx.writer.as_raw_fd();
@@ -186,7 +206,7 @@ fn own_process_group(cmd: &mut Command, ctx: &StageCtx<'_>) {
     // SAFETY: the hook only makes async-signal-safe calls (prctl, getppid, fcntl).
     unsafe {
         cmd.pre_exec(move || {
-            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGUSR1) != 0
                 || libc::fcntl(writer, libc::F_SETFD, 0) != 0
             {
                 return Err(std::io::Error::last_os_error());
@@ -299,4 +319,44 @@ fn failure(
         "the command {how}\n--- last lines of stderr ---\n{shown_tail}\n--- full log: {} ---",
         log_path.display()
     )
+}
+
+/// The guard's side (`hwcpipe stage-guard PID -- program...`): runs `program` in this
+/// process group and exits as it did. SIGTERM and SIGINT reach the whole group from
+/// hwcpipe; the guard outlives them to report the program's status. SIGUSR1 (hwcpipe's
+/// death) or a parent other than `runner` kills the whole group.
+pub fn guard(runner: u32, program: &[String]) -> Result<i32> {
+    extern "C" fn kill_group(_: libc::c_int) {
+        // SAFETY: kill(2) is async-signal-safe; 0 is this process group.
+        unsafe { libc::kill(0, libc::SIGKILL) };
+    }
+    extern "C" fn outlive(_: libc::c_int) {}
+    // SAFETY: installing handlers that only call async-signal-safe functions. Handlers
+    // (unlike ignored signals) are reset in the program that is executed next.
+    unsafe {
+        libc::signal(libc::SIGUSR1, kill_group as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, outlive as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGINT, outlive as *const () as libc::sighandler_t);
+        if libc::getppid() as u32 != runner {
+            // hwcpipe died before the handler was in place.
+            libc::kill(0, libc::SIGKILL);
+        }
+    }
+    let Some((first, rest)) = program.split_first() else {
+        bail!("stage-guard: no program to run");
+    };
+    let status = Command::new(first)
+        .args(rest)
+        .status()
+        .with_context(|| format!("cannot start {first} (is it installed?)"))?;
+    use std::os::unix::process::ExitStatusExt;
+    if let Some(sig) = status.signal() {
+        // Die of the same signal, so hwcpipe reports it as the command's.
+        // SAFETY: restoring the default action and signalling this process.
+        unsafe {
+            libc::signal(sig, libc::SIG_DFL);
+            libc::kill(libc::getpid(), sig);
+        }
+    }
+    Ok(status.code().unwrap_or(1))
 }
