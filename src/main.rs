@@ -120,6 +120,10 @@ enum Cmd {
         pipelines: Vec<PathBuf>,
         #[arg(long)]
         dry_run: bool,
+        /// Delete even when a lock lists fewer stages than its pipeline has, or when most
+        /// of the store would go.
+        #[arg(long)]
+        yes: bool,
         #[arg(long)]
         json: bool,
     },
@@ -637,8 +641,9 @@ fn dispatch(cli: Cli) -> anyhow::Result<i32> {
         Cmd::Gc {
             ref pipelines,
             dry_run,
+            yes,
             json,
-        } => commands::gc(&ws()?, pipelines, dry_run, json),
+        } => commands::gc(&ws()?, pipelines, (dry_run, yes), json),
         Cmd::Schema => commands::schema(),
         Cmd::Kinds { json } => commands::kinds(json),
         Cmd::Selftest { names, list, json } => commands::selftest(&names, list, json),

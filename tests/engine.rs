@@ -344,6 +344,59 @@ fn gc_keeps_what_locks_reference() {
     assert_eq!(ws.hw(&["verify"]).code, 0);
 }
 
+/// A lock cut at a stage boundary is valid TOML: gc must not take its missing stages'
+/// objects for garbage. It refuses, naming them, and deletes only with --yes; a lock of
+/// another format version is refused by gc and diff alike.
+#[test]
+fn gc_refuses_a_truncated_lock_and_every_command_a_foreign_version() {
+    let ws = diamond();
+    ws.run_ok(&[P]);
+    let lock = ws.read("pipelines/diamond.lock");
+    let cut = lock.find("[stages.c]").expect("stage c in the lock");
+    ws.write("pipelines/diamond.lock", &lock[..cut]);
+    for dry in [true, false] {
+        let mut args = vec!["gc", P];
+        if dry {
+            args.push("--dry-run");
+        }
+        let g = ws.hw(&args);
+        assert_ne!(g.code, 0, "{}", g.stdout);
+        assert!(
+            g.stderr
+                .contains("lists 2 of the pipeline's 4 stages (no c, d)"),
+            "{}",
+            g.stderr
+        );
+    }
+    assert_eq!(
+        ws.hw(&["verify"]).code,
+        0,
+        "the refused gc deleted something"
+    );
+    let g = ws.hw(&["gc", P, "--yes"]);
+    assert_eq!(g.code, 0, "{}", g.stderr);
+    assert!(g.stdout.contains("removed 2 objects"), "{}", g.stdout);
+
+    ws.write(
+        "pipelines/diamond.lock",
+        &lock.replace("version = 1", "version = 99"),
+    );
+    ws.write("old.lock", &lock);
+    for args in [
+        vec!["gc", P],
+        vec!["diff", "old.lock", "pipelines/diamond.lock"],
+    ] {
+        let r = ws.hw(&args);
+        assert_ne!(r.code, 0, "{args:?}: {}", r.stdout);
+        assert!(
+            r.stderr
+                .contains("lock file version 99; this hwcpipe reads version 1"),
+            "{args:?}: {}",
+            r.stderr
+        );
+    }
+}
+
 #[test]
 fn dag_prints_text_dot_and_json() {
     let ws = diamond();

@@ -1,6 +1,6 @@
 //! The artifact store: `hwcpipe verify` re-hashes it, `hwcpipe gc` prunes it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use serde_json::json;
@@ -78,7 +78,16 @@ pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
     Ok(if intact { 0 } else { EXIT_FAILED })
 }
 
-pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> Result<i32> {
+/// `hwcpipe gc`: deletes the objects no given pipeline's lock references. It refuses,
+/// unless `yes`, when a lock lists fewer stages than its pipeline has (a truncated or
+/// partial lock would send the rest to the bin) or when more than half of the store's
+/// objects would go.
+pub fn gc(
+    ws: &Workspace,
+    pipelines: &[PathBuf],
+    (dry_run, yes): (bool, bool),
+    json: bool,
+) -> Result<i32> {
     if pipelines.is_empty() {
         bail!("gc needs the pipelines whose outputs to keep, e.g. `hwcpipe gc pipelines/*.toml`");
     }
@@ -99,14 +108,29 @@ pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> R
                 path.display()
             )
         })?;
+        if !yes {
+            check_complete(ws, &path, &lock_file, &l)?;
+        }
         for s in l.stages.values() {
             keep_keys.insert(s.key.clone());
             keep_outputs.insert(s.output.clone());
         }
     }
+    let objects = store.objects()?;
+    let doomed = objects
+        .iter()
+        .filter(|o| !keep_outputs.contains(*o))
+        .count();
+    if !yes && !dry_run && doomed * 2 > objects.len() {
+        bail!(
+            "gc would delete {doomed} of the store's {} objects; check that every pipeline \
+             whose outputs you keep is named (see `--dry-run`), then pass --yes",
+            objects.len()
+        );
+    }
     let mut removed = Vec::new();
     let mut freed = 0u64;
-    for obj in store.objects()? {
+    for obj in objects {
         if keep_outputs.contains(&obj) {
             continue;
         }
@@ -140,4 +164,30 @@ pub fn gc(ws: &Workspace, pipelines: &[PathBuf], dry_run: bool, json: bool) -> R
         );
     }
     Ok(0)
+}
+
+/// A pipeline's lock lists every stage of the pipeline (a lock named directly, without
+/// its pipeline, is taken as it is).
+fn check_complete(ws: &Workspace, path: &Path, lock_file: &Path, l: &LockFile) -> Result<()> {
+    if path == lock_file || !path.is_file() {
+        return Ok(());
+    }
+    let (p, _) = ws.load(Some(path), &[])?;
+    let missing: Vec<&str> = p
+        .stages
+        .keys()
+        .filter(|id| !l.stages.contains_key(*id))
+        .map(String::as_str)
+        .collect();
+    if !missing.is_empty() {
+        bail!(
+            "{} lists {} of the pipeline's {} stages (no {}): gc would delete what the rest \
+             made. Run the pipeline to complete the lock, or pass --yes",
+            lock_file.display(),
+            l.stages.len(),
+            p.stages.len(),
+            missing.join(", ")
+        );
+    }
+    Ok(())
 }

@@ -39,8 +39,16 @@ impl LockFile {
     pub fn read(path: &Path) -> Result<LockFile> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read {}", path.display()))?;
-        toml::from_str(&text)
-            .with_context(|| format!("{} is not a valid hwcpipe lock file", path.display()))
+        let lock: LockFile = toml::from_str(&text)
+            .with_context(|| format!("{} is not a valid hwcpipe lock file", path.display()))?;
+        if lock.version != LOCK_VERSION {
+            anyhow::bail!(
+                "{}: lock file version {}; this hwcpipe reads version {LOCK_VERSION}",
+                path.display(),
+                lock.version
+            );
+        }
+        Ok(lock)
     }
 
     pub fn read_if_exists(path: &Path) -> Result<Option<LockFile>> {
