@@ -333,7 +333,7 @@ struct RolloutFlags {
     controller: String,
     #[arg(long, default_value_t = 10.0, value_parser = positive)]
     seconds: f64,
-    #[arg(long, default_value_t = 64, value_parser = at_least_one)]
+    #[arg(long, default_value_t = 64, value_parser = env_count)]
     envs: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -375,7 +375,7 @@ struct BenchEnvFlags {
     robot: String,
     #[arg(long, default_value = "flat")]
     terrain: String,
-    #[arg(long, default_value_t = 64, value_parser = at_least_one)]
+    #[arg(long, default_value_t = 64, value_parser = env_count)]
     envs: usize,
     /// Control steps per env.
     #[arg(long, default_value_t = 200)]
@@ -510,6 +510,18 @@ fn thread_count(s: &str) -> Result<usize, String> {
         )),
         Err(_) => Err(format!("`{s}` is not a whole number")),
     }
+}
+
+/// An env count: 1 up to `commands::MAX_ENVS`.
+fn env_count(s: &str) -> Result<usize, String> {
+    let n = at_least_one(s)?;
+    if n > commands::MAX_ENVS {
+        return Err(format!(
+            "{n} envs is more than {} (about 150 KB each)",
+            commands::MAX_ENVS
+        ));
+    }
+    Ok(n)
 }
 
 fn at_least_one(s: &str) -> Result<usize, String> {

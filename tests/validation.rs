@@ -112,6 +112,21 @@ const BAD_SETTINGS: &[(&str, &str, &str)] = &[
         "at least 1",
     ),
     (
+        "stages.goal_tracking.envs=2000000000",
+        "stages.goal_tracking.envs",
+        "at most 1048576",
+    ),
+    (
+        "stages.goal_tracking.ppo.critic_hidden=[1000000000]",
+        "ppo.critic_hidden[0]",
+        "at most 65536",
+    ),
+    (
+        "stages.goal_tracking.discriminator.hidden=[0]",
+        "discriminator.hidden[0]",
+        "at least 1",
+    ),
+    (
         "stages.eval.terrains=[] stages.eval.pushes=[]",
         "stages.eval.terrains",
         "no scenario",
@@ -217,4 +232,44 @@ fn a_thread_count_past_the_machine_is_refused_by_name() {
         "{}",
         r.stderr
     );
+}
+
+/// Env counts past the bound, or past this machine's free memory, are refused by name
+/// before anything is allocated (an allocation failure would abort).
+#[test]
+fn an_env_count_past_memory_is_refused_before_allocating() {
+    let ws = workspace();
+    let r = ws.hw(&["rollout", "--robot", "h1", "--envs", "100000000"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("--envs") && r.stderr.contains("more than 1048576"),
+        "{}",
+        r.stderr
+    );
+    let free_gb = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find_map(|l| l.strip_prefix("MemAvailable:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1e6);
+    // 1048576 envs need about 160 GB: past any machine this suite runs on.
+    if free_gb < 150.0 {
+        let r = ws.hw(&[
+            "rollout",
+            "--robot",
+            "h1",
+            "--envs",
+            "1048576",
+            "--seconds",
+            "0.1",
+        ]);
+        assert_ne!(r.code, 0, "{}", r.stdout);
+        assert!(
+            r.stderr.contains("envs = 1048576 needs about") && r.stderr.contains("available"),
+            "{}",
+            r.stderr
+        );
+    }
 }

@@ -30,5 +30,7 @@ pub use selftest::selftest;
 pub use store::{gc, verify};
 pub use workspace::{ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, Workspace};
 
+/// The most envs of one batch (`--envs` is checked against it in `main.rs`).
+pub use crate::env::MAX_ENVS;
 /// The simulator a `--physics` flag names (clap parses it in `main.rs`).
 pub use crate::sim::world::Physics;

@@ -24,6 +24,7 @@ pub struct VecEnv {
 impl VecEnv {
     /// `threads = 0` uses one thread per core.
     pub fn new(shared: Arc<EnvShared>, envs: usize, seed: u64, threads: usize) -> Result<VecEnv> {
+        fits_in_memory(envs)?;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()?;
@@ -178,5 +179,31 @@ impl VecEnv {
             h.update(&bytes);
         }
         h.finalize().to_hex().to_string()
+    }
+}
+
+/// What one env holds while training, measured (rollout of the 10-DoF H1: ~115 KB per
+/// env; the rollout buffers add the rest): an upper estimate for the check below.
+const BYTES_PER_ENV: u64 = 150 * 1024;
+
+/// A batch that cannot fit in the memory this machine has free is refused before any
+/// of it is allocated (an allocation failure aborts the process with no word of `envs`).
+fn fits_in_memory(envs: usize) -> Result<()> {
+    let need = envs as u64 * BYTES_PER_ENV;
+    let available = std::fs::read_to_string("/proc/meminfo").ok().and_then(|m| {
+        m.lines()
+            .find_map(|l| l.strip_prefix("MemAvailable:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+            .map(|kb| kb * 1024)
+    });
+    match available {
+        Some(free) if need > free => anyhow::bail!(
+            "envs = {envs} needs about {:.1} GB ({} KB per env) and this machine has {:.1} GB \
+             available",
+            need as f64 / 1e9,
+            BYTES_PER_ENV / 1024,
+            free as f64 / 1e9
+        ),
+        _ => Ok(()),
     }
 }

@@ -21,6 +21,7 @@ use super::nn::{Mlp, matrix, train_device, uniform, values};
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct DiscriminatorConfig {
+    #[schemars(length(min = 1), inner(range(min = 1, max = crate::learn::MAX_WIDTH)))]
     pub hidden: Vec<usize>,
     pub replay_size: usize,
     pub expert_buffer: usize,

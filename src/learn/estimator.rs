@@ -18,6 +18,7 @@ use super::policy::noise;
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
+    #[schemars(length(min = 1), inner(range(min = 1, max = crate::learn::MAX_WIDTH)))]
     pub hidden: Vec<usize>,
     /// Latent size (the official code: 16).
     pub latent: usize,

@@ -14,3 +14,7 @@ pub mod onnx;
 pub mod policy;
 pub mod ppo;
 pub mod selftest;
+
+/// The widest hidden layer a network may have (its weights are width^2 floats: 2^16 is
+/// 16 GiB). More is a typo, refused at its key before anything is allocated.
+pub const MAX_WIDTH: usize = 1 << 16;

@@ -37,7 +37,7 @@ pub enum ScaleBound {
 pub enum PolicySpec {
     Gaussian {
         #[serde(default = "default_hidden")]
-        #[schemars(length(min = 1), inner(range(min = 1)))]
+        #[schemars(length(min = 1), inner(range(min = 1, max = crate::learn::MAX_WIDTH)))]
         hidden: Vec<usize>,
         #[serde(default = "default_init_std")]
         #[schemars(extend("exclusiveMinimum" = 0))]
@@ -50,7 +50,7 @@ pub enum PolicySpec {
         layers: usize,
         /// Hidden widths of each coupling network (NFPO Table S1: [64] on URG).
         #[serde(default = "default_flow_hidden")]
-        #[schemars(length(min = 1), inner(range(min = 1)))]
+        #[schemars(length(min = 1), inner(range(min = 1, max = crate::learn::MAX_WIDTH)))]
         hidden: Vec<usize>,
         /// l of the bound (NFPO: 0.5).
         #[serde(default = "default_scale_limit")]

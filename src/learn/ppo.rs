@@ -27,7 +27,7 @@ use crate::core::preset::Preset;
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
     pub policy: PolicySpec,
-    #[schemars(length(min = 1), inner(range(min = 1)))]
+    #[schemars(length(min = 1), inner(range(min = 1, max = crate::learn::MAX_WIDTH)))]
     pub critic_hidden: Vec<usize>,
     /// Discount per control step.
     #[schemars(range(min = 0.0, max = 1.0))]
@@ -91,10 +91,10 @@ pub struct HistorySpec {
     #[schemars(range(min = 1))]
     pub frames: usize,
     /// Encoder widths per frame; the last is the encoding size.
-    #[schemars(length(min = 1), inner(range(min = 1)))]
+    #[schemars(length(min = 1), inner(range(min = 1, max = crate::learn::MAX_WIDTH)))]
     pub encoder: Vec<usize>,
     /// Merger widths; the last is the merged feature size.
-    #[schemars(length(min = 1), inner(range(min = 1)))]
+    #[schemars(length(min = 1), inner(range(min = 1, max = crate::learn::MAX_WIDTH)))]
     pub merger: Vec<usize>,
 }
 

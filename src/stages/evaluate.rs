@@ -38,6 +38,7 @@ struct EvalParams {
     #[serde(default)]
     expert: Option<String>,
     #[serde(default = "default_envs")]
+    #[schemars(range(min = 1, max = crate::env::MAX_ENVS))]
     envs: usize,
     #[serde(default = "default_seconds")]
     seconds: f64,

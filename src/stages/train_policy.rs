@@ -77,7 +77,7 @@ struct TrainParams {
     init: Option<String>,
     /// Parallel envs of the batch.
     #[serde(default = "default_envs")]
-    #[schemars(range(min = 1))]
+    #[schemars(range(min = 1, max = crate::env::MAX_ENVS))]
     envs: usize,
     /// PPO iterations (each `ppo.steps_per_env` steps of every env).
     #[schemars(range(min = 1))]

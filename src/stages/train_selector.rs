@@ -33,6 +33,7 @@ struct SelectorParams {
     #[serde(default = "default_terrain")]
     terrain: String,
     #[serde(default = "default_envs")]
+    #[schemars(range(min = 1, max = crate::env::MAX_ENVS))]
     envs: usize,
     /// Control steps of the batch.
     steps: u64,

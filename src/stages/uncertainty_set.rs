@@ -41,6 +41,7 @@ struct SetParams {
     #[serde(default = "default_terrain")]
     terrain: String,
     #[serde(default = "default_envs")]
+    #[schemars(range(min = 1, max = crate::env::MAX_ENVS))]
     envs: usize,
     /// Simulated seconds per env.
     #[serde(default = "default_seconds")]
