@@ -216,7 +216,7 @@ fn bad_robot_toml_names_line_and_key() {
         (
             base.replacen("stiffness = 200.0", "stiffness = nan", 1),
             "pd[0].stiffness",
-            "must be a number >= 0",
+            "NaN is not a finite number",
         ),
         (
             base.replacen("stiffness = 200.0", "stiffness = -5.0", 1),

@@ -694,23 +694,23 @@ fn bad_numbers_and_reward_terms_fail_the_dry_run_with_their_key() {
     let cases = [
         (
             "ppo.learning_rate=nan",
-            "ppo.learning_rate: must be a positive number",
+            "ppo.learning_rate: NaN is not a finite number",
         ),
         (
             "ppo.learning_rate=inf",
-            "ppo.learning_rate: must be a positive number",
+            "ppo.learning_rate: inf is not a finite number",
         ),
         (
             "ppo.learning_rate=-1.0",
             "ppo.learning_rate: must be a positive number",
         ),
-        ("ppo.gamma=nan", "ppo.gamma: a discount lies in [0, 1]"),
+        ("ppo.gamma=nan", "ppo.gamma: NaN is not a finite number"),
         ("ppo.gamma=2.0", "ppo.gamma: a discount lies in [0, 1]"),
         ("ppo.lam=-0.5", "ppo.lam: GAE's lambda lies in [0, 1]"),
         ("ppo.clip=-1.0", "ppo.clip: must be a positive number"),
         (
             "ppo.entropy_coef=inf",
-            "ppo.entropy_coef: must be a number >= 0",
+            "ppo.entropy_coef: inf is not a finite number",
         ),
         (
             "ppo.max_grad_norm=0.0",
@@ -718,7 +718,7 @@ fn bad_numbers_and_reward_terms_fail_the_dry_run_with_their_key() {
         ),
         (
             "env.rewards.weights.alive=nan",
-            "env.rewards.weights.alive: the weight must be a finite number",
+            "env.rewards.weights.alive: NaN is not a finite number",
         ),
         (
             "env.rewards.weights.alvie=1.0",

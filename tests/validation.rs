@@ -273,3 +273,56 @@ fn an_env_count_past_memory_is_refused_before_allocating() {
         );
     }
 }
+
+/// NaN and infinities are refused wherever a project TOML file is read: a terrain file, a
+/// robot.toml, an env file, at their line and key.
+#[test]
+fn non_finite_numbers_are_refused_in_every_project_file() {
+    let ws = workspace();
+    ws.write(
+        "terrains/bad.toml",
+        "[terrain]\nname = \"bad\"\ncolumns = 4\ndifficulty = [0.5, nan]\ntypes = { rough = 1.0 }\n",
+    );
+    let r = ws.hw(&[
+        "rollout",
+        "--robot",
+        "h1",
+        "--terrain",
+        "bad",
+        "--envs",
+        "1",
+    ]);
+    assert_ne!(r.code, 0);
+    assert!(
+        r.stderr
+            .contains("terrains/bad.toml:4:20: terrain.difficulty[1]: NaN is not a finite number"),
+        "{}",
+        r.stderr
+    );
+    let spec = ws.read("robots/h1_lower/robot.toml");
+    let (before, after) = spec.split_once("action_scale = ").expect("action_scale");
+    let rest = after.split_once('\n').map_or("", |(_, r)| r);
+    ws.write(
+        "robots/h1_lower/robot.toml",
+        &format!("{before}action_scale = inf\n{rest}"),
+    );
+    let r = ws.hw(&["robot", "show", "h1_lower"]);
+    assert_ne!(r.code, 0);
+    assert!(
+        r.stderr
+            .contains("robot.action_scale: inf is not a finite number"),
+        "{}",
+        r.stderr
+    );
+    ws.write("env.toml", "[noise]\nscale = -inf\n");
+    let r = ws.hw(&[
+        "rollout", "--robot", "h1", "--env", "env.toml", "--envs", "1",
+    ]);
+    assert_ne!(r.code, 0);
+    assert!(
+        r.stderr
+            .contains("noise.scale: -inf is not a finite number"),
+        "{}",
+        r.stderr
+    );
+}

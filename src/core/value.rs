@@ -74,7 +74,39 @@ pub fn parse_document(sources: &Sources, source: usize, text: &str) -> Result<SV
         )
     })?;
     let span = table.span();
-    convert_table(table.into_inner(), source, span, sources)
+    let doc = convert_table(table.into_inner(), source, span, sources)?;
+    // No setting of this project is a NaN or an infinity; TOML can write both.
+    if let Some((path, x, origin)) = first_non_finite(&doc, &mut Vec::new()) {
+        return Err(Diagnostic::at(
+            sources,
+            &origin,
+            &path_string(&path),
+            format!("{x} is not a finite number"),
+        ));
+    }
+    Ok(doc)
+}
+
+/// The first NaN or infinite float under `v` (in key order): its path, value and origin.
+fn first_non_finite(v: &SVal, path: &mut Vec<Seg>) -> Option<(Vec<Seg>, f64, Origin)> {
+    match &v.node {
+        Node::Leaf(toml::Value::Float(x)) if !x.is_finite() => {
+            Some((path.clone(), *x, v.origin.clone()))
+        }
+        Node::Leaf(_) => None,
+        Node::Array(items) => items.iter().enumerate().find_map(|(i, item)| {
+            path.push(Seg::Index(i));
+            let found = first_non_finite(item, path);
+            path.pop();
+            found
+        }),
+        Node::Table(t) => t.iter().find_map(|(k, e)| {
+            path.push(Seg::Key(k.clone()));
+            let found = first_non_finite(&e.value, path);
+            path.pop();
+            found
+        }),
+    }
 }
 
 fn convert_table(

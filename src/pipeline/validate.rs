@@ -3,9 +3,9 @@
 //! A stage kind's parameter types carry their bounds as schemars attributes
 //! (`#[schemars(range(min = 1))]`, `extend("exclusiveMinimum" = 0)`, list lengths); the
 //! same attributes make `hwcpipe schema`. At load every expanded stage is checked against
-//! its kind's schema ([`schema::load_schema`]) by the `jsonschema` crate, and every number
-//! in it must be finite, so a bad value fails `--dry-run` at its file, line and key as it
-//! would fail the run. Type mismatches and unknown keys are left to the stage's decoder,
+//! its kind's schema ([`schema::load_schema`]) by the `jsonschema` crate (every number is
+//! already finite: `core::value::parse_document` refuses NaN and infinities), so a bad
+//! value fails `--dry-run` at its file, line and key as it would fail the run. Type mismatches and unknown keys are left to the stage's decoder,
 //! whose messages name the expected type and the keys it knows.
 
 use std::collections::BTreeMap;
@@ -46,7 +46,7 @@ impl RangeCheck {
     }
 
     /// The problems of stage `prefix` (of kind `kind`, parameters `params`), each at its
-    /// key: non-finite numbers, then values outside their declared range.
+    /// key: values outside their declared range.
     pub fn check(
         &self,
         kind: &str,
@@ -55,18 +55,6 @@ impl RangeCheck {
         sources: &Sources,
     ) -> Vec<Diagnostic> {
         let mut out = Vec::new();
-        non_finite(params, &mut Vec::new(), &mut |path, v| {
-            out.push(located(
-                params,
-                prefix,
-                path,
-                sources,
-                format!("{v} is not a finite number"),
-            ));
-        });
-        if !out.is_empty() {
-            return out;
-        }
         let Some(validator) = self.validators.get(kind) else {
             return out;
         };
@@ -84,28 +72,6 @@ impl RangeCheck {
             out.push(located(params, prefix, &segs, sources, msg));
         }
         out
-    }
-}
-
-/// Calls `f` with the path and text of every NaN or infinite float under `v`.
-fn non_finite(v: &SVal, path: &mut Vec<Seg>, f: &mut dyn FnMut(&[Seg], f64)) {
-    match &v.node {
-        Node::Leaf(toml::Value::Float(x)) if !x.is_finite() => f(path, *x),
-        Node::Leaf(_) => {}
-        Node::Array(items) => {
-            for (i, item) in items.iter().enumerate() {
-                path.push(Seg::Index(i));
-                non_finite(item, path, f);
-                path.pop();
-            }
-        }
-        Node::Table(t) => {
-            for (k, e) in t {
-                path.push(Seg::Key(k.clone()));
-                non_finite(&e.value, path, f);
-                path.pop();
-            }
-        }
     }
 }
 
