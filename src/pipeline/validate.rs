@@ -5,8 +5,9 @@
 //! same attributes make `hwcpipe schema`. At load every expanded stage is checked against
 //! its kind's schema ([`schema::load_schema`]) by the `jsonschema` crate (every number is
 //! already finite: `core::value::parse_document` refuses NaN and infinities), so a bad
-//! value fails `--dry-run` at its file, line and key as it would fail the run. Type mismatches and unknown keys are left to the stage's decoder,
-//! whose messages name the expected type and the keys it knows.
+//! value fails `--dry-run` at its file, line and key as it would fail the run. Type
+//! mismatches and unknown keys are left to the stage's decoder, whose messages name the
+//! expected type and the keys it knows.
 
 use std::collections::BTreeMap;
 
