@@ -111,10 +111,15 @@ fn walk_cell(ctl: &Value) -> Option<(f64, f64)> {
 /// "yes", "no" or "not checked": does the controller pass the acceptance check?
 fn verdict(ctl: &Value) -> &'static str {
     match walk_cell(ctl) {
-        Some((ok, err)) if ok >= WALK_SUCCESS && err <= WALK_VX_ERROR => "yes",
+        Some(cell) if passes(cell) => "yes",
         Some(_) => "no",
         None => "not checked",
     }
+}
+
+/// The acceptance check on one (success, v_x error) cell.
+fn passes((ok, err): (f64, f64)) -> bool {
+    ok >= WALK_SUCCESS && err <= WALK_VX_ERROR
 }
 
 /// The acceptance table: per controller, the verdict and its flat-ground figures.
@@ -171,7 +176,6 @@ fn walking_strip(dir: &Path, ctls: &Map<String, Value>) -> Result<Option<(String
         .collect();
     // A controller that passes the check first, then most robots up, then the smallest
     // velocity error (a scripted stand stays up but does not walk).
-    let passes = |(ok, err): (f64, f64)| ok >= WALK_SUCCESS && err <= WALK_VX_ERROR;
     ranked.sort_by(|a, b| {
         passes(b.1)
             .cmp(&passes(a.1))
