@@ -96,6 +96,9 @@ impl Default for Kicks {
 /// ankle pitch back by the same, so the sole lifts level; stance legs keep the default
 /// pose. The PD target is the default pose plus this plus the scaled action. The
 /// legs' phases are the gait clock's (`rewards.gait_period`, half a period apart).
+/// `stride`, `side_stride` and `turn` make the reference step with the command (forward,
+/// sideways, turning); at a zero command it marches in place, as Humanoid-Gym's does, so
+/// that a walker and a stander share one rhythm.
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReferenceGait {
@@ -110,6 +113,21 @@ pub struct ReferenceGait {
     /// level), and swings forward again in the air, so the reference walks at the
     /// command rather than marching in place. 0 marches.
     pub stride: f64,
+    /// Hip roll swing per m/s of commanded v_y (rad s/m), the same sweep sideways: a
+    /// stance leg's hip roll moves from `side_stride * v_y` to as far the other way.
+    /// The leg's geometry is the sagittal one, so `stride` is the natural value.
+    /// (Left out of a written env.toml while 0, so configs from before it read the same.)
+    #[serde(skip_serializing_if = "is_zero")]
+    pub side_stride: f64,
+    /// Hip yaw swing per rad/s of commanded w_z (s): a stance leg's hip yaw moves from
+    /// `turn * w_z` to as far the other way, so the pelvis turns `2 turn w_z` per step.
+    /// Half the stance time (`stance * gait_period / 2`) turns the reference at w_z.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub turn: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for ReferenceGait {
@@ -119,6 +137,8 @@ impl Default for ReferenceGait {
             amplitude: 0.3,
             stance: 0.55,
             stride: 0.0,
+            side_stride: 0.0,
+            turn: 0.0,
         }
     }
 }
@@ -303,6 +323,16 @@ impl EnvConfig {
             rg.stride.is_finite() && rg.stride.abs() <= 2.0,
             &["reference_gait", "stride"],
             "must be within +-2 rad s/m",
+        );
+        c.need(
+            rg.side_stride.is_finite() && rg.side_stride.abs() <= 2.0,
+            &["reference_gait", "side_stride"],
+            "must be within +-2 rad s/m",
+        );
+        c.need(
+            rg.turn.is_finite() && rg.turn.abs() <= 2.0,
+            &["reference_gait", "turn"],
+            "must be within +-2 s",
         );
         c.need(
             (0.0..1.0).contains(&rg.stance),

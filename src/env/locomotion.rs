@@ -14,7 +14,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 
-use super::config::{DisturbedBodies, EnvConfig, Profile};
+use super::config::{DisturbedBodies, EnvConfig, Profile, ReferenceGait};
 use super::reward::{FootState, RewardInput, RewardSet};
 use super::start_states::{self, StartState, StateTable};
 use crate::core::permutation::SignedPermutation;
@@ -47,8 +47,8 @@ pub struct EnvShared {
     /// URDF links whose ground contact ends the episode.
     termination_links: Vec<usize>,
     hip_dofs: Vec<usize>,
-    /// Per foot: its leg's hip pitch, knee and ankle (pitch) dofs, for the reference gait.
-    gait_dofs: Vec<[usize; 3]>,
+    /// Per foot: its leg's dofs that the reference gait moves.
+    gait_dofs: Vec<GaitDofs>,
     /// Height of the foot link's origin above its sole (m).
     foot_link_height: f64,
     height_points: Vec<(f64, f64)>,
@@ -94,7 +94,7 @@ impl EnvShared {
             torque_limit: tau_max,
         } = walking_gains(gains, ctl, &cfg, &names);
         let gait_dofs = if cfg.reference_gait.enabled {
-            gait_dofs(m, &ctl.feet, &names, &robot.name)?
+            gait_dofs(m, &ctl.feet, &names, &robot.name, &cfg.reference_gait)?
         } else {
             Vec::new()
         };
@@ -288,14 +288,26 @@ fn walking_gains(
     out
 }
 
-/// Per foot: its leg's hip pitch, knee and ankle (pitch) dofs, which the reference gait
-/// moves; every foot must have all three.
+/// One leg's dofs that the reference gait moves: hip pitch, knee and ankle pitch for the
+/// lift and the stride, hip roll for sideways steps and hip yaw for turning ones.
+#[derive(Clone, Copy, Debug)]
+struct GaitDofs {
+    hip_pitch: usize,
+    knee: usize,
+    ankle: usize,
+    hip_roll: Option<usize>,
+    hip_yaw: Option<usize>,
+}
+
+/// Per foot: its leg's dofs for the reference gait; a sideways or turning reference needs
+/// the hip roll or yaw it moves.
 fn gait_dofs(
     m: &KinematicModel,
     feet: &[usize],
     names: &[&str],
     robot: &str,
-) -> Result<Vec<[usize; 3]>> {
+    rg: &ReferenceGait,
+) -> Result<Vec<GaitDofs>> {
     let mut gait_dofs = Vec::new();
     for &f in feet {
         let link = &m.links[f].name;
@@ -312,13 +324,26 @@ fn gait_dofs(
         let hip = find(&["hip_pitch"]);
         let knee = find(&["knee"]);
         let ankle = find(&["ankle_pitch"]).or_else(|| find(&["ankle"]));
-        let (Some(h), Some(k), Some(a)) = (hip, knee, ankle) else {
+        let (Some(hip_pitch), Some(knee), Some(ankle)) = (hip, knee, ankle) else {
             bail!(
                 "env.reference_gait: robot {} has no {side} hip pitch, knee and ankle dofs for foot {link}",
                 robot
             );
         };
-        gait_dofs.push([h, k, a]);
+        let dofs = GaitDofs {
+            hip_pitch,
+            knee,
+            ankle,
+            hip_roll: find(&["hip_roll"]),
+            hip_yaw: find(&["hip_yaw"]),
+        };
+        if rg.side_stride != 0.0 && dofs.hip_roll.is_none() {
+            bail!("env.reference_gait.side_stride: robot {robot} has no {side} hip roll dof");
+        }
+        if rg.turn != 0.0 && dofs.hip_yaw.is_none() {
+            bail!("env.reference_gait.turn: robot {robot} has no {side} hip yaw dof");
+        }
+        gait_dofs.push(dofs);
     }
     Ok(gait_dofs)
 }
@@ -937,22 +962,34 @@ impl LocoEnv {
         }
         let period = shared.cfg.rewards.gait_period;
         let phase = (self.phase_t % period) / period;
-        // Hip pitch is negative forward on both robots, knee positive when bent.
+        // Hip pitch is negative forward on both robots, knee positive when bent; hip roll
+        // (about +x) and yaw (about +z) are positive to the left.
         let theta = rg.stride * self.command[0];
-        for (k, [hip, knee, ankle]) in shared.gait_dofs.iter().enumerate() {
+        let phi = rg.side_stride * self.command[1];
+        let psi = rg.turn * self.command[2];
+        for (k, dofs) in shared.gait_dofs.iter().enumerate() {
             let p = (phase + 0.5 * k as f64) % 1.0;
-            let sagittal = if p < rg.stance {
-                theta * (2.0 * p / rg.stance - 1.0)
+            // The sweep of a stance leg, from +1 at touchdown to -1 at lift-off, and back
+            // through the air; the body moves opposite to its feet.
+            let sweep = if p < rg.stance {
+                1.0 - 2.0 * p / rg.stance
             } else {
                 let s = (p - rg.stance) / (1.0 - rg.stance);
                 let lift = rg.amplitude * (std::f64::consts::PI * s).sin();
-                out[*hip] -= lift;
-                out[*knee] += 2.0 * lift;
-                out[*ankle] -= lift;
-                theta * (std::f64::consts::PI * s).cos()
+                out[dofs.hip_pitch] -= lift;
+                out[dofs.knee] += 2.0 * lift;
+                out[dofs.ankle] -= lift;
+                -(std::f64::consts::PI * s).cos()
             };
-            out[*hip] += sagittal;
-            out[*ankle] -= sagittal;
+            let sagittal = -theta * sweep;
+            out[dofs.hip_pitch] += sagittal;
+            out[dofs.ankle] -= sagittal;
+            if let Some(roll) = dofs.hip_roll {
+                out[roll] += phi * sweep;
+            }
+            if let Some(yaw) = dofs.hip_yaw {
+                out[yaw] += psi * sweep;
+            }
         }
         out
     }
