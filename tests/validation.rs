@@ -326,3 +326,101 @@ fn non_finite_numbers_are_refused_in_every_project_file() {
         r.stderr
     );
 }
+
+/// Finite but impossible shapes are refused where they are written: terrain heights and
+/// platforms, a robot's default pose outside its joint limits, its sole and keypoints, and
+/// a URDF's inertias, origins and masses.
+#[test]
+fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
+    let ws = workspace();
+    let terrain_errors = [
+        ("[rough]\nheight = [1e6, 1e6]\n", "rough.height"),
+        ("[rough]\ncell = 0.0\n", "rough.cell"),
+        (
+            "[stairs]\nstep_height = [100.0, 100.0]\n",
+            "stairs.step_height",
+        ),
+        ("[obstacles]\nplatform = 100.0\n", "obstacles.platform"),
+    ];
+    for (table, key) in terrain_errors {
+        ws.write(
+            "terrains/bad.toml",
+            &format!("[terrain]\nname = \"bad\"\ncolumns = 4\ntypes = {{ rough = 1.0 }}\n{table}"),
+        );
+        let r = ws.hw(&[
+            "rollout",
+            "--robot",
+            "h1",
+            "--terrain",
+            "bad",
+            "--envs",
+            "1",
+        ]);
+        assert_ne!(r.code, 0, "{table}");
+        assert!(r.stderr.contains("terrains/bad.toml:6:"), "{}", r.stderr);
+        assert!(r.stderr.contains(&format!(": {key}: ")), "{}", r.stderr);
+    }
+
+    let spec = ws.read("robots/h1/robot.toml");
+    let robot_errors = [
+        (
+            "left_knee_joint = 0.3",
+            "left_knee_joint = 100.0",
+            "default_angles.left_knee_joint: must lie within the joint's URDF limits",
+        ),
+        (
+            "sole = { length = 0.28,",
+            "sole = { length = -1.0,",
+            "feet.sole.length: must be a length in (0, 1] m",
+        ),
+        (
+            "link = \"left_hip_pitch_link\"\n",
+            "link = \"left_hip_pitch_link\"\noffset = [1e3, 0.0, 0.0]\n",
+            "keypoints[0].offset: an offset within +-2 m",
+        ),
+    ];
+    for (from, to, message) in robot_errors {
+        assert!(spec.contains(from), "{from}");
+        ws.write("robots/h1/robot.toml", &spec.replacen(from, to, 1));
+        let r = ws.hw(&["robot", "show", "h1"]);
+        assert_ne!(r.code, 0, "{to}");
+        assert!(r.stderr.contains("robots/h1/robot.toml:"), "{}", r.stderr);
+        assert!(r.stderr.contains(message), "{}", r.stderr);
+    }
+    ws.write("robots/h1/robot.toml", &spec);
+
+    let urdf = ws.read("robots/h1/h1.urdf");
+    let urdf_errors = [
+        (
+            urdf.replacen("ixx=\"0.0434765\"", "ixx=\"-1\"", 1),
+            "inertia is not positive semi-definite",
+        ),
+        (
+            urdf.replacen("<origin xyz=\"-0.0004 ", "<origin xyz=\"nan ", 1),
+            "origin xyz and rpy must be numbers",
+        ),
+        (masses_set_to_zero(&urdf), "every link's mass is 0"),
+    ];
+    for (text, message) in urdf_errors {
+        ws.write("robots/h1/h1.urdf", &text);
+        let r = ws.hw(&["robot", "show", "h1"]);
+        assert_ne!(r.code, 0, "{message}");
+        assert!(r.stderr.contains("h1.urdf"), "{}", r.stderr);
+        assert!(r.stderr.contains(message), "{}", r.stderr);
+    }
+}
+
+/// The URDF with every `<mass value="...">` set to 0.
+fn masses_set_to_zero(urdf: &str) -> String {
+    let mut out = String::new();
+    let mut rest = urdf;
+    while let Some(i) = rest.find("<mass value=\"") {
+        let start = i + "<mass value=\"".len();
+        out.push_str(&rest[..start]);
+        let end = rest[start..].find('"').map_or(rest.len(), |e| start + e);
+        out.push('0');
+        rest = &rest[end..];
+    }
+    out.push_str(rest);
+    out
+}

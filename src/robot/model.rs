@@ -87,6 +87,14 @@ pub struct KinematicModel {
     joint_index: BTreeMap<String, usize>,
 }
 
+/// An `<origin>` of numbers (urdf-rs reads `nan` and `inf` as such).
+fn finite_pose(p: &urdf_rs::Pose, what: &str) -> Result<Isometry3<f64>> {
+    if !p.xyz.0.iter().chain(p.rpy.0.iter()).all(|v| v.is_finite()) {
+        bail!("{what}: origin xyz and rpy must be numbers");
+    }
+    Ok(pose(p))
+}
+
 fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = p.xyz.0;
     let [r, pi, ya] = p.rpy.0;
@@ -121,21 +129,27 @@ fn read_links(robot: &urdf_rs::Robot) -> Result<(Vec<Link>, BTreeMap<String, usi
 /// link frame) and collision shapes; its parent joint comes with the joints.
 fn read_link(l: &urdf_rs::Link) -> Result<Link> {
     let i = &l.inertial;
-    let rot = pose(&i.origin).rotation.to_rotation_matrix();
+    let name = &l.name;
+    let rot = finite_pose(&i.origin, &format!("link `{name}` inertial"))?
+        .rotation
+        .to_rotation_matrix();
     let t = &i.inertia;
     let local = Matrix3::new(
         t.ixx, t.ixy, t.ixz, t.ixy, t.iyy, t.iyz, t.ixz, t.iyz, t.izz,
     );
+    check_inertia(name, &local)?;
     let collisions = l
         .collision
         .iter()
-        .map(|c| Collision {
-            origin: pose(&c.origin),
-            shape: shape_of(&c.geometry),
+        .map(|c| {
+            Ok(Collision {
+                origin: finite_pose(&c.origin, &format!("link `{name}` collision"))?,
+                shape: shape_of(&c.geometry),
+            })
         })
-        .collect();
+        .collect::<Result<_>>()?;
     if !(i.mass.value >= 0.0 && i.mass.value.is_finite()) {
-        bail!("link `{}`: mass must be a non-negative number", l.name);
+        bail!("link `{name}`: mass must be a non-negative number");
     }
     Ok(Link {
         name: l.name.clone(),
@@ -145,6 +159,20 @@ fn read_link(l: &urdf_rs::Link) -> Result<Link> {
         collisions,
         parent_joint: None,
     })
+}
+
+/// A rotational inertia the dynamics can use: numbers, symmetric by construction, and
+/// positive semi-definite (a negative moment makes the mass matrix indefinite).
+fn check_inertia(link: &str, inertia: &Matrix3<f64>) -> Result<()> {
+    if !inertia.iter().all(|v| v.is_finite()) {
+        bail!("link `{link}`: inertia entries must be numbers");
+    }
+    let scale = inertia.abs().max().max(1e-12);
+    let min = inertia.symmetric_eigenvalues().min();
+    if min < -1e-9 * scale {
+        bail!("link `{link}`: inertia is not positive semi-definite (eigenvalue {min:.3e})");
+    }
+    Ok(())
 }
 
 fn shape_of(geometry: &urdf_rs::Geometry) -> Shape {
@@ -211,7 +239,7 @@ fn read_joints(
             kind,
             parent,
             child,
-            origin: pose(&j.origin),
+            origin: finite_pose(&j.origin, &format!("joint `{}`", j.name))?,
             axis,
             lower,
             upper,
@@ -346,6 +374,9 @@ impl KinematicModel {
             joint_index,
             dofs,
         } = read_joints(robot, lock, &link_index, &mut links)?;
+        if !(links.iter().map(|l| l.mass).sum::<f64>() > 0.0) {
+            bail!("every link's mass is 0: a robot needs mass to be simulated");
+        }
         let root = single_root(&links)?;
         let order = tree_order(&links, &joints, root)?;
         Ok(KinematicModel {

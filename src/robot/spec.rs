@@ -522,6 +522,23 @@ impl SpecCheck<'_> {
                 "list at least one foot link".into(),
             );
         }
+        let sole = &feet.sole;
+        for (name, v, positive) in [
+            ("length", sole.length, true),
+            ("width", sole.width, true),
+            ("x_offset", sole.x_offset, false),
+            ("z_offset", sole.z_offset, false),
+        ] {
+            // A sole is a foot's size, not a leg's: within a metre of the link.
+            let ok = v.is_finite() && v.abs() <= 1.0 && (!positive || v > 0.0);
+            if !ok {
+                let what = if positive { "in (0, 1]" } else { "within +-1" };
+                self.error(
+                    &key(&["feet", "sole", name]),
+                    format!("must be a length {what} m"),
+                );
+            }
+        }
         self.links(&key(&["feet", "links"]), &feet.links)
     }
 
@@ -530,6 +547,16 @@ impl SpecCheck<'_> {
         raw.iter()
             .enumerate()
             .filter_map(|(i, k)| {
+                if !k.offset.iter().all(|v| v.is_finite() && v.abs() <= 2.0) {
+                    self.error(
+                        &[
+                            Seg::Key("keypoints".into()),
+                            Seg::Index(i),
+                            Seg::Key("offset".into()),
+                        ],
+                        "an offset within +-2 m of its link".into(),
+                    );
+                }
                 let l = self.link(
                     vec![
                         Seg::Key("keypoints".into()),
@@ -574,8 +601,23 @@ impl SpecCheck<'_> {
         let model = self.model;
         let mut default_q = vec![0.0; model.dof_count()];
         for (joint, v) in angles {
-            match model.joint(joint).and_then(|j| model.joints[j].dof) {
-                Some(d) => default_q[d] = *v,
+            let found = model
+                .joint(joint)
+                .and_then(|j| Some((j, model.joints[j].dof?)));
+            match found {
+                Some((j, d)) => {
+                    default_q[d] = *v;
+                    let (lo, hi) = (model.joints[j].lower, model.joints[j].upper);
+                    let limited = lo < hi;
+                    // The env clamps targets to the limits: a default outside them would be
+                    // a pose the robot never takes.
+                    if !v.is_finite() || (limited && !(lo - 1e-9..=hi + 1e-9).contains(v)) {
+                        self.error(
+                            &key(&["default_angles", joint]),
+                            format!("must lie within the joint's URDF limits [{lo}, {hi}] rad"),
+                        );
+                    }
+                }
                 None => self.error(
                     &key(&["default_angles", joint]),
                     format!(
