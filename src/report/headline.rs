@@ -1,5 +1,5 @@
-//! The report's first section: whether each controller walks (the acceptance check on
-//! flat ground at 0.5-1.0 m/s forward), a filmstrip of the best walker, HWC-LoCo's
+//! The report's first section: whether each controller walks (the acceptance checks on
+//! flat ground, forward and at low speed), a filmstrip of the best walker, HWC-LoCo's
 //! Table 2 and Table 3 from the evaluation beside the paper's rows, and the sample
 //! budget of every training stage; `hwcpipe report` adds the stage run times at its
 //! marker.
@@ -15,12 +15,44 @@ use super::html::esc;
 use super::source::{Source, read_json};
 use super::tables;
 
-/// The acceptance check: at least this share of the robots up for the whole episode ...
+/// One acceptance check on flat ground: at least `WALK_SUCCESS` of the robots up for the
+/// whole episode, with each velocity error within its bound.
+pub struct WalkCheck {
+    /// The evaluation scenario it reads.
+    pub scenario: &'static str,
+    /// Its name in the table.
+    pub name: &'static str,
+    /// The commands, in words.
+    pub commands: &'static str,
+    /// Bounds on the v_x, v_y and w_z errors (m/s, m/s, rad/s); None: not checked.
+    pub max_errors: [Option<f64>; 3],
+}
+
+/// The share of robots that must stay up.
 pub const WALK_SUCCESS: f64 = 0.9;
-/// ... with at most this v_x error (m/s), on flat ground at 0.5-1.0 m/s forward.
-pub const WALK_VX_ERROR: f64 = 0.25;
-/// The scenario the check reads.
-pub const WALK_SCENARIO: &str = "flat_forward";
+
+/// The checks, in the order the table shows them: forward at 0.5-1.0 m/s, and HWC-LoCo's
+/// low-speed range (Table 2 (a)), where the lateral and turning commands are checked too.
+pub const WALK_CHECKS: [WalkCheck; 2] = [
+    WalkCheck {
+        scenario: "flat_forward",
+        name: "forward",
+        commands: "0.5-1.0 m/s forward",
+        max_errors: [Some(0.25), None, None],
+    },
+    WalkCheck {
+        scenario: "flat_low",
+        name: "low speed",
+        commands: "low speed (v_x 0-1 m/s, v_y ±0.3 m/s, w_z ±0.5 rad/s)",
+        max_errors: [Some(0.25), Some(0.25), Some(0.3)],
+    },
+];
+
+/// The scenario the filmstrip shows.
+const STRIP_SCENARIO: &str = "flat_forward";
+
+/// The metric of each velocity error, in the order of `WalkCheck::max_errors`.
+const ERROR_METRICS: [&str; 3] = ["vx_abs_error", "vy_abs_error", "wz_abs_error"];
 
 /// Where `hwcpipe report` puts the stage run times.
 pub const RUN_TIMES_MARKER: &str = "<!--run-times-->";
@@ -102,67 +134,100 @@ pub fn section(sources: &[Source]) -> Result<Option<Headline>> {
     }))
 }
 
-/// One cell of the acceptance scenario: success and v_x error.
-fn walk_cell(ctl: &Value) -> Option<(f64, f64)> {
-    let v = &ctl[WALK_SCENARIO];
-    Some((v["success_rate"].as_f64()?, v["vx_abs_error"].as_f64()?))
+impl WalkCheck {
+    /// Whether `ctl` passes; None when it was not evaluated in this scenario.
+    fn passes(&self, ctl: &Value) -> Option<bool> {
+        let v = &ctl[self.scenario];
+        let mut ok = v["success_rate"].as_f64()? >= WALK_SUCCESS;
+        for (metric, bound) in ERROR_METRICS.iter().zip(self.max_errors) {
+            if let Some(bound) = bound {
+                ok &= v[metric].as_f64()? <= bound;
+            }
+        }
+        Some(ok)
+    }
+
+    /// The check in words.
+    fn describe(&self) -> String {
+        let names = ["v_x", "v_y", "w_z"];
+        let units = ["m/s", "m/s", "rad/s"];
+        let bounds: Vec<String> = self
+            .max_errors
+            .iter()
+            .enumerate()
+            .filter_map(|(k, b)| b.map(|b| format!("{} error at most {b} {}", names[k], units[k])))
+            .collect();
+        format!("{}: {}", self.commands, bounds.join(", "))
+    }
 }
 
-/// "yes", "no" or "not checked": does the controller pass the acceptance check?
-fn verdict(ctl: &Value) -> &'static str {
-    match walk_cell(ctl) {
-        Some(cell) if passes(cell) => "yes",
-        Some(_) => "no",
+/// "yes", "no" or "not checked".
+fn verdict(passed: Option<bool>) -> &'static str {
+    match passed {
+        Some(true) => "yes",
+        Some(false) => "no",
         None => "not checked",
     }
 }
 
-/// The acceptance check on one (success, v_x error) cell.
-fn passes((ok, err): (f64, f64)) -> bool {
-    ok >= WALK_SUCCESS && err <= WALK_VX_ERROR
-}
-
-/// The acceptance table: per controller, the verdict and its flat-ground figures.
+/// The acceptance table: per controller and check, the verdict and its figures.
 fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut String) {
+    let checks: Vec<&WalkCheck> = WALK_CHECKS
+        .iter()
+        .filter(|c| ctls.values().any(|ctl| ctl.get(c.scenario).is_some()))
+        .collect();
+    if checks.is_empty() {
+        return;
+    }
+    let rules: Vec<String> = checks.iter().map(|c| esc(&c.describe())).collect();
     let _ = write!(
         html,
-        "<h3>{}: does it walk?</h3><p class=\"note\">The check: on flat ground at \
-         0.5-1.0 m/s forward, at least {:.0} % of the robots up for the whole episode \
-         with a v_x error of at most {WALK_VX_ERROR} m/s.</p><table><tr><th>controller</th>\
-         <th>walks</th><th>success (%)</th><th>v_x error (m/s)</th><th>v_y error (m/s)</th>\
-         <th>w_z error (rad/s)</th><th>recovery share</th></tr>",
+        "<h3>{}: does it walk?</h3><p class=\"note\">On flat ground, at least {:.0} % of the \
+         robots up for the whole episode, and {}.</p><table><tr><th>controller</th>\
+         <th>commands</th><th>walks</th><th>success (%)</th><th>v_x error (m/s)</th>\
+         <th>v_y error (m/s)</th><th>w_z error (rad/s)</th><th>recovery share</th></tr>",
         esc(label),
-        WALK_SUCCESS * 100.0
+        WALK_SUCCESS * 100.0,
+        rules.join("; ")
     );
     let _ = write!(
         md,
-        "### {label}: does it walk?\n\n| controller | walks | success (%) | v_x error (m/s) | \
-         recovery share |\n|---|---|---:|---:|---:|\n"
+        "### {label}: does it walk?\n\n| controller | commands | walks | success (%) | \
+         v_x error (m/s) | v_y error (m/s) | w_z error (rad/s) | recovery share |\n\
+         |---|---|---|---:|---:|---:|---:|---:|\n"
     );
     for (name, ctl) in ctls {
-        let v = &ctl[WALK_SCENARIO];
-        let f = |k: &str, scale: f64, digits: usize| {
-            v[k].as_f64()
-                .map_or("—".to_string(), |x| format!("{:.digits$}", x * scale))
-        };
-        let cells = [
-            f("success_rate", 100.0, 1),
-            f("vx_abs_error", 1.0, 2),
-            f("vy_abs_error", 1.0, 2),
-            f("wz_abs_error", 1.0, 2),
-            f("recovery_fraction", 1.0, 2),
-        ];
-        let verdict = verdict(ctl);
-        let _ = write!(html, "<tr><td>{}</td><td><b>{verdict}</b></td>", esc(name));
-        for c in &cells {
-            let _ = write!(html, "<td>{c}</td>");
+        for check in &checks {
+            let v = &ctl[check.scenario];
+            let f = |k: &str, scale: f64, digits: usize| {
+                v[k].as_f64()
+                    .map_or("—".to_string(), |x| format!("{:.digits$}", x * scale))
+            };
+            let cells = [
+                f("success_rate", 100.0, 1),
+                f("vx_abs_error", 1.0, 2),
+                f("vy_abs_error", 1.0, 2),
+                f("wz_abs_error", 1.0, 2),
+                f("recovery_fraction", 1.0, 2),
+            ];
+            let verdict = verdict(check.passes(ctl));
+            let commands = check.name;
+            let _ = write!(
+                html,
+                "<tr><td>{}</td><td>{}</td><td><b>{verdict}</b></td>",
+                esc(name),
+                esc(commands)
+            );
+            for c in &cells {
+                let _ = write!(html, "<td>{c}</td>");
+            }
+            html.push_str("</tr>");
+            let _ = writeln!(
+                md,
+                "| {name} | {commands} | **{verdict}** | {} |",
+                cells.join(" | ")
+            );
         }
-        html.push_str("</tr>");
-        let _ = writeln!(
-            md,
-            "| {name} | **{verdict}** | {} | {} | {} |",
-            cells[0], cells[1], cells[4]
-        );
     }
     html.push_str("</table>");
     md.push('\n');
@@ -170,20 +235,25 @@ fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut 
 
 /// The filmstrip of the best walker's recorded acceptance episode: (controller, SVG).
 fn walking_strip(dir: &Path, ctls: &Map<String, Value>) -> Result<Option<(String, String)>> {
-    let mut ranked: Vec<(&String, (f64, f64))> = ctls
+    let forward = &WALK_CHECKS[0];
+    let mut ranked: Vec<(&String, (bool, f64, f64))> = ctls
         .iter()
-        .filter_map(|(n, c)| walk_cell(c).map(|cell| (n, cell)))
+        .filter_map(|(n, c)| {
+            let v = &c[STRIP_SCENARIO];
+            let cell = (v["success_rate"].as_f64()?, v["vx_abs_error"].as_f64()?);
+            Some((n, (forward.passes(c) == Some(true), cell.0, cell.1)))
+        })
         .collect();
     // A controller that passes the check first, then most robots up, then the smallest
     // velocity error (a scripted stand stays up but does not walk).
     ranked.sort_by(|a, b| {
-        passes(b.1)
-            .cmp(&passes(a.1))
-            .then(b.1.0.total_cmp(&a.1.0))
-            .then(a.1.1.total_cmp(&b.1.1))
+        b.1.0
+            .cmp(&a.1.0)
+            .then(b.1.1.total_cmp(&a.1.1))
+            .then(a.1.2.total_cmp(&b.1.2))
     });
     for (name, _) in ranked {
-        let rec = dir.join(format!("recordings/{name}_{WALK_SCENARIO}.mcap"));
+        let rec = dir.join(format!("recordings/{name}_{STRIP_SCENARIO}.mcap"));
         if !rec.is_file() {
             continue;
         }
