@@ -342,7 +342,7 @@ struct RolloutFlags {
     threads: usize,
     /// A continuous random force on the base (not an impulse): each component uniform
     /// in +- FORCE_N, resampled every second. 0 (the default) pushes nothing.
-    #[arg(long, default_value_t = 0.0, value_name = "FORCE_N", value_parser = non_negative)]
+    #[arg(long, default_value_t = 0.0, value_name = "FORCE_N", value_parser = push_force)]
     push: f64,
     #[command(flatten)]
     solver: SolverFlags,
@@ -486,6 +486,17 @@ fn non_negative(s: &str) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("`{s}` is negative (must be >= 0)"))
+    }
+}
+
+/// A push force (N): up to 10 kN, fifty times HWC-LoCo's strongest; beyond that the
+/// solver only produces NaN resets.
+fn push_force(s: &str) -> Result<f64, String> {
+    let v = non_negative(s)?;
+    if v <= 1.0e4 {
+        Ok(v)
+    } else {
+        Err(format!("{v} N is more than 10000 N"))
     }
 }
 

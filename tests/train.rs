@@ -520,7 +520,9 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
         "no"
     };
     assert!(
-        html.contains(&format!("<tr><td>stand</td><td><b>{walks}</b></td>")),
+        html.contains(&format!(
+            "<tr><td>stand</td><td>forward</td><td><b>{walks}</b></td>"
+        )),
         "the headline's verdict for stand is {walks}"
     );
     // A filmstrip per recorded episode, and one of the retargeted clip beside the human.

@@ -424,3 +424,50 @@ fn masses_set_to_zero(urdf: &str) -> String {
     out.push_str(rest);
     out
 }
+
+/// Mistakes the expansion used to pass along: vars that name each other in a cycle (they
+/// reached bash as literal `${b}`), a `[defaults.<kind>]` value of the wrong type that every
+/// stage overrides, and a rollout push no solver survives.
+#[test]
+fn cyclic_vars_mistyped_defaults_and_absurd_pushes_are_refused() {
+    let ws = workspace();
+    ws.write(
+        "pipelines/cycle.toml",
+        "[pipeline]\nname = \"cycle\"\n[vars]\na = \"${b}\"\nb = \"${a}\"\n\
+         [stages.c]\nkind = \"command\"\nrun = \"echo ${a}\"\n",
+    );
+    let r = ws.hw(&["run", "pipelines/cycle.toml", "--dry-run"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("pipelines/cycle.toml:4:")
+            && r.stderr
+                .contains("vars.a: the vars refer to one another in a cycle"),
+        "{}",
+        r.stderr
+    );
+    ws.write(
+        "pipelines/chain.toml",
+        "[pipeline]\nname = \"chain\"\n[vars]\na = \"${b}\"\nb = \"x\"\n\
+         [stages.c]\nkind = \"command\"\nrun = \"test ${a} = x\"\n",
+    );
+    let r = ws.hw(&["run", "pipelines/chain.toml"]);
+    assert_eq!(r.code, 0, "a chain of vars resolves: {}", r.stderr);
+
+    ws.write(
+        "pipelines/defaults.toml",
+        "[pipeline]\nname = \"defaults\"\n[defaults.command]\nrun = 5\n\
+         [stages.c]\nkind = \"command\"\nrun = \"echo hi\"\n",
+    );
+    let r = ws.hw(&["run", "pipelines/defaults.toml", "--dry-run"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr
+            .contains("pipelines/defaults.toml:4:7: defaults.command.run: wrong type"),
+        "{}",
+        r.stderr
+    );
+
+    let r = ws.hw(&["rollout", "--robot", "h1", "--envs", "1", "--push", "1e308"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("more than 10000 N"), "{}", r.stderr);
+}

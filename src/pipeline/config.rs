@@ -341,9 +341,9 @@ fn build(
     registry: &Registry,
 ) -> Result<Pipeline, Diagnostics> {
     let mut doc = doc;
-    check_default_kinds(&doc, &sources, registry)?;
-    super::expand::expand(&mut doc, &sources).map_err(Diagnostics)?;
     let ranges = RangeCheck::new(registry)?;
+    check_default_kinds(&doc, &sources, (registry, &ranges))?;
+    super::expand::expand(&mut doc, &sources).map_err(Diagnostics)?;
     let table = doc.as_table().cloned().unwrap_or_default();
     let mut errors = unknown_top_level_keys(&table, &sources);
 
@@ -473,13 +473,20 @@ fn unknown_top_level_keys(
 fn check_default_kinds(
     doc: &SVal,
     sources: &Sources,
-    registry: &Registry,
+    (registry, ranges): (&Registry, &RangeCheck),
 ) -> Result<(), Diagnostics> {
     let defaults = doc
         .as_table()
         .and_then(|t| t.get("defaults"))
         .and_then(|d| d.value.as_table());
-    let errors: Vec<Diagnostic> = defaults
+    let mut type_errors = Vec::new();
+    for (kind, e) in defaults.into_iter().flatten() {
+        if registry.find(kind).is_some() {
+            let prefix = [Seg::Key("defaults".into()), Seg::Key(kind.clone())];
+            type_errors.extend(ranges.check_default_types(kind, &e.value, &prefix, sources));
+        }
+    }
+    let mut errors: Vec<Diagnostic> = defaults
         .into_iter()
         .flatten()
         .filter(|(kind, _)| registry.find(kind).is_none())
@@ -495,6 +502,7 @@ fn check_default_kinds(
             )
         })
         .collect();
+    errors.append(&mut type_errors);
     if errors.is_empty() {
         Ok(())
     } else {

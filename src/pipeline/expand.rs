@@ -31,7 +31,11 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
     let Some(table) = doc.as_table_mut() else {
         return Ok(());
     };
-    let vars = take_table(table, "vars", sources, &mut errors);
+    let vars = resolve_vars(
+        take_table(table, "vars", sources, &mut errors),
+        sources,
+        &mut errors,
+    );
     let mut fragments = Fragments::new(
         take_table(table, "fragments", sources, &mut errors),
         sources,
@@ -161,6 +165,52 @@ fn instantiate(
         }
     }
     out
+}
+
+/// Vars may name other vars: each pass substitutes the vars into one another, and a
+/// chain of n vars settles within n passes; one still holding `${` after that is part of
+/// a cycle (it would reach the stage as literal text).
+fn resolve_vars(
+    mut vars: BTreeMap<String, SVal>,
+    sources: &Sources,
+    errors: &mut Vec<Diagnostic>,
+) -> BTreeMap<String, SVal> {
+    for _ in 0..vars.len() {
+        if !vars.values().any(holds_reference) {
+            return vars;
+        }
+        let scope = vars.clone();
+        for v in vars.values_mut() {
+            if holds_reference(v)
+                && let Err(d) = substitute(v, &scope, sources)
+            {
+                errors.push(d);
+                // Reported once, here; the stages that use it see an empty string.
+                *v = SVal::from_toml(&toml::Value::String(String::new()), &v.origin);
+            }
+        }
+    }
+    for (name, v) in &vars {
+        if holds_reference(v) {
+            errors.push(Diagnostic::at(
+                sources,
+                &v.origin,
+                &format!("vars.{name}"),
+                "the vars refer to one another in a cycle",
+            ));
+        }
+    }
+    vars
+}
+
+/// Whether a `${` is left anywhere under `v`.
+fn holds_reference(v: &SVal) -> bool {
+    match &v.node {
+        Node::Table(t) => t.values().any(|e| holds_reference(&e.value)),
+        Node::Array(items) => items.iter().any(holds_reference),
+        Node::Leaf(toml::Value::String(s)) => s.contains("${"),
+        Node::Leaf(_) => false,
+    }
 }
 
 fn finish(errors: Vec<Diagnostic>) -> Result<(), Vec<Diagnostic>> {

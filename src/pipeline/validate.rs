@@ -76,6 +76,69 @@ impl RangeCheck {
     }
 }
 
+impl RangeCheck {
+    /// The type errors of a `[defaults.<kind>]` table, each at its key: a default that
+    /// every stage overrides is never decoded, so a wrong type there would pass unseen.
+    /// Values still holding a `${...}` are left to the expanded stages.
+    pub fn check_default_types(
+        &self,
+        kind: &str,
+        defaults: &SVal,
+        prefix: &[Seg],
+        sources: &Sources,
+    ) -> Vec<Diagnostic> {
+        let (Some(validator), Ok(json)) = (
+            self.validators.get(kind),
+            serde_json::to_value(defaults.to_toml()),
+        ) else {
+            return Vec::new();
+        };
+        let mut found = Vec::new();
+        for e in validator.iter_errors(&json) {
+            wrong_type(&e, &mut found);
+        }
+        found.sort();
+        found.dedup();
+        found
+            .into_iter()
+            .filter(|(path, _)| {
+                json.pointer(path)
+                    .and_then(|v| v.as_str())
+                    .is_none_or(|s| !s.contains("${"))
+            })
+            .map(|(path, msg)| {
+                let segs = segments(defaults, &path);
+                located(defaults, prefix, &segs, sources, msg)
+            })
+            .collect()
+    }
+}
+
+/// The type errors of `e` as (JSON pointer, message), through `anyOf` / `oneOf` where
+/// every branch fails on type alone (an optional value of the wrong type).
+fn wrong_type(e: &jsonschema::ValidationError<'_>, found: &mut Vec<(String, String)>) {
+    use jsonschema::error::ValidationErrorKind as K;
+    match e.kind() {
+        K::Type { .. } => found.push((
+            e.instance_path().as_str().to_string(),
+            format!("wrong type: {e}"),
+        )),
+        K::AnyOf { context } | K::OneOfNotValid { context } => {
+            let only_types = context
+                .iter()
+                .flatten()
+                .all(|b| matches!(b.kind(), K::Type { .. }));
+            if only_types && !context.is_empty() {
+                found.push((
+                    e.instance_path().as_str().to_string(),
+                    format!("wrong type: {}", e.instance()),
+                ));
+            }
+        }
+        _ => {}
+    }
+}
+
 /// The range and length errors of `e` as (JSON pointer, message); for `anyOf` / `oneOf`
 /// those of the branches whose only failures are such errors (the branch the value's
 /// shape picked).
