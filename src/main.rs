@@ -496,7 +496,7 @@ fn push_force(s: &str) -> Result<f64, String> {
     if v <= 1.0e4 {
         Ok(v)
     } else {
-        Err(format!("{v} N is more than 10000 N"))
+        Err(format!("`{s}` N is more than 10000 N"))
     }
 }
 

@@ -345,7 +345,10 @@ fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
     for (table, key) in terrain_errors {
         ws.write(
             "terrains/bad.toml",
-            &format!("[terrain]\nname = \"bad\"\ncolumns = 4\ntypes = {{ rough = 1.0 }}\n{table}"),
+            &format!(
+                "[terrain]\nname = \"bad\"\ncolumns = 4\n\
+                 types = {{ rough = 0.5, stairs = 0.25, obstacles = 0.25 }}\n{table}"
+            ),
         );
         let r = ws.hw(&[
             "rollout",

@@ -93,8 +93,8 @@ impl Default for Kicks {
 /// A reference stepping motion (Humanoid-Gym's `ref_dof_pos`, used as `use_ref_actions`):
 /// while a leg's gait phase is in swing (from the stance fraction to 1), its hip pitch
 /// flexes by `amplitude * sin(pi s)` (s: swing progress), its knee by twice that and its
-/// ankle pitch back by the same, so the sole lifts level; stance legs keep the default
-/// pose. The PD target is the default pose plus this plus the scaled action. The
+/// ankle pitch back by the same, so the sole lifts level; at a zero command stance legs
+/// keep the default pose. The PD target is the default pose plus this plus the scaled action. The
 /// legs' phases are the gait clock's (`rewards.gait_period`, half a period apart).
 /// `stride`, `side_stride` and `turn` make the reference step with the command (forward,
 /// sideways, turning); at a zero command it marches in place, as Humanoid-Gym's does, so

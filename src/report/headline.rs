@@ -32,7 +32,9 @@ pub struct WalkCheck {
 pub const WALK_SUCCESS: f64 = 0.9;
 
 /// The checks, in the order the table shows them: forward at 0.5-1.0 m/s, and HWC-LoCo's
-/// low-speed range (Table 2 (a)), where the lateral and turning commands are checked too.
+/// low-speed range (Table 2 (a)) with bounds on the lateral and turning errors as well
+/// (loose ones: standing still scores about 0.15 m/s and 0.25 rad/s there, which the
+/// stand controller's row shows beside them).
 pub const WALK_CHECKS: [WalkCheck; 2] = [
     WalkCheck {
         scenario: "flat_forward",
@@ -183,7 +185,8 @@ fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut 
     let _ = write!(
         html,
         "<h3>{}: does it walk?</h3><p class=\"note\">On flat ground, at least {:.0} % of the \
-         robots up for the whole episode, and {}.</p><table><tr><th>controller</th>\
+         robots up for the whole episode, and {}. Compare the lateral and turning errors \
+         with the stand controller's, which does not move.</p><table><tr><th>controller</th>\
          <th>commands</th><th>walks</th><th>success (%)</th><th>v_x error (m/s)</th>\
          <th>v_y error (m/s)</th><th>w_z error (rad/s)</th><th>recovery share</th></tr>",
         esc(label),

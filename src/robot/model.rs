@@ -374,7 +374,8 @@ impl KinematicModel {
             joint_index,
             dofs,
         } = read_joints(robot, lock, &link_index, &mut links)?;
-        if !(links.iter().map(|l| l.mass).sum::<f64>() > 0.0) {
+        // Masses are checked finite and >= 0 per link.
+        if links.iter().all(|l| l.mass == 0.0) {
             bail!("every link's mass is 0: a robot needs mass to be simulated");
         }
         let root = single_root(&links)?;

@@ -609,8 +609,8 @@ impl SpecCheck<'_> {
                     default_q[d] = *v;
                     let (lo, hi) = (model.joints[j].lower, model.joints[j].upper);
                     let limited = lo < hi;
-                    // The env clamps targets to the limits: a default outside them would be
-                    // a pose the robot never takes.
+                    // Resets clamp the pose to the limits: a default outside them is a
+                    // pose the robot never takes.
                     if !v.is_finite() || (limited && !(lo - 1e-9..=hi + 1e-9).contains(v)) {
                         self.error(
                             &key(&["default_angles", joint]),

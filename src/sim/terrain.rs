@@ -658,65 +658,70 @@ pub fn load_file(path: &Path) -> Result<TerrainFile> {
     }
 }
 
-/// The shapes' own numbers: heights a humanoid could meet, platforms within a tile, a
-/// rough grid between the heightfield's cell and the tile.
+/// The shapes' own numbers, for the types the file uses: heights a humanoid could meet,
+/// platforms within a tile, a rough grid between the heightfield's cell and the tile.
 fn check_shapes(file: &TerrainFile, check: &mut impl FnMut(bool, &[&str], &str)) {
     let t = &file.terrain;
     let range = |r: [f64; 2], max: f64| r.iter().all(|v| (0.0..=max).contains(v));
     let platform = |p: f64| (0.0..=t.tile_size).contains(&p);
     let (rough, stairs, obstacles) = (&file.rough, &file.stairs, &file.obstacles);
+    // A type with no columns never reads its section (whose defaults may not fit a
+    // small tile).
+    let unused = |name: &str| t.types.get(name).is_none_or(|share| *share <= 0.0);
+    let (no_rough, no_slopes) = (unused("rough"), unused("slopes"));
+    let (no_stairs, no_obstacles) = (unused("stairs"), unused("obstacles"));
     check(
-        range(rough.height, 1.0),
+        no_rough || range(rough.height, 1.0),
         &["rough", "height"],
         "amplitudes lie in [0, 1] m",
     );
     check(
-        (0.0..=0.5).contains(&rough.step),
+        no_rough || (0.0..=0.5).contains(&rough.step),
         &["rough", "step"],
         "must be a height quantum in [0, 0.5] m",
     );
     check(
-        rough.cell >= t.resolution && rough.cell <= t.tile_size,
+        no_rough || (rough.cell >= t.resolution && rough.cell <= t.tile_size),
         &["rough", "cell"],
         "must lie between terrain.resolution and terrain.tile_size (m)",
     );
     check(
-        platform(file.slopes.platform),
+        no_slopes || platform(file.slopes.platform),
         &["slopes", "platform"],
         "must lie in [0, tile_size] (m)",
     );
     check(
-        range(stairs.step_height, 1.0),
+        no_stairs || range(stairs.step_height, 1.0),
         &["stairs", "step_height"],
         "step heights lie in [0, 1] m",
     );
     check(
-        stairs.step_width.is_finite() && stairs.step_width <= t.tile_size,
+        no_stairs || (stairs.step_width.is_finite() && stairs.step_width <= t.tile_size),
         &["stairs", "step_width"],
         "must be at most tile_size (m)",
     );
     check(
-        platform(stairs.platform),
+        no_stairs || platform(stairs.platform),
         &["stairs", "platform"],
         "must lie in [0, tile_size] (m)",
     );
     check(
-        range(obstacles.height, 2.0),
+        no_obstacles || range(obstacles.height, 2.0),
         &["obstacles", "height"],
         "block heights lie in [0, 2] m",
     );
     check(
-        obstacles.count <= 10_000,
+        no_obstacles || obstacles.count <= 10_000,
         &["obstacles", "count"],
         "at most 10000 blocks a tile",
     );
     check(
-        obstacles.size[1].is_finite() && obstacles.size[1] <= t.tile_size,
+        no_obstacles || (obstacles.size[1].is_finite() && obstacles.size[1] <= t.tile_size),
         &["obstacles", "size"],
         "blocks are at most tile_size (m)",
     );
     check(
-        platform(obstacles.platform),
+        no_obstacles || platform(obstacles.platform),
         &["obstacles", "platform"],
         "must lie in [0, tile_size] (m)",
     );
