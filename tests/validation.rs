@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::Ws;
+use common::{Run, Ws};
 
 fn workspace() -> Ws {
     let ws = Ws::new();
@@ -307,24 +307,16 @@ fn non_finite_numbers_are_refused_in_every_project_file() {
         &format!("{before}action_scale = inf\n{rest}"),
     );
     let r = ws.hw(&["robot", "show", "h1_lower"]);
-    assert_ne!(r.code, 0);
-    assert!(
-        r.stderr
-            .contains("robot.action_scale: inf is not a finite number"),
-        "{}",
-        r.stderr
+    refused(
+        &r,
+        None,
+        &["robot.action_scale: inf is not a finite number"],
     );
     ws.write("env.toml", "[noise]\nscale = -inf\n");
     let r = ws.hw(&[
         "rollout", "--robot", "h1", "--env", "env.toml", "--envs", "1",
     ]);
-    assert_ne!(r.code, 0);
-    assert!(
-        r.stderr
-            .contains("noise.scale: -inf is not a finite number"),
-        "{}",
-        r.stderr
-    );
+    refused(&r, None, &["noise.scale: -inf is not a finite number"]);
 }
 
 /// Finite but impossible shapes are refused where they are written: terrain heights and
@@ -359,9 +351,7 @@ fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
             "--envs",
             "1",
         ]);
-        assert_ne!(r.code, 0, "{table}");
-        assert!(r.stderr.contains("terrains/bad.toml:6:"), "{}", r.stderr);
-        assert!(r.stderr.contains(&format!(": {key}: ")), "{}", r.stderr);
+        refused(&r, None, &["terrains/bad.toml:6:", &format!(": {key}: ")]);
     }
 
     let spec = ws.read("robots/h1/robot.toml");
@@ -386,9 +376,7 @@ fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
         assert!(spec.contains(from), "{from}");
         ws.write("robots/h1/robot.toml", &spec.replacen(from, to, 1));
         let r = ws.hw(&["robot", "show", "h1"]);
-        assert_ne!(r.code, 0, "{to}");
-        assert!(r.stderr.contains("robots/h1/robot.toml:"), "{}", r.stderr);
-        assert!(r.stderr.contains(message), "{}", r.stderr);
+        refused(&r, None, &["robots/h1/robot.toml:", message]);
     }
     ws.write("robots/h1/robot.toml", &spec);
 
@@ -407,9 +395,7 @@ fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
     for (text, message) in urdf_errors {
         ws.write("robots/h1/h1.urdf", &text);
         let r = ws.hw(&["robot", "show", "h1"]);
-        assert_ne!(r.code, 0, "{message}");
-        assert!(r.stderr.contains("h1.urdf"), "{}", r.stderr);
-        assert!(r.stderr.contains(message), "{}", r.stderr);
+        refused(&r, None, &["h1.urdf", message]);
     }
 }
 
@@ -440,13 +426,13 @@ fn cyclic_vars_mistyped_defaults_and_absurd_pushes_are_refused() {
          [stages.c]\nkind = \"command\"\nrun = \"echo ${a}\"\n",
     );
     let r = ws.hw(&["run", "pipelines/cycle.toml", "--dry-run"]);
-    assert_eq!(r.code, 2, "{}", r.stderr);
-    assert!(
-        r.stderr.contains("pipelines/cycle.toml:4:")
-            && r.stderr
-                .contains("vars.a: the vars refer to one another in a cycle"),
-        "{}",
-        r.stderr
+    refused(
+        &r,
+        Some(2),
+        &[
+            "pipelines/cycle.toml:4:",
+            "vars.a: the vars refer to one another in a cycle",
+        ],
     );
     ws.write(
         "pipelines/chain.toml",
@@ -462,15 +448,23 @@ fn cyclic_vars_mistyped_defaults_and_absurd_pushes_are_refused() {
          [stages.c]\nkind = \"command\"\nrun = \"echo hi\"\n",
     );
     let r = ws.hw(&["run", "pipelines/defaults.toml", "--dry-run"]);
-    assert_eq!(r.code, 2, "{}", r.stderr);
-    assert!(
-        r.stderr
-            .contains("pipelines/defaults.toml:4:7: defaults.command.run: wrong type"),
-        "{}",
-        r.stderr
+    refused(
+        &r,
+        Some(2),
+        &["pipelines/defaults.toml:4:7: defaults.command.run: wrong type"],
     );
 
     let r = ws.hw(&["rollout", "--robot", "h1", "--envs", "1", "--push", "1e308"]);
-    assert_eq!(r.code, 2, "{}", r.stderr);
-    assert!(r.stderr.contains("more than 10000 N"), "{}", r.stderr);
+    refused(&r, Some(2), &["more than 10000 N"]);
+}
+
+/// `r` failed (with `code` where given) and its stderr says every one of `needles`.
+fn refused(r: &Run, code: Option<i32>, needles: &[&str]) {
+    match code {
+        Some(c) => assert_eq!(r.code, c, "{}", r.stderr),
+        None => assert_ne!(r.code, 0, "{}", r.stderr),
+    }
+    for n in needles {
+        assert!(r.stderr.contains(n), "no `{n}` in:\n{}", r.stderr);
+    }
 }
