@@ -5,9 +5,10 @@
 //! same attributes make `hwcpipe schema`. At load every expanded stage is checked against
 //! its kind's schema ([`schema::load_schema`]) by the `jsonschema` crate (every number is
 //! already finite: `core::value::parse_document` refuses NaN and infinities), so a bad
-//! value fails `--dry-run` at its file, line and key as it would fail the run. Type
-//! mismatches and unknown keys are left to the stage's decoder, whose messages name the
-//! expected type and the keys it knows.
+//! value fails `--dry-run` at its file, line and key as it would fail the run. In a stage,
+//! type mismatches and unknown keys are left to the stage's decoder, whose messages name
+//! the expected type and the keys it knows; a `[defaults.<kind>]` table, which no decoder
+//! may ever read whole, is checked for types here.
 
 use std::collections::BTreeMap;
 
@@ -55,28 +56,9 @@ impl RangeCheck {
         prefix: &[Seg],
         sources: &Sources,
     ) -> Vec<Diagnostic> {
-        let mut out = Vec::new();
-        let Some(validator) = self.validators.get(kind) else {
-            return out;
-        };
-        let Ok(json) = serde_json::to_value(params.to_toml()) else {
-            return out;
-        };
-        let mut found = Vec::new();
-        for e in validator.iter_errors(&json) {
-            out_of_range(&e, &mut found);
-        }
-        found.sort();
-        found.dedup();
-        for (path, msg) in found {
-            let segs = segments(params, &path);
-            out.push(located(params, prefix, &segs, sources, msg));
-        }
-        out
+        self.errors(kind, params, (prefix, sources), out_of_range, |_| true)
     }
-}
 
-impl RangeCheck {
     /// The type errors of a `[defaults.<kind>]` table, each at its key: a default that
     /// every stage overrides is never decoded, so a wrong type there would pass unseen.
     /// Values still holding a `${...}` are left to the expanded stages.
@@ -87,28 +69,39 @@ impl RangeCheck {
         prefix: &[Seg],
         sources: &Sources,
     ) -> Vec<Diagnostic> {
+        self.errors(kind, defaults, (prefix, sources), wrong_type, |v| {
+            v.as_str().is_none_or(|s| !s.contains("${"))
+        })
+    }
+
+    /// The schema errors of `params` that `pick` turns into (JSON pointer, message), for
+    /// the values `keep` accepts, each located at its key.
+    fn errors(
+        &self,
+        kind: &str,
+        params: &SVal,
+        (prefix, sources): (&[Seg], &Sources),
+        pick: fn(&jsonschema::ValidationError<'_>, &mut Vec<(String, String)>),
+        keep: impl Fn(&Value) -> bool,
+    ) -> Vec<Diagnostic> {
         let (Some(validator), Ok(json)) = (
             self.validators.get(kind),
-            serde_json::to_value(defaults.to_toml()),
+            serde_json::to_value(params.to_toml()),
         ) else {
             return Vec::new();
         };
         let mut found = Vec::new();
         for e in validator.iter_errors(&json) {
-            wrong_type(&e, &mut found);
+            pick(&e, &mut found);
         }
         found.sort();
         found.dedup();
         found
             .into_iter()
-            .filter(|(path, _)| {
-                json.pointer(path)
-                    .and_then(|v| v.as_str())
-                    .is_none_or(|s| !s.contains("${"))
-            })
+            .filter(|(path, _)| json.pointer(path).is_none_or(&keep))
             .map(|(path, msg)| {
-                let segs = segments(defaults, &path);
-                located(defaults, prefix, &segs, sources, msg)
+                let segs = segments(params, &path);
+                located(params, prefix, &segs, sources, msg)
             })
             .collect()
     }
