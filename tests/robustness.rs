@@ -283,6 +283,118 @@ fn a_truncated_index_entry_and_a_deleted_object_are_named_as_such() {
     assert_eq!(ws.hw(&["verify"]).code, 0);
 }
 
+/// An index entry edited to name another stage's intact object is caught by verify,
+/// status and run, and the run drops only that entry: the other stage's object stays and
+/// that stage stays cached (it used to be deleted and recomputed).
+#[test]
+fn an_index_entry_naming_another_stages_object_is_caught_and_that_object_kept() {
+    let ws = diamond();
+    ws.run_ok(&["pipelines/diamond.toml"]);
+    let show = |stage: &str| -> serde_json::Value {
+        let r = ws.hw(&["show", "pipelines/diamond.toml", stage, "--json"]);
+        serde_json::from_str(&r.stdout).expect("json")
+    };
+    let (b, c) = (show("b"), show("c"));
+    let index = |v: &serde_json::Value| {
+        ws.path(&format!(
+            ".hwcpipe/index/{}.json",
+            v["key"].as_str().expect("key")
+        ))
+    };
+    // b's entry, with c's output and file list: a well-formed entry, an intact object.
+    let mut entry: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(index(&b)).expect("b")).expect("json");
+    let theirs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(index(&c)).expect("c")).expect("json");
+    entry["output"] = theirs["output"].clone();
+    entry["files"] = theirs["files"].clone();
+    std::fs::write(
+        index(&b),
+        serde_json::to_string_pretty(&entry).expect("json"),
+    )
+    .expect("write");
+
+    let v = ws.hw(&["verify"]);
+    assert_eq!(v.code, 1, "{}", v.stdout);
+    assert!(
+        v.stderr.contains("misfiled index entry")
+            && v.stderr.contains(&index(&b).display().to_string()),
+        "{}",
+        v.stderr
+    );
+    assert!(!v.stderr.contains("corrupted object"), "{}", v.stderr);
+    let st = ws.hw(&["status", "pipelines/diamond.toml"]).stdout;
+    assert!(st.contains("not the output its key produced"), "{st}");
+
+    let r = ws.run_ok(&["pipelines/diamond.toml"]);
+    assert_eq!(r.with_status("ran"), ["b"], "{}", r.stdout);
+    assert_eq!(r.status_of("c").as_deref(), Some("cached"), "{}", r.stdout);
+    assert!(
+        std::path::Path::new(c["path"].as_str().expect("path")).is_dir(),
+        "c's object was deleted"
+    );
+    assert_eq!(ws.hw(&["verify"]).code, 0);
+    assert_eq!(show("b")["output"], b["output"]);
+}
+
+/// A checkpoint a stage cannot resume from fails the run with its path and the way out;
+/// status says the stage holds a checkpoint (it said "never run"), and `--force` clears it.
+#[test]
+fn a_damaged_checkpoint_is_named_and_cleared_by_force() {
+    let ws = Ws::new();
+    let marker = ws.path("first_attempt_done");
+    ws.write(
+        "pipelines/resume.toml",
+        &format!(
+            r#"[pipeline]
+name = "resume"
+
+[stages.train]
+kind = "command"
+run = """
+state="$HWCPIPE_CHECKPOINT/state"
+if [ -f "$state" ] && ! grep -qx ok "$state"; then echo "cannot read $state" >&2; exit 3; fi
+if [ ! -e {marker} ]; then touch {marker}; echo garbage > "$state"; exit 1; fi
+echo done > out.txt
+"""
+"#,
+            marker = marker.display()
+        ),
+    );
+    let first = ws.hw(&["run", "pipelines/resume.toml"]);
+    assert_ne!(first.code, 0, "{}", first.stderr);
+    let st = ws.hw(&["status", "pipelines/resume.toml"]).stdout;
+    assert!(
+        st.contains("resumes from its checkpoint") && st.contains("--force train"),
+        "{st}"
+    );
+
+    let second = ws.hw(&["run", "pipelines/resume.toml"]);
+    assert_ne!(second.code, 0);
+    let text = format!("{}{}", second.stdout, second.stderr);
+    assert!(
+        text.contains("resumed from its checkpoint")
+            && text.contains(".hwcpipe/work/")
+            && text.contains("hwcpipe run --force train"),
+        "{text}"
+    );
+
+    let forced = ws.run_ok(&["pipelines/resume.toml", "--force", "train"]);
+    assert_eq!(
+        forced.status_of("train").as_deref(),
+        Some("ran"),
+        "{}",
+        forced.stdout
+    );
+    assert!(
+        std::fs::read_dir(ws.path(".hwcpipe/work")).map_or(0, |d| d
+            .filter(|e| e.as_ref().is_ok_and(|e| e.path().is_dir()))
+            .count())
+            == 0,
+        "the checkpoint is left"
+    );
+}
+
 #[test]
 fn a_second_run_on_the_same_store_refuses_with_the_holders_pid() {
     let ws = counter();

@@ -7,48 +7,39 @@ use serde_json::json;
 
 use super::workspace::{EXIT_FAILED, Workspace, print_json};
 use crate::pipeline::lock::{self, LockFile};
-use crate::pipeline::store::{Store, WorkspaceLock, remove_dir_all_forced};
+use crate::pipeline::store::{Problem, Store, WorkspaceLock};
 
 pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
     let store = Store::existing(ws.store_dir.clone());
     if !store.dir.is_dir() {
         bail!("no store at {}", store.dir.display());
     }
-    let mut corrupted = Vec::new();
     let entries = store.index_entries();
-    let mut checked = 0usize;
-    // Each object is checked against an index entry that names it (same output, same files).
-    let mut by_output = std::collections::BTreeMap::new();
-    for e in &entries {
-        by_output.entry(e.output.clone()).or_insert(e);
-    }
-    for obj in store.objects()? {
-        checked += 1;
-        let ok = match by_output.get(&obj) {
-            Some(e) => store.verify_object(e),
-            None => crate::pipeline::hash::list_tree(&store.object_dir(&obj), false)
-                .map(|f| crate::pipeline::hash::tree_hash(&f) == obj)
-                .unwrap_or(false),
-        };
-        if !ok {
-            corrupted.push(obj);
-        }
-    }
+    let objects = store.objects()?;
+    let checked = objects.len();
+    let corrupted: Vec<String> = objects.into_iter().filter(|o| !store.intact(o)).collect();
     let missing: Vec<String> = entries
         .iter()
         .filter(|e| !store.object_dir(&e.output).is_dir())
         .map(|e| e.output.clone())
+        .collect();
+    // Entries naming an intact object that their key did not produce.
+    let misfiled: Vec<String> = entries
+        .iter()
+        .filter(|e| store.object_problem(e) == Some(Problem::Misfiled))
+        .map(|e| store.index_file(&e.key).display().to_string())
         .collect();
     let bad_index: Vec<String> = store
         .bad_index_files()
         .iter()
         .map(|p| p.display().to_string())
         .collect();
-    let intact = corrupted.is_empty() && missing.is_empty() && bad_index.is_empty();
+    let intact =
+        corrupted.is_empty() && missing.is_empty() && misfiled.is_empty() && bad_index.is_empty();
     if json {
         print_json(&json!({
             "checked": checked, "corrupted": corrupted, "missing": missing,
-            "corrupted_index": bad_index,
+            "misfiled_index": misfiled, "corrupted_index": bad_index,
         }))?;
     } else {
         for c in &corrupted {
@@ -56,6 +47,9 @@ pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
         }
         for m in &missing {
             eprintln!("missing object (listed in the index): {m}");
+        }
+        for m in &misfiled {
+            eprintln!("misfiled index entry (names an object its key did not produce): {m}");
         }
         for b in &bad_index {
             eprintln!("corrupted index entry (unreadable): {b}");
@@ -67,10 +61,11 @@ pub fn verify(ws: &Workspace, json: bool) -> Result<i32> {
             );
         } else {
             println!(
-                "verified {checked} objects: {} corrupted, {} missing, {} index entries corrupted; \
-                 `hwcpipe run` recomputes them",
+                "verified {checked} objects: {} corrupted, {} missing; {} index entries misfiled, \
+                 {} corrupted; `hwcpipe run` recomputes them",
                 corrupted.len(),
                 missing.len(),
+                misfiled.len(),
                 bad_index.len()
             );
         }
@@ -139,7 +134,7 @@ pub fn gc(
             .map(|f| f.values().map(|e| e.size).sum::<u64>())
             .unwrap_or(0);
         if !dry_run {
-            remove_dir_all_forced(&dir)?;
+            store.discard_object(&obj)?;
         }
         removed.push(obj);
     }

@@ -119,12 +119,17 @@ impl<'a> Planner<'a> {
             "upstream": ups,
         });
         Ok(Keyed {
-            key: hash_json(KEY_DOMAIN, &manifest),
+            key: key_of(&manifest),
             manifest,
             seed,
             input_paths,
         })
     }
+}
+
+/// The cache key of a stage's manifest.
+pub fn key_of(manifest: &J) -> String {
+    hash_json(KEY_DOMAIN, manifest)
 }
 
 /// Where a stage stands relative to the store and the lock file.
@@ -188,14 +193,23 @@ pub fn statuses(
                         Some(problem) => StageStatus::Stale {
                             key: Some(k.key),
                             reasons: vec![format!(
-                                "inputs unchanged, but its stored output {} is {problem}",
-                                super::hash::short(&entry.output)
+                                "inputs unchanged, but its stored output {} is {}",
+                                super::hash::short(&entry.output),
+                                problem.describe()
                             )],
                         },
                     },
                     Some(entry) if store.object_dir(&entry.output).is_dir() => {
                         StageStatus::UpToDate { key: k.key, entry }
                     }
+                    _ if store.work_dir(&k.key).is_dir() => StageStatus::Stale {
+                        reasons: vec![format!(
+                            "a run of it was interrupted: `run` resumes from its checkpoint {} \
+                             (`run --force {id}` starts afresh)",
+                            store.work_dir(&k.key).display()
+                        )],
+                        key: Some(k.key),
+                    },
                     _ => match locked {
                         None => StageStatus::NeverRun,
                         Some(l) if l.key == k.key => StageStatus::Stale {

@@ -7,7 +7,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -17,7 +17,7 @@ use super::hash::short;
 use super::lock::{LOCK_VERSION, LockFile, LockedStage};
 use super::plan::{Keyed, Planner, StageStatus, statuses};
 use super::stage::StageCtx;
-use super::store::{IndexEntry, Store, remove_dir_all_forced};
+use super::store::{IndexEntry, Problem, Store, remove_dir_all_forced};
 use crate::core::cancel::Interrupted;
 
 pub struct RunOptions {
@@ -350,6 +350,10 @@ impl<'a, R: FnMut(&StageReport, &MultiProgress)> Scheduler<'a, R> {
         let def = &p.stages[id];
         let keyed = match self.planner.key(def, store, &upstream) {
             Ok(k) => k,
+            Err(e) if e.downcast_ref::<Interrupted>().is_some() => {
+                self.record(id, Outcome::Interrupted, Detail::default());
+                return Ok(None);
+            }
             Err(e) => {
                 let error = Some(format!("{e:#}"));
                 self.record(
@@ -420,12 +424,16 @@ impl<'a, R: FnMut(&StageReport, &MultiProgress)> Scheduler<'a, R> {
         };
         self.mp.suspend(|| {
             eprintln!(
-                "warning: the stored output {} of stage `{id}` is {problem}; running `{id}` again",
-                short(&entry.output)
+                "warning: the stored output {} of stage `{id}` is {}; running `{id}` again",
+                short(&entry.output),
+                problem.describe()
             )
         });
         if !self.opts.dry_run {
-            store.discard_object(&entry.output)?;
+            // Only a corrupted object goes: an intact one may be another stage's output.
+            if problem == Problem::Corrupted {
+                store.discard_object(&entry.output)?;
+            }
             store.remove_index(&keyed.key)?;
         }
         Ok(None)
@@ -589,8 +597,12 @@ fn execute(
         Executor::Local => Runner::Here(store.lock_checkpoint(&keyed.key, &def.id)?),
         Executor::Slurm(slurm) => Runner::Slurm(slurm),
     };
+    // A forced stage starts afresh: `--force` is also the way past a damaged checkpoint.
+    if opts.force.contains(&def.id) && work.exists() {
+        remove_dir_all_forced(&work)?;
+    }
     let resumed = std::fs::read_dir(&work).is_ok_and(|mut d| d.next().is_some());
-    std::fs::create_dir_all(&work)?;
+    std::fs::create_dir_all(&work).with_context(|| format!("cannot create {}", work.display()))?;
     let tmp = store.new_tmp_dir(&keyed.key)?;
     let log_path = store.log_path(&def.id, &keyed.key);
     crate::core::files::write(
@@ -651,9 +663,42 @@ fn execute(
             if std::fs::read_dir(&work).is_ok_and(|mut d| d.next().is_none()) {
                 let _ = std::fs::remove_dir(&work);
             }
+            if disk_full(&e) {
+                return Err(e.context(format!(
+                    "the disk of the store {} is full: free space, then run again (what \
+                     finished is kept{})",
+                    store.dir.display(),
+                    if work.is_dir() {
+                        ", and this stage resumes from its checkpoint"
+                    } else {
+                        ""
+                    }
+                )));
+            }
+            if resumed && e.downcast_ref::<Interrupted>().is_none() {
+                return Err(e.context(format!(
+                    "stage `{}` resumed from its checkpoint {}; if that checkpoint is \
+                     damaged, `hwcpipe run --force {}` starts the stage afresh",
+                    def.id,
+                    work.display(),
+                    def.id
+                )));
+            }
             Err(e)
         }
     }
+}
+
+/// Whether an error comes from a full disk (or an exhausted quota).
+fn disk_full(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>().is_some_and(|io| {
+            matches!(
+                io.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            )
+        })
+    })
 }
 
 /// Runs a keyed stage in this process into `out` (the local executor, and a Slurm job's

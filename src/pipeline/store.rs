@@ -3,13 +3,17 @@
 //! ```text
 //! objects/<output hash>/...   committed stage outputs, read-only
 //! index/<key>.json            cache key -> output hash, file list, metrics, manifest
+//! made/<output hash>/<key>    which keys produced an object (checked against the index)
 //! work/<key>/                 checkpoint directories of unfinished stages
 //! tmp/                        outputs being written (renamed into objects/ on success)
 //! logs/<stage>-<key>.log      full stage logs
 //! lock                        workspace lock (pid of the running `hwcpipe run`)
 //! ```
 //! An object only becomes visible by an atomic rename of a complete directory, so a
-//! crash never leaves a half-written object behind.
+//! crash never leaves a half-written object behind. An index entry is trusted only when
+//! its key hashes its manifest and `made/` records that key producing its object, so an
+//! entry edited or copied to point at another stage's object is found, and only the entry
+//! is dropped: an object is deleted only when its own content no longer hashes to its name.
 
 use std::collections::BTreeMap;
 use std::fs::{self, File, OpenOptions};
@@ -43,9 +47,32 @@ pub struct IndexEntry {
 
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
+/// What is wrong with an index entry or the object it names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Problem {
+    /// No such object directory.
+    Missing,
+    /// The object's content no longer hashes to its name.
+    Corrupted,
+    /// The object is intact, but the entry does not describe it as its key made it: the
+    /// key does not hash the entry's manifest, `made/` records other keys producing it,
+    /// or the entry's file list is not the object's.
+    Misfiled,
+}
+
+impl Problem {
+    pub fn describe(self) -> &'static str {
+        match self {
+            Problem::Missing => "missing",
+            Problem::Corrupted => "corrupted",
+            Problem::Misfiled => "not the output its key produced (a misfiled index entry)",
+        }
+    }
+}
+
 impl Store {
     pub fn open(dir: PathBuf) -> Result<Store> {
-        for sub in ["objects", "index", "work", "tmp", "logs"] {
+        for sub in ["objects", "index", "made", "work", "tmp", "logs"] {
             fs::create_dir_all(dir.join(sub)).with_context(|| {
                 format!("cannot create store directory {}", dir.join(sub).display())
             })?;
@@ -117,31 +144,55 @@ impl Store {
             .join(format!("{stage}-{}.log", super::hash::short(key)))
     }
 
-    fn index_path(&self, key: &str) -> PathBuf {
+    /// The index file of a key.
+    pub fn index_file(&self, key: &str) -> PathBuf {
         self.dir.join("index").join(format!("{key}.json"))
     }
 
     pub fn lookup(&self, key: &str) -> Option<IndexEntry> {
-        let text = fs::read_to_string(self.index_path(key)).ok()?;
+        let text = fs::read_to_string(self.index_file(key)).ok()?;
         serde_json::from_str(&text).ok()
     }
 
-    /// True when the object exists and its content still hashes to its name.
+    /// True when the entry is sound and its object intact.
     pub fn verify_object(&self, entry: &IndexEntry) -> bool {
         self.object_problem(entry).is_none()
     }
 
-    /// What is wrong with an entry's object, if anything: "missing" (no such directory)
-    /// or "corrupted" (its content no longer hashes to its name).
-    pub fn object_problem(&self, entry: &IndexEntry) -> Option<&'static str> {
+    /// What is wrong with an entry or its object, if anything.
+    pub fn object_problem(&self, entry: &IndexEntry) -> Option<Problem> {
         let dir = self.object_dir(&entry.output);
         if !dir.is_dir() {
-            return Some("missing");
+            return Some(Problem::Missing);
         }
-        match list_tree(&dir, false) {
-            Ok(files) if files == entry.files && tree_hash(&files) == entry.output => None,
-            _ => Some("corrupted"),
-        }
+        let files = match list_tree(&dir, false) {
+            Ok(files) if tree_hash(&files) == entry.output => files,
+            _ => return Some(Problem::Corrupted),
+        };
+        let sound = files == entry.files
+            && super::plan::key_of(&entry.manifest) == entry.key
+            && self.made_by(&entry.output, &entry.key) != Some(false);
+        (!sound).then_some(Problem::Misfiled)
+    }
+
+    /// Whether the object's content still hashes to its name.
+    pub fn intact(&self, output: &str) -> bool {
+        list_tree(&self.object_dir(output), false).is_ok_and(|f| tree_hash(&f) == output)
+    }
+
+    /// Whether `made/` records `key` producing `output`; `None` when it records nothing
+    /// for that object (one committed by an hwcpipe that kept no record).
+    pub fn made_by(&self, output: &str, key: &str) -> Option<bool> {
+        let dir = self.dir.join("made").join(output);
+        dir.is_dir().then(|| dir.join(key).is_file())
+    }
+
+    fn record_made(&self, output: &str, key: &str) -> Result<()> {
+        let dir = self.dir.join("made").join(output);
+        fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        File::create(dir.join(key))
+            .with_context(|| format!("cannot write {}", dir.join(key).display()))?;
+        Ok(())
     }
 
     /// Index files that cannot be read as an entry for the key they are named after
@@ -170,7 +221,7 @@ impl Store {
 
     /// Whether the store has an index file for this key (readable or not).
     pub fn has_index_file(&self, key: &str) -> bool {
-        self.index_path(key).exists()
+        self.index_file(key).exists()
     }
 
     /// A fresh, empty directory to write a stage's output into.
@@ -184,7 +235,7 @@ impl Store {
         if dir.exists() {
             remove_dir_all_forced(&dir)?;
         }
-        fs::create_dir_all(&dir)?;
+        fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
         Ok(dir)
     }
 
@@ -222,7 +273,8 @@ impl Store {
             seconds,
         };
         if target.exists() {
-            if self.verify_object(&entry) {
+            // Another key made the same output: keep it if it is intact.
+            if self.intact(&output) {
                 remove_dir_all_forced(tmp)?;
             } else {
                 remove_dir_all_forced(&target)?;
@@ -231,18 +283,25 @@ impl Store {
         } else {
             publish(tmp, &target)?;
         }
+        self.record_made(&output, key)?;
         write_atomic(
-            &self.index_path(key),
+            &self.index_file(key),
             serde_json::to_string_pretty(&entry)?.as_bytes(),
         )?;
         Ok(entry)
     }
 
-    /// Removes a corrupted object so the stage that made it can run again.
+    /// Removes an object (a corrupted one, so the stage that made it can run again, or
+    /// one gc collects) and its record of who made it.
     pub fn discard_object(&self, output: &str) -> Result<()> {
         let dir = self.object_dir(output);
         if dir.exists() {
             remove_dir_all_forced(&dir)?;
+        }
+        let made = self.dir.join("made").join(output);
+        if made.exists() {
+            fs::remove_dir_all(&made)
+                .with_context(|| format!("cannot remove {}", made.display()))?;
         }
         Ok(())
     }
@@ -276,7 +335,7 @@ impl Store {
     }
 
     pub fn remove_index(&self, key: &str) -> Result<()> {
-        let p = self.index_path(key);
+        let p = self.index_file(key);
         if p.exists() {
             fs::remove_file(p)?;
         }
@@ -330,12 +389,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.{}.{n}.tmp", std::process::id()));
-    {
-        let mut f =
-            File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
-        f.write_all(bytes)
-            .and_then(|()| f.sync_all())
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
+    let written = File::create(&tmp).and_then(|mut f| {
+        f.write_all(bytes)?;
+        f.sync_all()
+    });
+    if let Err(e) = written {
+        // A full disk leaves no half-written file behind.
+        let _ = fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("cannot write {}", path.display()));
     }
     fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
@@ -427,7 +488,8 @@ impl WorkspaceLock {
                     "waiting for {who} to release the store {}",
                     store.dir.display()
                 );
-                file.lock()?;
+                file.lock()
+                    .with_context(|| format!("cannot lock {}", path.display()))?;
             }
             Err(fs::TryLockError::Error(e)) => {
                 return Err(e).with_context(|| format!("cannot lock {}", path.display()));
@@ -435,10 +497,11 @@ impl WorkspaceLock {
         }
         let previous = read_pid(&mut file);
         let took_over_from = previous.filter(|&p| p != std::process::id() && !process_alive(p));
-        file.set_len(0)?;
-        file.rewind()?;
-        writeln!(file, "{}", std::process::id())?;
-        file.sync_all()?;
+        file.set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| writeln!(file, "{}", std::process::id()))
+            .and_then(|()| file.sync_all())
+            .with_context(|| format!("cannot write the store's lock {}", path.display()))?;
         Ok(WorkspaceLock {
             file,
             took_over_from,
