@@ -1,13 +1,14 @@
 //! `hwcpipe`: the command line. Flags are parsed here; the work is in `hwcpipe::commands`.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 use clap::{Args, Parser, Subcommand};
+use hwcpipe::core::cancel::CANCEL;
 
 use hwcpipe::commands::{
     self, BenchEnvArgs, ConfigError, EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, ExecutorChoice,
@@ -260,7 +261,7 @@ struct RunFlags {
     /// Run only these stages (and what they need).
     #[arg(long, value_name = "ID")]
     only: Vec<String>,
-    /// Run these stages even when cached.
+    /// Run these stages afresh even when cached, discarding any checkpoint they left.
     #[arg(long, value_name = "ID")]
     force: Vec<String>,
     /// Stages run in parallel at most (default: number of cores; with Slurm, 256).
@@ -464,7 +465,6 @@ impl From<BenchEnvFlags> for BenchEnvArgs {
     }
 }
 
-static CANCEL: AtomicBool = AtomicBool::new(false);
 static SIGNALS: AtomicUsize = AtomicUsize::new(0);
 
 /// Flag values: numbers that are finite and in range, or a clear error naming the value.

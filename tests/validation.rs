@@ -127,6 +127,16 @@ const BAD_SETTINGS: &[(&str, &str, &str)] = &[
         "at least 1",
     ),
     (
+        "stages.selector.recovery=\"@expert\"",
+        "stages.selector.recovery",
+        "`expert` is a retarget stage; `recovery` takes the output of a train_policy stage",
+    ),
+    (
+        "stages.goal_tracking.env.control_hz=33.0",
+        "env.control_hz",
+        "33 Hz does not divide robot h1_lower's physics_hz (200 Hz)",
+    ),
+    (
         "stages.eval.terrains=[] stages.eval.pushes=[]",
         "stages.eval.terrains",
         "no scenario",
@@ -354,6 +364,29 @@ fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
         refused(&r, None, &["terrains/bad.toml:6:", &format!(": {key}: ")]);
     }
 
+    // A border wide enough to outgrow memory, though every tile is small.
+    ws.write(
+        "terrains/bad.toml",
+        "[terrain]\nname = \"bad\"\nborder = 1e7\ntypes = { rough = 1.0 }\n",
+    );
+    let r = ws.hw(&[
+        "rollout",
+        "--robot",
+        "h1",
+        "--terrain",
+        "bad",
+        "--envs",
+        "1",
+    ]);
+    refused(
+        &r,
+        None,
+        &[
+            "terrains/bad.toml:1:",
+            "the heightfield (tiles and border) would exceed",
+        ],
+    );
+
     let spec = ws.read("robots/h1/robot.toml");
     let robot_errors = [
         (
@@ -467,4 +500,45 @@ fn refused(r: &Run, code: Option<i32>, needles: &[&str]) {
     for n in needles {
         assert!(r.stderr.contains(n), "no `{n}` in:\n{}", r.stderr);
     }
+}
+
+/// Pipelines too big to plan are refused before they expand: a stage id past what a file
+/// name holds, and a matrix of a million stages (which took minutes and ignored SIGTERM).
+#[test]
+fn an_overlong_stage_id_and_a_huge_matrix_are_refused_at_once() {
+    let ws = workspace();
+    let long = "s".repeat(300);
+    ws.write(
+        "pipelines/long.toml",
+        &format!(
+            "[pipeline]\nname = \"long\"\n[stages.{long}]\nkind = \"command\"\nrun = \"true\"\n"
+        ),
+    );
+    let r = ws.hw(&["run", "pipelines/long.toml", "--dry-run"]);
+    refused(
+        &r,
+        Some(2),
+        &["pipelines/long.toml:3:", "at most 128 of them"],
+    );
+
+    let axis: Vec<String> = (0..1000).map(|i| i.to_string()).collect();
+    let axis = axis.join(", ");
+    ws.write(
+        "pipelines/huge.toml",
+        &format!(
+            "[pipeline]\nname = \"huge\"\n[stages.s]\nkind = \"command\"\nrun = \"true\"\n\
+             matrix = {{ a = [{axis}], b = [{axis}] }}\n"
+        ),
+    );
+    let started = std::time::Instant::now();
+    let r = ws.hw(&["run", "pipelines/huge.toml", "--dry-run"]);
+    refused(
+        &r,
+        Some(2),
+        &[
+            "pipelines/huge.toml:6:",
+            "stages.s.matrix.b: the matrix makes 1000000 stages or more",
+        ],
+    );
+    assert!(started.elapsed().as_secs() < 30, "{:?}", started.elapsed());
 }

@@ -223,17 +223,24 @@ impl EnvShared {
 /// takes physics_hz / control_hz steps per action; it must divide the physics rate.
 fn set_control_rate(ctl: &mut Control, control_hz: Option<f64>, robot: &str) -> Result<()> {
     if let Some(hz) = control_hz {
-        let ratio = ctl.physics_hz / hz;
-        if !(hz > 0.0 && ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
-            bail!(
-                "env.control_hz: {hz} Hz does not divide robot {}'s physics_hz ({} Hz)",
-                robot,
-                ctl.physics_hz
-            );
+        if let Err(why) = check_control_rate(hz, ctl.physics_hz, robot) {
+            bail!("env.control_hz: {why}");
         }
         ctl.control_hz = hz;
     }
     Ok(())
+}
+
+/// Whether a control rate divides a robot's physics rate (also checked at `--dry-run`).
+pub fn check_control_rate(hz: f64, physics_hz: f64, robot: &str) -> Result<(), String> {
+    let ratio = physics_hz / hz;
+    if hz > 0.0 && ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9 {
+        Ok(())
+    } else {
+        Err(format!(
+            "{hz} Hz does not divide robot {robot}'s physics_hz ({physics_hz} Hz)"
+        ))
+    }
 }
 
 /// Per dof, the joint range shrunk about its middle to `soft` of itself (clamped to

@@ -4,6 +4,9 @@
 use super::asf::{Asf, Dof};
 use super::{Cursor, ParseError, content_lines};
 
+/// The largest magnitude an AMC value may have (degrees or CMU length units).
+const MAX_VALUE: f64 = 1.0e6;
+
 /// A motion: `values[frame][bone]` holds that bone's dof values in ASF order (angles in
 /// radians, translations in file units). The root is `root[frame]` in root order.
 #[derive(Clone, Debug)]
@@ -119,10 +122,19 @@ impl AmcParser<'_> {
         let nums = toks[1..]
             .iter()
             .map(|t| {
-                t.parse::<f64>()
+                let v = t
+                    .parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite())
-                    .ok_or_else(|| cur.err(format!("bone `{name}`: `{t}` is not a number")))
+                    .ok_or_else(|| cur.err(format!("bone `{name}`: `{t}` is not a number")))?;
+                // Degrees and CMU length units both stay far below this; past it the
+                // retargeting's squares overflow to infinity.
+                if v.abs() > MAX_VALUE {
+                    return Err(cur.err(format!(
+                        "bone `{name}`: {t} is out of range (|value| <= {MAX_VALUE:e})"
+                    )));
+                }
+                Ok(v)
             })
             .collect::<Result<Vec<f64>, _>>()?;
         if name.eq_ignore_ascii_case("root") {
@@ -256,6 +268,8 @@ mod tests {
                 4,
                 "frame number 1 after 1",
             ),
+            ("1\nroot 1e308 2 3 0 0 0\na 0 0\n", 2, "out of range"),
+            ("1\nroot 1 2 3 0 0 0\na 0 -1e7\n", 3, "out of range"),
         ];
         for (text, line, msg) in cases {
             let e = parse("t.amc", text, &a).unwrap_err();

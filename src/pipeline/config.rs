@@ -56,6 +56,8 @@ pub struct ResolvedInput {
     pub spec: String,
     pub origin: Origin,
     pub source: InputSource,
+    /// The kinds an upstream stage may be of (any, when empty).
+    pub from: &'static [&'static str],
 }
 
 #[derive(Clone, Debug)]
@@ -396,23 +398,7 @@ fn build(
         },
     }
 
-    // References to stages that do not exist.
-    for def in stages.values() {
-        for dep in def.deps() {
-            if !table_has_stage(&table, &dep.stage) {
-                let known: Vec<&str> = stages.keys().map(String::as_str).collect();
-                errors.push(
-                    Diagnostic::at(
-                        &sources,
-                        &dep.origin,
-                        &dep.key,
-                        format!("no stage named `{}`", dep.stage),
-                    )
-                    .note(format!("stages in this pipeline: {}", known.join(", "))),
-                );
-            }
-        }
-    }
+    errors.extend(reference_errors(&stages, &table, &sources));
 
     if !errors.is_empty() {
         return Err(Diagnostics(errors));
@@ -439,12 +425,69 @@ fn build(
     })
 }
 
+/// `@stage` references to stages that do not exist, or to a stage of a kind whose output
+/// the input cannot be.
+fn reference_errors(
+    stages: &BTreeMap<String, StageDef>,
+    table: &BTreeMap<String, crate::core::value::Entry>,
+    sources: &Sources,
+) -> Vec<Diagnostic> {
+    let mut errors = Vec::new();
+    // Upstreams of a kind whose output the input cannot be.
+    for def in stages.values() {
+        for input in &def.inputs {
+            if let InputSource::Upstream { stage, .. } = &input.source
+                && let Some(up) = stages.get(stage)
+                && !input.from.is_empty()
+                && !input.from.contains(&up.kind.as_str())
+            {
+                errors.push(Diagnostic::at(
+                    sources,
+                    &input.origin,
+                    &input.key,
+                    format!(
+                        "`{stage}` is a {} stage; `{}` takes the output of a {} stage",
+                        up.kind,
+                        input.name,
+                        input.from.join(" or ")
+                    ),
+                ));
+            }
+        }
+    }
+
+    // References to stages that do not exist.
+    for def in stages.values() {
+        for dep in def.deps() {
+            if !table_has_stage(table, &dep.stage) {
+                let known: Vec<&str> = stages.keys().map(String::as_str).collect();
+                errors.push(
+                    Diagnostic::at(
+                        sources,
+                        &dep.origin,
+                        &dep.key,
+                        format!("no stage named `{}`", dep.stage),
+                    )
+                    .note(format!("stages in this pipeline: {}", known.join(", "))),
+                );
+            }
+        }
+    }
+
+    errors
+}
+
 fn table_has_stage(table: &BTreeMap<String, crate::core::value::Entry>, id: &str) -> bool {
     table.get("stages").and_then(|s| s.value.get(id)).is_some()
 }
 
+/// The longest stage id: it names log files and directories, which a file system caps
+/// at 255 bytes.
+const MAX_ID_LEN: usize = 128;
+
 fn valid_id(id: &str) -> bool {
     !id.is_empty()
+        && id.len() <= MAX_ID_LEN
         && id
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
@@ -595,7 +638,9 @@ fn stage_kind<'e, 'r>(
             sources,
             &entry.key_origin,
             key,
-            "stage ids may use letters, digits, `_` and `-` only",
+            format!(
+                "stage ids may use letters, digits, `_` and `-` only, at most {MAX_ID_LEN} of them"
+            ),
         )]);
     }
     let Node::Table(table) = &entry.value.node else {
@@ -816,6 +861,7 @@ fn resolve_input(
         spec: decl.spec.clone(),
         origin,
         source,
+        from: decl.from,
     })
 }
 

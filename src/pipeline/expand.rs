@@ -74,6 +74,10 @@ pub fn expand(doc: &mut SVal, sources: &Sources) -> Result<(), Vec<Diagnostic>> 
     finish(errors)
 }
 
+/// The most stages a pipeline may expand to: far past any experiment (a 10 x 10 x 10
+/// sweep of 10-stage pipelines), and small enough that planning stays interactive.
+pub const MAX_STAGES: usize = 10_000;
+
 /// A stage to make: its id, its template and its matrix values.
 type Made = (String, Entry, BTreeMap<String, SVal>);
 
@@ -85,6 +89,7 @@ fn instances(
     errors: &mut Vec<Diagnostic>,
 ) -> (Vec<Made>, BTreeMap<String, Entry>) {
     let mut instances: Vec<Made> = Vec::new();
+    let mut ids = std::collections::HashSet::new();
     let mut overrides: BTreeMap<String, Entry> = BTreeMap::new();
     for (id, entry) in templates {
         let matrix = entry
@@ -110,8 +115,20 @@ fn instances(
             overrides.insert(id, entry);
             continue;
         }
+        if instances.len() + made.len() > MAX_STAGES {
+            errors.push(Diagnostic::at(
+                sources,
+                &entry.key_origin,
+                &format!("stages.{id}"),
+                format!(
+                    "the pipeline would have {} stages or more; at most {MAX_STAGES} are allowed",
+                    instances.len() + made.len()
+                ),
+            ));
+            break;
+        }
         for (inst_id, values) in made {
-            if instances.iter().any(|(other, _, _)| *other == inst_id) {
+            if !ids.insert(inst_id.clone()) {
                 errors.push(Diagnostic::at(
                     sources,
                     &entry.key_origin,
@@ -283,6 +300,17 @@ fn combinations(
                 &e.value.origin,
                 &format!("{key}.{name}"),
                 "an empty matrix axis makes no stages",
+            )]);
+        }
+        let count = out.len().saturating_mul(items.len());
+        if count > MAX_STAGES {
+            return Err(vec![Diagnostic::at(
+                sources,
+                &e.value.origin,
+                &format!("{key}.{name}"),
+                format!(
+                    "the matrix makes {count} stages or more; at most {MAX_STAGES} are allowed"
+                ),
             )]);
         }
         let mut next = Vec::new();

@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io;
+use std::io::{self, Read};
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -24,8 +24,22 @@ pub type FileMap = BTreeMap<String, FileEntry>;
 pub fn hash_file(path: &Path) -> Result<FileEntry> {
     let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut hasher = blake3::Hasher::new();
-    let size = io::copy(&mut file, &mut hasher)
-        .with_context(|| format!("cannot read {}", path.display()))?;
+    // In chunks, so that a large input does not hold off Ctrl-C or SIGTERM.
+    let mut buf = vec![0u8; 1 << 20];
+    let mut size = 0u64;
+    loop {
+        if crate::core::cancel::requested() {
+            return Err(crate::core::cancel::Interrupted.into());
+        }
+        let n = match file.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+        };
+        hasher.update(&buf[..n]);
+        size += n as u64;
+    }
     Ok(FileEntry {
         hash: hasher.finalize().to_hex().to_string(),
         size,

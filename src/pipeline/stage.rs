@@ -46,6 +46,9 @@ pub struct InputDecl {
     /// Where it was written, relative to the stage table (for error messages).
     pub key: Vec<Seg>,
     pub kind: InputKind,
+    /// The stage kinds whose output an `@stage` value may name (any, when empty): a wrong
+    /// upstream is refused where it is written, not found missing a file at run time.
+    pub from: &'static [&'static str],
 }
 
 impl InputDecl {
@@ -56,6 +59,15 @@ impl InputDecl {
             spec: spec.into(),
             key: vec![Seg::Key(name.into())],
             kind,
+            from: &[],
+        }
+    }
+
+    /// Only the output of a stage of one of these kinds may be named with `@`.
+    pub fn from(self, kinds: &'static [&'static str]) -> InputDecl {
+        InputDecl {
+            from: kinds,
+            ..self
         }
     }
 }

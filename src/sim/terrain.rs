@@ -610,12 +610,14 @@ pub fn load_file(path: &Path) -> Result<TerrainFile> {
         &["terrain", "difficulty"],
         "difficulties lie in [0, 1]",
     );
+    // The border surrounds the grid on every side, so it counts in both directions.
+    let cells =
+        |tiles: usize| (tiles as f64 * t.tile_size + 2.0 * t.border) / t.resolution.max(1e-6);
     check(
-        (t.levels as f64 * t.tile_size / t.resolution.max(1e-6))
-            * (t.columns as f64 * t.tile_size / t.resolution.max(1e-6))
-            <= 2.0e7,
+        cells(t.levels) * cells(t.columns) <= 2.0e7,
         &["terrain"],
-        "the heightfield would exceed 20 million cells: use fewer tiles or a coarser resolution",
+        "the heightfield (tiles and border) would exceed 20 million cells: use fewer tiles, \
+         a narrower border or a coarser resolution",
     );
     check_shapes(&file, &mut check);
     for (k, v) in &t.types {

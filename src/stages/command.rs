@@ -119,6 +119,7 @@ impl Stage for CommandStage {
                 spec: spec.clone(),
                 key: vec![Seg::Key("inputs".into()), Seg::Key(name.clone())],
                 kind: InputKind::Path,
+                from: &[],
             })
             .collect()
     }

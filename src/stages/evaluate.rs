@@ -200,6 +200,7 @@ impl Stage for EvaluateStage {
                 spec: t.clone(),
                 key,
                 kind: super::TERRAIN,
+                from: &[],
             });
         }
         for (label, spec) in &self.p.controllers {
@@ -209,11 +210,12 @@ impl Stage for EvaluateStage {
                     spec: spec.clone(),
                     key: vec![Seg::Key("controllers".into()), Seg::Key(label.clone())],
                     kind: InputKind::Path,
+                    from: &["train_policy", "train_selector"],
                 });
             }
         }
         if let Some(e) = &self.p.expert {
-            v.push(InputDecl::param("expert", e, InputKind::Path));
+            v.push(InputDecl::param("expert", e, InputKind::Path).from(&["retarget"]));
         }
         v
     }

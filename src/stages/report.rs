@@ -79,6 +79,7 @@ impl Stage for ReportStage {
                 spec: s.clone(),
                 key: vec![Seg::Key("sources".into()), Seg::Index(i)],
                 kind: InputKind::Path,
+                from: &[],
             })
             .collect()
     }

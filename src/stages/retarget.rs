@@ -109,7 +109,7 @@ impl Stage for RetargetStage {
     fn inputs(&self) -> Vec<InputDecl> {
         vec![
             InputDecl::param("robot", &self.robot, super::ROBOT),
-            InputDecl::param("motions", &self.motions, InputKind::Path),
+            InputDecl::param("motions", &self.motions, InputKind::Path).from(&["fetch_motions"]),
         ]
     }
 

@@ -204,6 +204,9 @@ impl StageKind for TrainPolicyKind {
         if let Some(ppo) = &ppo {
             check_minibatches(p.envs, ppo, params, &mut errors);
         }
+        if let Some(env) = &env {
+            check_control_rate(&p.robot, env, params, &mut errors);
+        }
         if !errors.is_empty() {
             return Err(errors);
         }
@@ -226,6 +229,35 @@ impl StageKind for TrainPolicyKind {
             discriminator,
             constraint: constraint.flatten(),
         }))
+    }
+}
+
+/// `env.control_hz` must divide the robot's physics rate: checked here, against the
+/// robot's files, so that `--dry-run` finds it (a robot that does not load is reported
+/// where the inputs are resolved).
+fn check_control_rate(
+    robot: &str,
+    env: &EnvConfig,
+    params: &Params<'_>,
+    errors: &mut Vec<Diagnostic>,
+) {
+    let Some(hz) = env.control_hz else {
+        return;
+    };
+    if robot.starts_with('@') {
+        return;
+    }
+    let Some(ctl) = crate::robot::spec::load(params.root, robot)
+        .ok()
+        .and_then(|r| r.control)
+    else {
+        return;
+    };
+    if let Err(why) = crate::env::locomotion::check_control_rate(hz, ctl.physics_hz, robot) {
+        errors.push(params.error(
+            &[Seg::Key("env".into()), Seg::Key("control_hz".into())],
+            why,
+        ));
     }
 }
 
@@ -362,13 +394,14 @@ impl Stage for TrainPolicyStage {
             InputDecl::param("robot", &self.robot, super::ROBOT),
             InputDecl::param("terrain", &self.terrain, super::TERRAIN),
         ];
-        for (name, spec) in [
-            ("expert", &self.expert),
-            ("uncertainty", &self.uncertainty),
-            ("init", &self.init),
-        ] {
+        let upstreams: [(&str, &Option<String>, &'static [&'static str]); 3] = [
+            ("expert", &self.expert, &["retarget"]),
+            ("uncertainty", &self.uncertainty, &["uncertainty_set"]),
+            ("init", &self.init, &["train_policy"]),
+        ];
+        for (name, spec, from) in upstreams {
             if let Some(s) = spec {
-                v.push(InputDecl::param(name, s, InputKind::Path));
+                v.push(InputDecl::param(name, s, InputKind::Path).from(from));
             }
         }
         v

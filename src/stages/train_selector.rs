@@ -122,8 +122,9 @@ impl Stage for TrainSelectorStage {
         vec![
             InputDecl::param("robot", &self.p.robot, super::ROBOT),
             InputDecl::param("terrain", &self.p.terrain, super::TERRAIN),
-            InputDecl::param("goal_tracking", &self.p.goal_tracking, InputKind::Path),
-            InputDecl::param("recovery", &self.p.recovery, InputKind::Path),
+            InputDecl::param("goal_tracking", &self.p.goal_tracking, InputKind::Path)
+                .from(&["train_policy"]),
+            InputDecl::param("recovery", &self.p.recovery, InputKind::Path).from(&["train_policy"]),
         ]
     }
 

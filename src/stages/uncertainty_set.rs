@@ -158,7 +158,7 @@ impl Stage for UncertaintySetStage {
         vec![
             InputDecl::param("robot", &self.p.robot, super::ROBOT),
             InputDecl::param("terrain", &self.p.terrain, super::TERRAIN),
-            InputDecl::param("policy", &self.p.policy, InputKind::Path),
+            InputDecl::param("policy", &self.p.policy, InputKind::Path).from(&["train_policy"]),
         ]
     }
 
