@@ -134,12 +134,12 @@ fn status_reports_never_run_and_up_to_date() {
 fn set_overrides_use_toml_syntax_and_change_keys() {
     let ws = diamond();
     ws.run_ok(&[P]);
+    let lock = ws.read("pipelines/diamond.lock");
     let r = ws.run_ok(&[P, "--set", "stages.a.params.scale=3"]);
     assert_eq!(r.with_status("ran"), ["a", "b", "c", "d"], "{}", r.stdout);
-    assert!(
-        ws.read("pipelines/diamond.lock")
-            .contains("pipeline = \"diamond\"")
-    );
+    // The lock vouches for the pipeline as written, not for a run with overrides.
+    assert_eq!(ws.read("pipelines/diamond.lock"), lock);
+    assert!(r.stderr.contains("are not recorded"), "{}", r.stderr);
     let bad = ws.hw(&["run", P, "--set", "stages.a.params.scale=three"]);
     assert_eq!(bad.code, 2);
     assert!(bad.stderr.contains("--set #1:1:"), "{}", bad.stderr);

@@ -83,8 +83,15 @@ pub fn run(ws: &Workspace, args: RunArgs<'_>, cancel: &AtomicBool) -> Result<i32
         grace: args.grace,
         threads: args.threads,
         executor,
-        write_lock: true,
+        // The lock vouches for the pipeline as written: a run with overrides leaves it.
+        write_lock: args.sets.is_empty(),
     };
+    if !args.sets.is_empty() && !args.dry_run && !json_out {
+        eprintln!(
+            "note: --set overrides are not recorded: {} is left as it was",
+            display_path(&ws.root, &crate::pipeline::lock::lock_path(&p.file))
+        );
+    }
     let report = run::run(&p, &dag, &store, &opts, cancel, |r: &StageReport, mp| {
         if json_out {
             return;
