@@ -19,32 +19,45 @@ use super::stage::Registry;
 use crate::core::diag::{Diagnostic, Sources};
 use crate::core::value::{Node, SVal, Seg, path_string};
 
-/// The compiled per-kind validators.
+/// The per-kind validators, each compiled when a stage of its kind is first checked (a
+/// pipeline uses a few of the kinds).
 pub struct RangeCheck {
-    validators: BTreeMap<String, jsonschema::Validator>,
+    doc: Value,
+    validators: BTreeMap<String, std::cell::OnceCell<Result<jsonschema::Validator, String>>>,
 }
 
 impl RangeCheck {
-    /// One validator per kind of `registry`, from the kinds' own schemas.
+    /// The validators of `registry`'s kinds, from the kinds' own schemas.
     pub fn new(registry: &Registry) -> Result<RangeCheck, Diagnostic> {
-        let doc = schema::load_schema(registry);
-        let mut validators = BTreeMap::new();
-        for name in registry.names() {
-            let mut s = doc.clone();
+        let validators = registry
+            .names()
+            .into_iter()
+            .map(|name| (name.to_string(), std::cell::OnceCell::new()))
+            .collect();
+        Ok(RangeCheck {
+            doc: schema::load_schema(registry),
+            validators,
+        })
+    }
+
+    /// The validator of `kind`, compiled on first use (`None` for an unknown kind).
+    fn validator(&self, kind: &str) -> Option<Result<&jsonschema::Validator, Diagnostic>> {
+        let cell = self.validators.get(kind)?;
+        let compiled = cell.get_or_init(|| {
+            let mut s = self.doc.clone();
             if let Some(o) = s.as_object_mut() {
                 o.insert(
                     "$ref".into(),
-                    Value::String(format!("#/definitions/params_{name}")),
+                    Value::String(format!("#/definitions/params_{kind}")),
                 );
             }
-            let v = jsonschema::draft7::new(&s).map_err(|e| {
-                Diagnostic::new(format!(
-                    "internal: the schema of `{name}` does not compile: {e}"
-                ))
-            })?;
-            validators.insert(name.to_string(), v);
-        }
-        Ok(RangeCheck { validators })
+            jsonschema::draft7::new(&s).map_err(|e| e.to_string())
+        });
+        Some(compiled.as_ref().map_err(|e| {
+            Diagnostic::new(format!(
+                "internal: the schema of `{kind}` does not compile: {e}"
+            ))
+        }))
     }
 
     /// The problems of stage `prefix` (of kind `kind`, parameters `params`), each at its
@@ -84,11 +97,14 @@ impl RangeCheck {
         pick: fn(&jsonschema::ValidationError<'_>, &mut Vec<(String, String)>),
         keep: impl Fn(&Value) -> bool,
     ) -> Vec<Diagnostic> {
-        let (Some(validator), Ok(json)) = (
-            self.validators.get(kind),
-            serde_json::to_value(params.to_toml()),
-        ) else {
+        let (Some(validator), Ok(json)) =
+            (self.validator(kind), serde_json::to_value(params.to_toml()))
+        else {
             return Vec::new();
+        };
+        let validator = match validator {
+            Ok(v) => v,
+            Err(internal) => return vec![internal],
         };
         let mut found = Vec::new();
         for e in validator.iter_errors(&json) {

@@ -329,6 +329,21 @@ pub fn resolve(root: &Path, arg: &str) -> Result<PathBuf> {
     Ok(p)
 }
 
+/// A robot's `[robot] physics_hz`, read without building the robot (for checks at load
+/// time); `None` when the file does not give one (loading it reports why).
+pub fn physics_hz(root: &Path, arg: &str) -> Option<f64> {
+    let path = resolve(root, arg).ok()?;
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
+    {
+        return None;
+    }
+    let doc: toml::Table = std::fs::read_to_string(path).ok()?.parse().ok()?;
+    let hz = doc.get("robot")?.get("physics_hz")?;
+    hz.as_float().or_else(|| hz.as_integer().map(|i| i as f64))
+}
+
 /// Robot names under `<root>/robots/`.
 pub fn list(root: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(root.join("robots"))

@@ -247,13 +247,10 @@ fn check_control_rate(
     if robot.starts_with('@') {
         return;
     }
-    let Some(ctl) = crate::robot::spec::load(params.root, robot)
-        .ok()
-        .and_then(|r| r.control)
-    else {
+    let Some(physics_hz) = crate::robot::spec::physics_hz(params.root, robot) else {
         return;
     };
-    if let Err(why) = crate::env::locomotion::check_control_rate(hz, ctl.physics_hz, robot) {
+    if let Err(why) = crate::env::locomotion::check_control_rate(hz, physics_hz, robot) {
         errors.push(params.error(
             &[Seg::Key("env".into()), Seg::Key("control_hz".into())],
             why,
