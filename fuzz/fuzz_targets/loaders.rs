@@ -65,11 +65,11 @@ fuzz_target!(|data: &[u8]| {
         0 => {
             let file = root.join("pipelines/fuzz.toml");
             std::fs::write(&file, text.as_bytes()).expect("write");
-            let registry = hwcpipe::stages::registry();
+            static REGISTRY: OnceLock<hwcpipe::pipeline::stage::Registry> = OnceLock::new();
             let opts = LoadOptions {
                 root,
                 sets: &[],
-                registry: &registry,
+                registry: REGISTRY.get_or_init(hwcpipe::stages::registry),
             };
             if let Ok(p) = load(&file, &opts) {
                 let _ = hwcpipe::pipeline::graph::Dag::build(&p);
