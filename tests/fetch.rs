@@ -229,7 +229,8 @@ fn a_bad_manifest_is_reported_with_line_and_key() {
         &manifest(&["01"]).replace("label = \"walk\"", "label = \"dance\""),
     );
     let r = run(&ws, Some(&common::cmu_data()));
-    assert_eq!(r.code, 1);
+    // Refused as the pipeline loads (exit 2), before anything is fetched.
+    assert_eq!(r.code, 2, "{}", r.stderr);
     assert!(r.stderr.contains("motions/mini.toml:11:"), "{}", r.stderr);
     assert!(r.stderr.contains("unknown variant `dance`"), "{}", r.stderr);
 }

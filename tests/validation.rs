@@ -542,3 +542,31 @@ fn an_overlong_stage_id_and_a_huge_matrix_are_refused_at_once() {
     );
     assert!(started.elapsed().as_secs() < 30, "{:?}", started.elapsed());
 }
+
+/// A motion set's mistakes fail `--dry-run` at their line in the manifest, as they fail
+/// the run (the dry run used to pass them).
+#[test]
+fn a_bad_motion_manifest_fails_the_dry_run_at_its_line() {
+    let ws = workspace();
+    let good = ws.read("motions/cmu_locomotion.toml");
+    let cases = [
+        (
+            good.replacen(
+                "sha256 = \"f1fbd8abcd9073d24189d5f33b7220974b0ac4b5223fabbb0cc07799ec7a93b3\"",
+                "sha256 = \"not-a-hash\"",
+                1,
+            ),
+            "motions/cmu_locomotion.toml:13:",
+        ),
+        (
+            good.replacen("frame_rate_hz = 120", "frame_rate_hz = 0", 1),
+            "frame_rate_hz must be positive",
+        ),
+    ];
+    for (text, needle) in cases {
+        assert_ne!(text, good);
+        ws.write("motions/cmu_locomotion.toml", &text);
+        let r = ws.hw(&["run", "pipelines/quickstart.toml", "--dry-run"]);
+        refused(&r, Some(2), &[needle]);
+    }
+}

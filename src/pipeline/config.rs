@@ -867,7 +867,7 @@ fn resolve_input(
 
 /// Resolves a project input: names (`h1`) map into the conventional folders, anything
 /// with a `/` or an extension is a path relative to the workspace root.
-fn named_path(root: &Path, spec: &str, kind: InputKind) -> (PathBuf, &'static str) {
+pub fn named_path(root: &Path, spec: &str, kind: InputKind) -> (PathBuf, &'static str) {
     let is_name = !spec.contains('/') && !spec.contains('.') && !spec.is_empty();
     match kind {
         InputKind::Named(n) if is_name => (

@@ -174,6 +174,15 @@ pub fn toml_to_json(v: &toml::Value) -> serde_json::Value {
     }
 }
 
+/// The domain of stage keys: a key is the hash of its stage's manifest in it. Bump it to
+/// invalidate every key (a change in how keys are computed).
+const KEY_DOMAIN: &str = "hwcpipe-key-v1";
+
+/// The cache key of a stage's manifest (what it runs, on what, with which settings).
+pub fn key_of(manifest: &serde_json::Value) -> String {
+    hash_json(KEY_DOMAIN, manifest)
+}
+
 pub fn hash_json(domain: &str, v: &serde_json::Value) -> String {
     let mut s = String::new();
     canonical_json(v, &mut s);

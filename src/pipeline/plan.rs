@@ -9,13 +9,10 @@ use serde_json::{Value as J, json};
 
 use super::config::{InputSource, Pipeline, StageDef};
 use super::graph::Dag;
-use super::hash::{hash_json, hash_path, subtree, toml_to_json};
+use super::hash::{hash_path, key_of, subtree, toml_to_json};
 use super::lock::LockFile;
 use super::store::{IndexEntry, Store};
 use crate::core::seed::derive_seed;
-
-/// Bump to invalidate every key (a change in how keys are computed).
-const KEY_DOMAIN: &str = "hwcpipe-key-v1";
 
 /// Computes keys, memoising project-file hashes within one command.
 pub struct Planner<'a> {
@@ -125,11 +122,6 @@ impl<'a> Planner<'a> {
             input_paths,
         })
     }
-}
-
-/// The cache key of a stage's manifest.
-pub fn key_of(manifest: &J) -> String {
-    hash_json(KEY_DOMAIN, manifest)
 }
 
 /// Where a stage stands relative to the store and the lock file.

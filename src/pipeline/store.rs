@@ -170,7 +170,7 @@ impl Store {
             _ => return Some(Problem::Corrupted),
         };
         let sound = files == entry.files
-            && super::plan::key_of(&entry.manifest) == entry.key
+            && super::hash::key_of(&entry.manifest) == entry.key
             && self.made_by(&entry.output, &entry.key) != Some(false);
         (!sound).then_some(Problem::Misfiled)
     }

@@ -96,6 +96,7 @@ impl StageKind for FetchMotionsKind {
                 format!("mirror directory not found: {}", m.display()),
             )]);
         }
+        check_manifest(&p.manifest, params)?;
         let local = match p.local {
             Some(l) => {
                 let dir = params.root.join(l);
@@ -118,6 +119,21 @@ impl StageKind for FetchMotionsKind {
             timeout: Duration::from_secs_f64(p.timeout_s),
         }))
     }
+}
+
+/// The motion set's manifest, loaded here too so that `--dry-run` reports its mistakes
+/// (a bad sha256, a zero frame rate, an empty frame range) at their file and line. A
+/// missing file is left to the input's resolution, which names it.
+fn check_manifest(spec: &str, params: &Params<'_>) -> Result<(), Vec<Diagnostic>> {
+    if spec.starts_with('@') {
+        return Ok(());
+    }
+    let (path, _) = crate::pipeline::config::named_path(params.root, spec, super::MOTION_SET);
+    if !path.is_file() {
+        return Ok(());
+    }
+    let shown = crate::pipeline::config::display_path(params.root, &path);
+    manifest::load(&path, &shown).map(|_| ()).map_err(|d| d.0)
 }
 
 impl FetchMotions {
