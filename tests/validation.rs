@@ -137,6 +137,11 @@ const BAD_SETTINGS: &[(&str, &str, &str)] = &[
         "33 Hz does not divide robot h1_lower's physics_hz (200 Hz)",
     ),
     (
+        "stages.report.sources=[\"README.md\"]",
+        "stages.report.sources[0]",
+        "is not a stage output",
+    ),
+    (
         "stages.eval.terrains=[] stages.eval.pushes=[]",
         "stages.eval.terrains",
         "no scenario",

@@ -58,6 +58,22 @@ impl StageKind for ReportKind {
                 "name at least one stage output (`@stage`)",
             )]);
         }
+        // A project file has none of the outputs a report reads (curves, metrics, tables).
+        let not_outputs: Vec<Diagnostic> = p
+            .sources
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| !s.starts_with('@'))
+            .map(|(i, s)| {
+                params.error(
+                    &[Seg::Key("sources".into()), Seg::Index(i)],
+                    format!("`{s}` is not a stage output: a report shows stages, as `@stage`"),
+                )
+            })
+            .collect();
+        if !not_outputs.is_empty() {
+            return Err(not_outputs);
+        }
         Ok(Box::new(ReportStage { p }))
     }
 }
