@@ -8,6 +8,10 @@ pub struct Ws {
     pub dir: tempfile::TempDir,
 }
 
+/// The longest a single `hwcpipe` command of a test may take: far above the slowest (a
+/// short training, about a minute on 2 cores), far below CI's limit.
+pub const HW_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(900);
+
 pub struct Run {
     pub code: i32,
     pub stdout: String,
@@ -127,8 +131,44 @@ impl Ws {
         c
     }
 
+    /// Runs `hwcpipe`, bounded: a command that hangs fails its test after
+    /// [`HW_TIMEOUT`] instead of holding the suite (and CI) until its own limit.
     pub fn hw(&self, args: &[&str]) -> Run {
-        Run::from(self.cmd(args).output().expect("run hwcpipe"))
+        let mut child = self
+            .cmd(args)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("run hwcpipe");
+        let drain = |pipe: Option<Box<dyn std::io::Read + Send>>| {
+            std::thread::spawn(move || {
+                let mut buf = Vec::new();
+                if let Some(mut p) = pipe {
+                    let _ = p.read_to_end(&mut buf);
+                }
+                buf
+            })
+        };
+        let out = drain(child.stdout.take().map(|p| Box::new(p) as _));
+        let err = drain(child.stderr.take().map(|p| Box::new(p) as _));
+        let started = std::time::Instant::now();
+        let status = loop {
+            if let Some(status) = child.try_wait().expect("wait for hwcpipe") {
+                break status;
+            }
+            if started.elapsed() > HW_TIMEOUT {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("hwcpipe {args:?} did not finish within {HW_TIMEOUT:?}");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        };
+        Run::from(Output {
+            status,
+            stdout: out.join().unwrap_or_default(),
+            stderr: err.join().unwrap_or_default(),
+        })
     }
 
     /// Copies these directories of the repository (robots, motions, terrains) into the
