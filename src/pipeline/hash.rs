@@ -21,14 +21,27 @@ pub struct FileEntry {
 /// The files of a directory, keyed by `/`-separated relative path.
 pub type FileMap = BTreeMap<String, FileEntry>;
 
+/// Whether a hash gives way to Ctrl-C or SIGTERM: a project input's does (it may be large,
+/// and nothing is lost by stopping), a finished output's does not (its stage is done, and
+/// stopping would throw the output away).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum OnCancel {
+    Stop,
+    Finish,
+}
+
 pub fn hash_file(path: &Path) -> Result<FileEntry> {
+    hash_file_with(path, OnCancel::Finish)
+}
+
+fn hash_file_with(path: &Path, on_cancel: OnCancel) -> Result<FileEntry> {
     let mut file = File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut hasher = blake3::Hasher::new();
     // In chunks, so that a large input does not hold off Ctrl-C or SIGTERM.
     let mut buf = vec![0u8; 1 << 20];
     let mut size = 0u64;
     loop {
-        if crate::core::cancel::requested() {
+        if on_cancel == OnCancel::Stop && crate::core::cancel::requested() {
             return Err(crate::core::cancel::Interrupted.into());
         }
         let n = match file.read(&mut buf) {
@@ -49,6 +62,10 @@ pub fn hash_file(path: &Path) -> Result<FileEntry> {
 /// Hashes every regular file below `dir`. Symlinks are followed when `follow_links`
 /// (project inputs), and rejected otherwise (stage outputs must be self-contained).
 pub fn list_tree(dir: &Path, follow_links: bool) -> Result<FileMap> {
+    walk_tree(dir, follow_links, OnCancel::Finish)
+}
+
+fn walk_tree(dir: &Path, follow_links: bool, on_cancel: OnCancel) -> Result<FileMap> {
     let mut files = FileMap::new();
     for entry in walkdir::WalkDir::new(dir)
         .follow_links(follow_links)
@@ -66,7 +83,7 @@ pub fn list_tree(dir: &Path, follow_links: bool) -> Result<FileMap> {
             continue;
         }
         let rel = relative_slash_path(dir, entry.path())?;
-        files.insert(rel, hash_file(entry.path())?);
+        files.insert(rel, hash_file_with(entry.path(), on_cancel)?);
     }
     Ok(files)
 }
@@ -101,9 +118,15 @@ pub fn hash_path(path: &Path) -> Result<String> {
     let meta =
         std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
     if meta.is_dir() {
-        Ok(format!("tree:{}", tree_hash(&list_tree(path, true)?)))
+        Ok(format!(
+            "tree:{}",
+            tree_hash(&walk_tree(path, true, OnCancel::Stop)?)
+        ))
     } else {
-        Ok(format!("file:{}", hash_file(path)?.hash))
+        Ok(format!(
+            "file:{}",
+            hash_file_with(path, OnCancel::Stop)?.hash
+        ))
     }
 }
 
