@@ -219,6 +219,12 @@ fn a_flipped_byte_is_found_by_verify_and_recomputed_by_run() {
     assert_eq!(ws.hw(&["verify"]).code, 0);
 }
 
+/// `hwcpipe show --json` of a stage of the diamond pipeline.
+fn show_diamond_stage(ws: &Ws, stage: &str) -> serde_json::Value {
+    let r = ws.hw(&["show", "pipelines/diamond.toml", stage, "--json"]);
+    serde_json::from_str(&r.stdout).expect("json")
+}
+
 /// A truncated index entry and a deleted object are each named for what they are, by
 /// verify, status and run (the index was not checked, and a deleted object was called
 /// corrupted).
@@ -226,10 +232,7 @@ fn a_flipped_byte_is_found_by_verify_and_recomputed_by_run() {
 fn a_truncated_index_entry_and_a_deleted_object_are_named_as_such() {
     let ws = diamond();
     ws.run_ok(&["pipelines/diamond.toml"]);
-    let show = |stage: &str| -> serde_json::Value {
-        let r = ws.hw(&["show", "pipelines/diamond.toml", stage, "--json"]);
-        serde_json::from_str(&r.stdout).expect("json")
-    };
+    let show = |stage: &str| show_diamond_stage(&ws, stage);
     let (b, c) = (show("b"), show("c"));
     // Truncate b's index entry.
     let index = ws.path(&format!(
@@ -290,10 +293,7 @@ fn a_truncated_index_entry_and_a_deleted_object_are_named_as_such() {
 fn an_index_entry_naming_another_stages_object_is_caught_and_that_object_kept() {
     let ws = diamond();
     ws.run_ok(&["pipelines/diamond.toml"]);
-    let show = |stage: &str| -> serde_json::Value {
-        let r = ws.hw(&["show", "pipelines/diamond.toml", stage, "--json"]);
-        serde_json::from_str(&r.stdout).expect("json")
-    };
+    let show = |stage: &str| show_diamond_stage(&ws, stage);
     let (b, c) = (show("b"), show("c"));
     let index = |v: &serde_json::Value| {
         ws.path(&format!(

@@ -298,15 +298,7 @@ fn non_finite_numbers_are_refused_in_every_project_file() {
         "terrains/bad.toml",
         "[terrain]\nname = \"bad\"\ncolumns = 4\ndifficulty = [0.5, nan]\ntypes = { rough = 1.0 }\n",
     );
-    let r = ws.hw(&[
-        "rollout",
-        "--robot",
-        "h1",
-        "--terrain",
-        "bad",
-        "--envs",
-        "1",
-    ]);
+    let r = rollout_on_bad_terrain(&ws);
     assert_ne!(r.code, 0);
     assert!(
         r.stderr
@@ -357,15 +349,7 @@ fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
                  types = {{ rough = 0.5, stairs = 0.25, obstacles = 0.25 }}\n{table}"
             ),
         );
-        let r = ws.hw(&[
-            "rollout",
-            "--robot",
-            "h1",
-            "--terrain",
-            "bad",
-            "--envs",
-            "1",
-        ]);
+        let r = rollout_on_bad_terrain(&ws);
         refused(&r, None, &["terrains/bad.toml:6:", &format!(": {key}: ")]);
     }
 
@@ -374,15 +358,7 @@ fn impossible_shapes_are_refused_in_terrain_robot_and_urdf_files() {
         "terrains/bad.toml",
         "[terrain]\nname = \"bad\"\nborder = 1e7\ntypes = { rough = 1.0 }\n",
     );
-    let r = ws.hw(&[
-        "rollout",
-        "--robot",
-        "h1",
-        "--terrain",
-        "bad",
-        "--envs",
-        "1",
-    ]);
+    let r = rollout_on_bad_terrain(&ws);
     refused(
         &r,
         None,
@@ -494,6 +470,19 @@ fn cyclic_vars_mistyped_defaults_and_absurd_pushes_are_refused() {
 
     let r = ws.hw(&["rollout", "--robot", "h1", "--envs", "1", "--push", "1e308"]);
     refused(&r, Some(2), &["more than 10000 N"]);
+}
+
+/// A one-env rollout of H1 on `terrains/bad.toml`, which loads and checks the terrain.
+fn rollout_on_bad_terrain(ws: &Ws) -> Run {
+    ws.hw(&[
+        "rollout",
+        "--robot",
+        "h1",
+        "--terrain",
+        "bad",
+        "--envs",
+        "1",
+    ])
 }
 
 /// `r` failed (with `code` where given) and its stderr says every one of `needles`.
