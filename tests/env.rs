@@ -490,6 +490,61 @@ fn kicks_set_the_base_velocity_and_are_off_by_default() {
 }
 
 #[test]
+fn angular_kicks_spin_the_base_and_are_off_by_default() {
+    // The base's yaw rate right after a kick at step 10 (linear part off, so that only
+    // the angular one acts; the robot's own sway under zero actions barely yaws).
+    let yaw_rate_after = |max_ang_speed: f64| {
+        let mut cfg = quiet_urg();
+        cfg.kicks.interval_s = 0.2;
+        cfg.kicks.max_speed = 0.0;
+        cfg.kicks.max_ang_speed = max_ang_speed;
+        let s = shared("h1_lower", Terrain::flat(), cfg);
+        let mut b = VecEnv::new(s, 8, 5, 1).expect("batch");
+        let zero = vec![0.0f32; 8 * 10];
+        for _ in 0..11 {
+            b.step(&zero).expect("step");
+        }
+        b.envs
+            .iter()
+            .map(|e| e.world().base_velocity().1.z.abs())
+            .sum::<f64>()
+            / 8.0
+    };
+    let calm = yaw_rate_after(0.0);
+    let spun = yaw_rate_after(1.0);
+    assert!(calm < 0.1, "no angular kicks: {calm:.3} rad/s");
+    assert!(
+        spun > 0.25,
+        "kicks up to 1 rad/s per axis: mean |w_z| {spun:.3} rad/s"
+    );
+}
+
+#[test]
+fn randomized_pd_gains_act_on_the_joints() {
+    // Robots that fall within 1 s of zero actions: at nominal gains they stand, at 0.3 of
+    // Kp and Kd their legs give way.
+    let falls = |kp: [f64; 2], kd: [f64; 2]| {
+        let mut cfg = quiet_urg();
+        cfg.randomization = hwcpipe::env::config::Randomization::nominal();
+        cfg.randomization.kp = kp;
+        cfg.randomization.kd = kd;
+        let s = shared("h1_lower", Terrain::flat(), cfg);
+        let mut b = VecEnv::new(s, 4, 5, 1).expect("batch");
+        let zero = vec![0.0f32; 4 * 10];
+        let mut fell = [false; 4];
+        for _ in 0..50 {
+            b.step(&zero).expect("step");
+            for (f, i) in fell.iter_mut().zip(&b.infos) {
+                *f |= i.fell;
+            }
+        }
+        fell.iter().filter(|f| **f).count()
+    };
+    assert_eq!(falls([1.0; 2], [1.0; 2]), 0, "nominal gains");
+    assert_eq!(falls([0.3; 2], [0.3; 2]), 4, "Kp, Kd x 0.3");
+}
+
+#[test]
 fn random_episode_starts_spread_the_gait_phase_over_the_batch() {
     let phases = |spread: bool| {
         let mut cfg = quiet_urg();

@@ -105,6 +105,8 @@ seeds = 2
 terrains = ["flat"]
 speeds = ["stand", "forward"]
 pushes = ["front", "spin"]
+perturbations = ["latency", "weak_motors"]
+hold_heading = true
 
 [stages.eval.controllers]
 stand = "stand"
@@ -291,6 +293,18 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
         .map(|p| e["stand"][p]["success_rate"].as_f64().expect("push"))
         .fold(f64::INFINITY, f64::min);
     assert!(push_min < 1.0, "stand survived every push: {e}");
+    // The perturbed walks are scenarios of their own; drift is only reported where the
+    // robots walked (a stand controller does not).
+    for ctl in ["stand", "walk", "hwcloco"] {
+        for sc in ["flat_forward_latency", "flat_forward_weak_motors"] {
+            let s = e[ctl][sc]["success_rate"].as_f64().expect(sc);
+            assert!((0.0..=1.0).contains(&s), "{ctl} {sc}: {s}");
+        }
+    }
+    assert!(
+        e["stand"]["flat_forward"]["lateral_drift_per_10m"].is_null(),
+        "{e}"
+    );
     for ctl in ["stand", "walk"] {
         let h = e[ctl]["flat_forward"]["human_likeness_mse"]
             .as_f64()

@@ -79,6 +79,13 @@ pub struct GainRule {
 pub struct Kicks {
     pub interval_s: f64,
     pub max_speed: f64,
+    /// Where positive, the base's angular velocity (world frame) is replaced as well, by
+    /// one uniform in +- this per axis (rad/s): HWC-LoCo's `max_push_ang_vel`, 0.5 for
+    /// goal tracking and 1.0 for recovery (h1_command_config.py). Left out of a written
+    /// env.toml at 0.
+    #[schemars(range(min = 0))]
+    #[serde(skip_serializing_if = "is_zero")]
+    pub max_ang_speed: f64,
 }
 
 impl Default for Kicks {
@@ -86,6 +93,7 @@ impl Default for Kicks {
         Kicks {
             interval_s: 0.0,
             max_speed: 1.5,
+            max_ang_speed: 0.0,
         }
     }
 }
@@ -408,6 +416,16 @@ impl EnvConfig {
             &["rewards", "sigma_ang"],
             "must be positive",
         );
+        c.need(
+            pos(self.rewards.sigma_drift),
+            &["rewards", "sigma_drift"],
+            "must be positive",
+        );
+        c.need(
+            pos(self.rewards.drift_window_s),
+            &["rewards", "drift_window_s"],
+            "must be a positive duration (s)",
+        );
         c.0
     }
 
@@ -420,6 +438,8 @@ impl EnvConfig {
             ("base_mass", dr.base_mass),
             ("motor_strength", dr.motor_strength),
             ("link_mass", dr.link_mass),
+            ("kp", dr.kp),
+            ("kd", dr.kd),
         ] {
             c.need(
                 ordered(r),
@@ -428,9 +448,13 @@ impl EnvConfig {
             );
         }
         c.need(
-            dr.friction[0] >= 0.0 && dr.link_mass[0] > 0.0 && dr.motor_strength[0] >= 0.0,
+            dr.friction[0] >= 0.0
+                && dr.link_mass[0] > 0.0
+                && dr.motor_strength[0] >= 0.0
+                && dr.kp[0] >= 0.0
+                && dr.kd[0] >= 0.0,
             &["randomization"],
-            "friction, link_mass and motor_strength must stay positive",
+            "friction, link_mass, motor_strength, kp and kd must stay positive",
         );
         c.need(
             dr.action_delay[0] <= dr.action_delay[1],
@@ -659,6 +683,16 @@ pub struct Randomization {
     pub link_mass: [f64; 2],
     /// Added to each gravity component, uniform in +- this (m/s^2).
     pub gravity: f64,
+    /// Factors on each joint's Kp and Kd, drawn per joint (HWC-LoCo's official code:
+    /// [0.9, 1.1] each); [1, 1] draws nothing. Left out of a written env.toml at [1, 1].
+    #[serde(skip_serializing_if = "is_unit_range")]
+    pub kp: [f64; 2],
+    #[serde(skip_serializing_if = "is_unit_range")]
+    pub kd: [f64; 2],
+}
+
+fn is_unit_range(r: &[f64; 2]) -> bool {
+    *r == [1.0, 1.0]
 }
 
 impl Default for Randomization {
@@ -672,6 +706,27 @@ impl Default for Randomization {
             action_delay: [0, 5],
             link_mass: [0.7, 1.3],
             gravity: 0.1,
+            kp: [1.0, 1.0],
+            kd: [1.0, 1.0],
+        }
+    }
+}
+
+impl Randomization {
+    /// On, with every range at the nominal value (the dynamics of randomization off), for
+    /// changing one part alone.
+    pub fn nominal() -> Randomization {
+        Randomization {
+            enabled: true,
+            friction: [1.0, 1.0],
+            base_mass: [0.0, 0.0],
+            base_com: 0.0,
+            motor_strength: [1.0, 1.0],
+            action_delay: [0, 0],
+            link_mass: [1.0, 1.0],
+            gravity: 0.0,
+            kp: [1.0, 1.0],
+            kd: [1.0, 1.0],
         }
     }
 }

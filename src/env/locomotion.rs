@@ -429,6 +429,8 @@ pub struct LocoEnv {
     delay: usize,
     qd_prev: Vec<f64>,
     motor_strength: Vec<f64>,
+    /// Per joint: the episode's factors on Kp and Kd.
+    gain_scale: Vec<[f64; 2]>,
     dynamics: Dynamics,
     wrenches: Vec<(Vector3<f64>, Vector3<f64>)>,
     /// Extra base force and torque for the remaining control steps (impulse pushes).
@@ -444,6 +446,11 @@ pub struct LocoEnv {
     /// Heading-mode target (rad); w_z follows it unless a command was set from outside.
     heading: f64,
     command_set: bool,
+    /// Heading hold (evaluation): w_z steers to `heading` within +- this, in heading
+    /// mode or not.
+    hold_wz: Option<f64>,
+    /// Running means of v_y and w_z (base frame), for `tracking_drift`.
+    mean_lateral: [f64; 2],
     /// Whether malicious command resampling is on (set by the batch from the curriculum).
     pub malicious: bool,
     episode: EpisodeStats,
@@ -507,6 +514,7 @@ impl LocoEnv {
             delay: 0,
             qd_prev: vec![0.0; n],
             motor_strength: vec![1.0; n],
+            gain_scale: vec![[1.0; 2]; n],
             dynamics: Dynamics::default(),
             wrenches: Vec::new(),
             push: None,
@@ -518,6 +526,8 @@ impl LocoEnv {
             last_contact: Vec::new(),
             heading: 0.0,
             command_set: false,
+            hold_wz: None,
+            mean_lateral: [0.0; 2],
             malicious: false,
             episode: EpisodeStats::default(),
             track_n: 0,
@@ -590,6 +600,7 @@ impl LocoEnv {
         let dr = &shared.cfg.randomization;
         self.dynamics = Dynamics::default();
         self.motor_strength.iter_mut().for_each(|s| *s = 1.0);
+        self.gain_scale.iter_mut().for_each(|g| *g = [1.0; 2]);
         self.delay = 0;
         if !dr.enabled {
             return;
@@ -611,6 +622,13 @@ impl LocoEnv {
         );
         for s in &mut self.motor_strength {
             *s = range(&mut self.rng, dr.motor_strength);
+        }
+        // Drawn only when asked for, so that the random stream of a config without it
+        // stays the same.
+        if dr.kp != [1.0; 2] || dr.kd != [1.0; 2] {
+            for g in &mut self.gain_scale {
+                *g = [range(&mut self.rng, dr.kp), range(&mut self.rng, dr.kd)];
+            }
         }
         let (lo, hi) = (
             dr.action_delay[0],
@@ -792,6 +810,7 @@ impl LocoEnv {
         self.air_time = vec![0.0; feet];
         self.last_contact = vec![true; feet];
         self.command_set = false;
+        self.mean_lateral = [0.0; 2];
         self.episode = EpisodeStats {
             level: self.level,
             ..Default::default()
@@ -818,15 +837,30 @@ impl LocoEnv {
         self.follow_heading(shared);
     }
 
-    /// Heading mode: w_z is half the heading error, within the `wz` range.
+    /// Heading mode: w_z is half the heading error, within the `wz` range (or the heading
+    /// hold's).
     fn follow_heading(&mut self, shared: &EnvShared) {
         let c = &shared.cfg.commands;
-        if c.heading && !self.command_set {
+        let limits = match self.hold_wz {
+            Some(m) => [-m, m],
+            None if c.heading => c.wz,
+            None => return,
+        };
+        if !self.command_set {
             let (_, _, yaw) = self.world.base_pose().rotation.euler_angles();
             let err = (self.heading - yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
                 - std::f64::consts::PI;
-            self.command[2] = (0.5 * err).clamp(c.wz[0], c.wz[1]);
+            self.command[2] = (0.5 * err).clamp(limits[0], limits[1]);
         }
+    }
+
+    /// Holds the heading the robot faces now, as heading mode does (legged_gym's
+    /// `heading_command`): from here on w_z is half the heading error, within
+    /// +- `max_wz`, so a straight command stays straight.
+    pub fn hold_heading(&mut self, max_wz: f64) {
+        self.heading = self.world.base_pose().rotation.euler_angles().2;
+        self.hold_wz = Some(max_wz);
+        self.command_set = false;
     }
 
     /// Overrides the command (evaluation and scripted runs); heading mode leaves it alone
@@ -894,7 +928,7 @@ impl LocoEnv {
     }
 
     /// legged_gym's `push_robots`: at every `kicks.interval_s` of the episode, a new
-    /// horizontal base velocity.
+    /// horizontal base velocity, and with `max_ang_speed` a new angular one.
     fn kick(&mut self, shared: &EnvShared) {
         let k = &shared.cfg.kicks;
         if k.interval_s <= 0.0 {
@@ -904,9 +938,12 @@ impl LocoEnv {
         if self.step_in_episode == 0 || !self.step_in_episode.is_multiple_of(every) {
             return;
         }
-        let (mut v, w) = self.world.base_velocity();
+        let (mut v, mut w) = self.world.base_velocity();
         v.x = sym(&mut self.rng, k.max_speed);
         v.y = sym(&mut self.rng, k.max_speed);
+        if k.max_ang_speed > 0.0 {
+            w = Vector3::from_fn(|_, _| sym(&mut self.rng, k.max_ang_speed));
+        }
         let (_, qd) = self.world.joint_state();
         self.world.set_velocities(v, w, &qd);
     }
@@ -951,8 +988,9 @@ impl LocoEnv {
                 1.0
             };
             let s = self.motor_strength[d];
-            m.kp[d] = shared.kp[d] * s * g;
-            m.kd[d] = shared.kd[d] * s * g;
+            let [gp, gd] = self.gain_scale[d];
+            m.kp[d] = shared.kp[d] * s * g * gp;
+            m.kd[d] = shared.kd[d] * s * g * gd;
             m.tau[d] = shared.tau_max[d] * s;
         }
         self.world.set_pd(&m.targets, &m.kp, &m.kd, &m.tau);
@@ -1099,6 +1137,9 @@ impl LocoEnv {
             feet,
             fell,
         };
+        let a = (shared.control_dt / shared.cfg.rewards.drift_window_s).min(1.0);
+        self.mean_lateral[0] += a * (sensed.lin_vel.y - self.mean_lateral[0]);
+        self.mean_lateral[1] += a * (sensed.ang_vel.z - self.mean_lateral[1]);
         let (reward, task_reward) = self.evaluate_reward(shared, &sensed);
         self.qd_prev = sensed.qd;
         self.scratch_forces = forces;
@@ -1196,6 +1237,8 @@ impl LocoEnv {
             lin_vel: s.lin_vel,
             ang_vel: s.ang_vel,
             projected_gravity: s.gravity,
+            mean_lateral: self.mean_lateral,
+            sigma_drift: cfg.rewards.sigma_drift,
             base_height: s.base_height,
             base_height_target: cfg
                 .rewards

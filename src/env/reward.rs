@@ -16,6 +16,13 @@ pub struct Rewards {
     /// sigma^2 of the linear and angular tracking terms of r_T.
     pub sigma_lin: f64,
     pub sigma_ang: f64,
+    /// sigma^2 of `tracking_drift`, and the time constant (s) of the running mean of v_y
+    /// and w_z it compares with their commands (two gait periods average out the sway).
+    /// Both are left out of a written env.toml at their defaults.
+    #[serde(skip_serializing_if = "is_default_sigma_drift")]
+    pub sigma_drift: f64,
+    #[serde(skip_serializing_if = "is_default_drift_window")]
+    pub drift_window_s: f64,
     /// legged_gym multiplies every weight by the control period.
     pub scale_by_dt: bool,
     /// legged_gym's `only_positive_rewards`: the step's total (all but `termination`) is clipped at zero, so
@@ -44,6 +51,17 @@ pub struct Rewards {
     /// preset's weight.
     #[schemars(schema_with = "reward_weights_schema")]
     pub weights: BTreeMap<String, f64>,
+}
+
+const SIGMA_DRIFT: f64 = 0.02;
+const DRIFT_WINDOW_S: f64 = 1.6;
+
+fn is_default_sigma_drift(v: &f64) -> bool {
+    *v == SIGMA_DRIFT
+}
+
+fn is_default_drift_window(v: &f64) -> bool {
+    *v == DRIFT_WINDOW_S
 }
 
 /// The weights table: a number per known reward term.
@@ -86,6 +104,8 @@ impl Rewards {
         Rewards {
             sigma_lin: 0.25,
             sigma_ang: 0.25,
+            sigma_drift: SIGMA_DRIFT,
+            drift_window_s: DRIFT_WINDOW_S,
             scale_by_dt: true,
             only_positive: true,
             base_height_target: None,
@@ -147,6 +167,9 @@ pub struct RewardInput<'a> {
     pub lin_vel: Vector3<f64>,
     pub ang_vel: Vector3<f64>,
     pub projected_gravity: Vector3<f64>,
+    /// Running means of v_y and w_z (base frame) over `drift_window_s`.
+    pub mean_lateral: [f64; 2],
+    pub sigma_drift: f64,
     pub base_height: f64,
     pub base_height_target: f64,
     pub q: &'a [f64],
@@ -192,6 +215,14 @@ pub const TERMS: &[(&str, Term)] = &[
     }),
     ("tracking_ang_vel", |r| {
         (-(r.command[2] - r.ang_vel.z).powi(2) / r.sigma_ang).exp()
+    }),
+    // The step-by-step tracking terms mostly see the gait's sway: a steady yaw rate of
+    // 0.06 rad/s (40 degrees in 12 s) costs tracking_ang_vel under 2 %. This one compares
+    // the running means, so a walk that drifts off its line pays for it.
+    ("tracking_drift", |r| {
+        let e =
+            (r.command[1] - r.mean_lateral[0]).powi(2) + (r.command[2] - r.mean_lateral[1]).powi(2);
+        (-e / r.sigma_drift).exp()
     }),
     ("dof_pos_limits", |r| {
         r.q.iter()
@@ -405,6 +436,8 @@ mod tests {
             hip_dofs: &[],
             sigma_lin: 0.25,
             sigma_ang: 0.25,
+            mean_lateral: [0.0; 2],
+            sigma_drift: 0.02,
             swing_height: 0.08,
             swing_height_of: SwingPoint::Link,
             air_time_target: 0.5,
@@ -436,6 +469,51 @@ mod tests {
             eval_term("feet_air_time", [0.05, 0.0, 0.0], &feet, [0.0; 2]),
             0.0
         );
+    }
+
+    #[test]
+    fn a_steady_turn_costs_tracking_drift_what_tracking_ang_vel_forgives() {
+        // Walking straight ahead while the base turns at a steady 0.06 rad/s.
+        let feet = [FootState::default(); 2];
+        let at = |name: &str| {
+            let z = [0.0; 2];
+            let input = RewardInput {
+                command: [0.8, 0.0, 0.0],
+                lin_vel: Vector3::new(0.8, 0.0, 0.0),
+                ang_vel: Vector3::new(0.0, 0.0, 0.06),
+                projected_gravity: Vector3::new(0.0, 0.0, -1.0),
+                mean_lateral: [0.0, 0.06],
+                sigma_drift: SIGMA_DRIFT,
+                base_height: 1.0,
+                base_height_target: 1.0,
+                q: &z,
+                q_default: &z,
+                qd: &z,
+                qd_prev: &z,
+                q_lower: &[-1.0; 2],
+                q_upper: &[1.0; 2],
+                dt: 0.02,
+                action: &z,
+                action_prev: &z,
+                torque: &z,
+                collisions: 0,
+                feet: &feet,
+                leg_phase: &[0.0, 0.5],
+                hip_dofs: &[],
+                sigma_lin: 0.25,
+                sigma_ang: 0.25,
+                swing_height: 0.08,
+                swing_height_of: SwingPoint::Link,
+                air_time_target: 0.5,
+                terminated: false,
+            };
+            let (_, f) = TERMS.iter().find(|(n, _)| *n == name).expect("term");
+            f(&input)
+        };
+        let ang = at("tracking_ang_vel");
+        let drift = at("tracking_drift");
+        assert!(ang > 0.98, "tracking_ang_vel {ang}");
+        assert!(drift < 0.9, "tracking_drift {drift}");
     }
 
     #[test]

@@ -16,7 +16,7 @@ use anyhow::{Result, bail};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::env::config::EnvConfig;
+use crate::env::config::{EnvConfig, Randomization};
 use crate::env::locomotion::{EnvFrame, EnvShared, StepInfo};
 use crate::env::vec_env::VecEnv;
 use crate::motion::features::ExpertSet;
@@ -49,6 +49,12 @@ impl Speed {
             Speed::Forward => [[0.5, 1.0], [0.0, 0.0], [0.0, 0.0]],
             Speed::Stand => [[0.0, 0.0]; 3],
         }
+    }
+
+    /// A command straight ahead: no lateral or turning part.
+    pub fn is_straight(self) -> bool {
+        let [vx, vy, wz] = self.ranges();
+        vx[0] > 0.0 && vy == [0.0, 0.0] && wz == [0.0, 0.0]
     }
 
     pub fn name(self) -> &'static str {
@@ -109,14 +115,76 @@ impl Default for PushSpec {
     }
 }
 
+/// How the evaluated robot differs from the one the policy was trained on: what a real
+/// robot, or another model of it, differs by. Each is exact, not drawn, and replaces
+/// only its own part of the policy's domain randomization.
+#[derive(
+    Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, PartialOrd, Ord, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Perturbation {
+    /// One control step between an action and its effect (20 ms at 50 Hz).
+    Latency,
+    /// Every body 15 % lighter.
+    Light,
+    /// Every body 15 % heavier.
+    Heavy,
+    /// The PD torque at 0.8 of nominal (Kp and Kd x 0.8).
+    WeakMotors,
+}
+
+impl Perturbation {
+    pub const ALL: [Perturbation; 4] = [
+        Perturbation::Latency,
+        Perturbation::Light,
+        Perturbation::Heavy,
+        Perturbation::WeakMotors,
+    ];
+
+    /// In words, for tables.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Perturbation::Latency => "one control step of action latency",
+            Perturbation::Light => "every body 15 % lighter",
+            Perturbation::Heavy => "every body 15 % heavier",
+            Perturbation::WeakMotors => "PD torque x 0.8",
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Perturbation::Latency => "latency",
+            Perturbation::Light => "light",
+            Perturbation::Heavy => "heavy",
+            Perturbation::WeakMotors => "weak_motors",
+        }
+    }
+
+    /// The env under this perturbation: the policy's own randomization with this one
+    /// part fixed (nominal dynamics where the policy trained without randomization).
+    pub fn apply(self, cfg: &mut EnvConfig) {
+        let dr = &mut cfg.randomization;
+        if !dr.enabled {
+            *dr = Randomization::nominal();
+        }
+        match self {
+            Perturbation::Latency => dr.action_delay = [1, 1],
+            Perturbation::Light => dr.link_mass = [0.85, 0.85],
+            Perturbation::Heavy => dr.link_mass = [1.15, 1.15],
+            Perturbation::WeakMotors => dr.motor_strength = [0.8, 0.8],
+        }
+    }
+}
+
 /// One evaluation setting.
 #[derive(Clone, Debug)]
 pub struct Scenario {
-    /// `flat.low`, `push.front`, ...
+    /// `flat_low`, `push_front`, `flat_forward_latency`, ...
     pub name: String,
     pub terrain: Terrain,
     pub speed: Speed,
     pub push: Option<(PushKind, PushSpec)>,
+    pub perturbation: Option<Perturbation>,
 }
 
 #[derive(Clone, Debug)]
@@ -127,7 +195,12 @@ pub struct EvalOptions {
     pub threads: usize,
     /// Keep env 0's frames (for a recording).
     pub record: bool,
+    /// At a straight command, steer as heading mode does (`HOLD_WZ`).
+    pub hold_heading: bool,
 }
+
+/// The heading hold's largest w_z command (rad/s): the low-speed range's.
+pub const HOLD_WZ: f64 = 0.5;
 
 /// What one scenario gives for one controller and seed.
 #[derive(Clone, Debug, Default, Serialize, PartialEq)]
@@ -146,6 +219,9 @@ pub struct ScenarioResult {
     pub zmp_phi: f64,
     /// Fraction of steps (while up) the recovery policy acted; none for flat controllers.
     pub recovery_fraction: Option<f64>,
+    /// At a straight command (no v_y or w_z): metres off the start heading's line per
+    /// 10 m walked along it, over the envs that stayed up and walked 1 m or more.
+    pub lateral_drift_per_10m: Option<f64>,
     pub nan_resets: u64,
 }
 
@@ -176,6 +252,9 @@ pub fn scenario_env(base: &EnvConfig, sc: &Scenario, seconds: f64) -> EnvConfig 
     cfg.kicks.interval_s = 0.0;
     cfg.commands.heading = false;
     cfg.episode_s = seconds + 1.0;
+    if let Some(p) = sc.perturbation {
+        p.apply(&mut cfg);
+    }
     cfg
 }
 
@@ -191,6 +270,10 @@ pub fn run_scenario(
     let steps = (opts.seconds * hz).round() as u64;
     let n = opts.envs;
     let mut tally = Tally::new(n);
+    if opts.hold_heading && sc.speed.is_straight() {
+        batch.envs.iter_mut().for_each(|e| e.hold_heading(HOLD_WZ));
+    }
+    let mut drift = sc.speed.is_straight().then(|| Drift::start(&batch));
     let mut feats: Vec<f32> = Vec::new();
     let mut rec = opts.record.then(|| Recording {
         hz,
@@ -204,6 +287,9 @@ pub fn run_scenario(
         let (actions, active) = agent.act(n, &batch.actor_obs, &batch.critic_obs)?;
         batch.step(&actions)?;
         tally.add(&batch.infos, &active);
+        if let Some(d) = drift.as_mut() {
+            d.track(&batch, &tally.up);
+        }
         if expert.is_some() && t % 10 == 9 {
             let rows = batch.motion_features();
             let d = rows.len() / n;
@@ -219,10 +305,11 @@ pub fn run_scenario(
                 .push(agent.active_name(active.first().copied().unwrap_or(false)));
         }
     }
-    let result = tally.result(
+    let mut result = tally.result(
         agent.is_hierarchical(),
         expert.map(|e| nearest_mse(&feats, e)),
     );
+    result.lateral_drift_per_10m = drift.and_then(|d| d.per_10m(&tally.up));
     Ok((result, rec))
 }
 
@@ -341,9 +428,71 @@ impl Tally {
             human_likeness_mse,
             zmp_phi: self.phi / c,
             recovery_fraction: hierarchical.then(|| self.recovery_steps as f64 / c),
+            lateral_drift_per_10m: None,
             nan_resets: self.nan,
         }
     }
+}
+
+/// Where each env started and where it was last seen up, for the lateral drift of a
+/// straight walk.
+struct Drift {
+    /// Start position (x, y) and heading (rad) per env.
+    start: Vec<([f64; 2], f64)>,
+    last: Vec<[f64; 2]>,
+}
+
+impl Drift {
+    fn start(batch: &VecEnv) -> Drift {
+        let start: Vec<([f64; 2], f64)> = batch
+            .envs
+            .iter()
+            .map(|e| {
+                let pose = e.world().base_pose();
+                let t = pose.translation;
+                ([t.x, t.y], pose.rotation.euler_angles().2)
+            })
+            .collect();
+        let last = start.iter().map(|(p, _)| *p).collect();
+        Drift { start, last }
+    }
+
+    /// After a step: the positions of the envs still up (one that fell was reset, so its
+    /// last position before the fall stands).
+    fn track(&mut self, batch: &VecEnv, up: &[bool]) {
+        for ((last, e), alive) in self.last.iter_mut().zip(&batch.envs).zip(up) {
+            if *alive {
+                let t = e.world().base_pose().translation;
+                *last = [t.x, t.y];
+            }
+        }
+    }
+
+    fn per_10m(&self, up: &[bool]) -> Option<f64> {
+        lateral_drift_per_10m(&self.start, &self.last, up)
+    }
+}
+
+/// Over the envs up at the end that walked 1 m or more along their start heading, the
+/// summed |lateral offset| over the summed forward distance, x 10: metres off the line per
+/// 10 m walked (a ratio of sums, so that a robot that turned round early does not weigh
+/// more than one that walked the whole way).
+pub fn lateral_drift_per_10m(
+    start: &[([f64; 2], f64)],
+    end: &[[f64; 2]],
+    up: &[bool],
+) -> Option<f64> {
+    let (mut off, mut along) = (0.0, 0.0);
+    for (((p0, yaw), p1), alive) in start.iter().zip(end).zip(up) {
+        let (dx, dy) = (p1[0] - p0[0], p1[1] - p0[1]);
+        let forward = dx * yaw.cos() + dy * yaw.sin();
+        let lateral = -dx * yaw.sin() + dy * yaw.cos();
+        if *alive && forward >= 1.0 {
+            off += lateral.abs();
+            along += forward;
+        }
+    }
+    (along > 0.0).then(|| 10.0 * off / along)
 }
 
 /// Mean over the robot's rows of the squared distance (per value) to the nearest of up to
@@ -384,4 +533,48 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     let m = v.iter().sum::<f64>() / n;
     let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
     (m, var.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn drift_is_the_offset_from_the_start_headings_line_per_10_m() {
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        // Facing +y, 10 m along it and 0.5 m to its right; facing +x, 4 m and 0.4 m to the
+        // left: 0.9 m off in 14 m. A fallen robot and one that stood are left out.
+        let start = [
+            ([0.0, 0.0], half_pi),
+            ([1.0, 1.0], 0.0),
+            ([0.0, 0.0], 0.0),
+            ([0.0, 0.0], 0.0),
+        ];
+        let end = [[0.5, 10.0], [5.0, 1.4], [9.0, 3.0], [0.5, 0.0]];
+        let d = lateral_drift_per_10m(&start, &end, &[true, true, false, true]).expect("drift");
+        assert!((d - 10.0 * 0.9 / 14.0).abs() < 1e-12, "{d}");
+        assert_eq!(lateral_drift_per_10m(&start[3..], &end[3..], &[true]), None);
+    }
+
+    #[test]
+    fn a_perturbation_fixes_its_own_part_and_keeps_the_policys_randomization() {
+        let mut cfg = EnvConfig::default();
+        cfg.randomization.friction = [0.1, 1.25];
+        Perturbation::Latency.apply(&mut cfg);
+        assert_eq!(cfg.randomization.action_delay, [1, 1]);
+        assert_eq!(cfg.randomization.friction, [0.1, 1.25]);
+        let mut off = EnvConfig::default();
+        off.randomization.enabled = false;
+        Perturbation::Light.apply(&mut off);
+        let r = &off.randomization;
+        assert!(r.enabled);
+        assert_eq!(r.link_mass, [0.85, 0.85]);
+        assert_eq!(
+            (r.friction, r.action_delay, r.base_mass),
+            ([1.0, 1.0], [0, 0], [0.0, 0.0])
+        );
+        Perturbation::WeakMotors.apply(&mut off);
+        assert_eq!(off.randomization.motor_strength, [0.8, 0.8]);
+        assert!(Speed::Forward.is_straight() && !Speed::Low.is_straight());
+    }
 }

@@ -37,6 +37,7 @@ fn summarize(seeds: &[ScenarioResult]) -> Vec<(&'static str, f64, f64)> {
     add("human_likeness_mse", &|r| r.human_likeness_mse);
     add("zmp_phi", &|r| Some(r.zmp_phi));
     add("recovery_fraction", &|r| r.recovery_fraction);
+    add("lateral_drift_per_10m", &|r| r.lateral_drift_per_10m);
     add("nan_resets", &|r| Some(r.nan_resets as f64));
     out
 }
@@ -72,9 +73,9 @@ fn pm(mean: f64, std: f64, percent: bool) -> String {
 /// retention per push direction), as Markdown.
 pub fn markdown(cells: &[Cell]) -> String {
     let mut s = String::new();
-    s.push_str("## Locomotion (success rate %, goal tracking r_T per step, velocity error, human-likeness MSE)\n\n");
-    s.push_str("| controller | scenario | success rate (%) | goal tracking | v_x error (m/s) | human-like (MSE) |\n");
-    s.push_str("|---|---|---|---|---|---|\n");
+    s.push_str("## Locomotion (success rate %, goal tracking r_T per step, velocity error, human-likeness MSE, lateral drift at a straight command)\n\n");
+    s.push_str("| controller | scenario | success rate (%) | goal tracking | v_x error (m/s) | human-like (MSE) | drift (m per 10 m) |\n");
+    s.push_str("|---|---|---|---|---|---|---|\n");
     for c in cells.iter().filter(|c| !c.is_push) {
         let m: BTreeMap<&str, (f64, f64)> = summarize(&c.seeds)
             .into_iter()
@@ -82,13 +83,14 @@ pub fn markdown(cells: &[Cell]) -> String {
             .collect();
         let get = |k: &str, pct: bool| m.get(k).map_or("—".to_string(), |(a, b)| pm(*a, *b, pct));
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
             c.controller,
             c.scenario,
             get("success_rate", true),
             get("task_reward", false),
             get("vx_abs_error", false),
-            get("human_likeness_mse", false)
+            get("human_likeness_mse", false),
+            get("lateral_drift_per_10m", false)
         ));
     }
     let pushes: Vec<&Cell> = cells.iter().filter(|c| c.is_push).collect();

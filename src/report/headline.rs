@@ -14,6 +14,7 @@ use super::filmstrip::StripSpec;
 use super::html::esc;
 use super::source::{Source, read_json};
 use super::tables;
+use crate::eval::Perturbation;
 
 /// One acceptance check on flat ground: at least `WALK_SUCCESS` of the robots up for the
 /// whole episode, with each velocity error within its bound.
@@ -79,6 +80,7 @@ pub fn section(sources: &[Source]) -> Result<Option<Headline>> {
         let m = read_json(&s.dir.join("metrics.json"))?;
         let Some(ctls) = m.as_object() else { continue };
         verdicts(&s.label, ctls, &mut html, &mut md);
+        transfer(&s.label, ctls, &mut html, &mut md);
         if filmstrip.is_none()
             && let Some((name, svg)) = walking_strip(&s.dir, ctls)?
         {
@@ -188,7 +190,8 @@ fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut 
          robots up for the whole episode, and {}. Compare the lateral and turning errors \
          with the stand controller's, which does not move.</p><table><tr><th>controller</th>\
          <th>commands</th><th>walks</th><th>success (%)</th><th>v_x error (m/s)</th>\
-         <th>v_y error (m/s)</th><th>w_z error (rad/s)</th><th>recovery share</th></tr>",
+         <th>v_y error (m/s)</th><th>w_z error (rad/s)</th><th>recovery share</th>\
+         <th>drift (m per 10 m)</th></tr>",
         esc(label),
         WALK_SUCCESS * 100.0,
         rules.join("; ")
@@ -196,8 +199,8 @@ fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut 
     let _ = write!(
         md,
         "### {label}: does it walk?\n\n| controller | commands | walks | success (%) | \
-         v_x error (m/s) | v_y error (m/s) | w_z error (rad/s) | recovery share |\n\
-         |---|---|---|---:|---:|---:|---:|---:|\n"
+         v_x error (m/s) | v_y error (m/s) | w_z error (rad/s) | recovery share | \
+         drift (m per 10 m) |\n|---|---|---|---:|---:|---:|---:|---:|---:|\n"
     );
     for (name, ctl) in ctls {
         for check in &checks {
@@ -212,6 +215,7 @@ fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut 
                 f("vy_abs_error", 1.0, 2),
                 f("wz_abs_error", 1.0, 2),
                 f("recovery_fraction", 1.0, 2),
+                f("lateral_drift_per_10m", 1.0, 2),
             ];
             let verdict = verdict(check.passes(ctl));
             let commands = check.name;
@@ -231,6 +235,69 @@ fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut 
                 cells.join(" | ")
             );
         }
+    }
+    html.push_str("</table>");
+    md.push('\n');
+}
+
+/// The forward walk on a robot changed from the one trained on (`perturbations` of the
+/// evaluation): per controller and change, success, v_x error and lateral drift, beside
+/// the unchanged walk.
+fn transfer(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut String) {
+    let mut rows: Vec<(&str, String)> = Vec::new();
+    for ctl in ctls.values() {
+        for sc in ctl.as_object().into_iter().flat_map(|m| m.keys()) {
+            let what = Perturbation::ALL
+                .into_iter()
+                .find(|p| sc.ends_with(&format!("_forward_{}", p.name())));
+            if let Some(p) = what
+                && !rows.iter().any(|(_, s)| s == sc)
+            {
+                rows.push((p.describe(), sc.clone()));
+            }
+        }
+    }
+    if rows.is_empty() {
+        return;
+    }
+    rows.insert(0, ("as trained", STRIP_SCENARIO.to_string()));
+    let _ = write!(
+        html,
+        "<h3>{}: transfer</h3><p class=\"note\">The forward walk (0.5-1.0 m/s, flat) on a \
+         robot that differs from the one trained on. Success (%) / v_x error (m/s) / lateral \
+         drift (m per 10 m).</p><table><tr><th>controller</th>",
+        esc(label)
+    );
+    let _ = write!(
+        md,
+        "### {label}: transfer (success % / v_x error / drift per 10 m)\n\n| controller |"
+    );
+    for (what, _) in &rows {
+        let _ = write!(html, "<th>{}</th>", esc(what));
+        let _ = write!(md, " {what} |");
+    }
+    html.push_str("</tr>");
+    let _ = writeln!(md, "\n|---|{}", "---|".repeat(rows.len()));
+    for (name, ctl) in ctls {
+        let _ = write!(html, "<tr><td>{}</td>", esc(name));
+        let _ = write!(md, "| {name} |");
+        for (_, sc) in &rows {
+            let v = &ctl[sc.as_str()];
+            let f = |k: &str, scale: f64, digits: usize| {
+                v[k].as_f64()
+                    .map_or("—".to_string(), |x| format!("{:.digits$}", x * scale))
+            };
+            let cell = format!(
+                "{} / {} / {}",
+                f("success_rate", 100.0, 0),
+                f("vx_abs_error", 1.0, 2),
+                f("lateral_drift_per_10m", 1.0, 2)
+            );
+            let _ = write!(html, "<td>{cell}</td>");
+            let _ = write!(md, " {cell} |");
+        }
+        html.push_str("</tr>");
+        md.push('\n');
     }
     html.push_str("</table>");
     md.push('\n');

@@ -20,7 +20,9 @@ use crate::core::cancel::Interrupted;
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::eval::tables::{self, Cell};
-use crate::eval::{self, EvalOptions, PushKind, PushSpec, Scenario, ScenarioResult, Speed};
+use crate::eval::{
+    self, EvalOptions, Perturbation, PushKind, PushSpec, Scenario, ScenarioResult, Speed,
+};
 use crate::motion::features::ExpertSet;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::robot::spec;
@@ -52,7 +54,17 @@ struct EvalParams {
     pushes: Vec<PushKind>,
     #[serde(default)]
     push: PushSpec,
-    /// Where the pushes happen.
+    /// The robot changed from the one the policy trained on (one control step of latency,
+    /// every body 15 % lighter or heavier, motors at 0.8), each walked at the forward
+    /// speed on `push_terrain`.
+    #[serde(default)]
+    perturbations: Vec<Perturbation>,
+    /// At a straight command (the forward speed and the perturbed walks), steer as
+    /// legged_gym's heading mode does: w_z = 0.5 x the error from the start heading,
+    /// within +- 0.5 rad/s, so that a straight command stays straight.
+    #[serde(default)]
+    hold_heading: bool,
+    /// Where the pushes and the perturbed walks happen.
     #[serde(default = "default_push_terrain")]
     push_terrain: String,
     #[serde(default = "default_record")]
@@ -124,9 +136,11 @@ impl StageKind for EvaluateKind {
         need(p.envs >= 1, "envs", "need at least one env");
         need(p.seeds >= 1, "seeds", "need at least one seed");
         need(
-            (!p.terrains.is_empty() && !p.speeds.is_empty()) || !p.pushes.is_empty(),
+            (!p.terrains.is_empty() && !p.speeds.is_empty())
+                || !p.pushes.is_empty()
+                || !p.perturbations.is_empty(),
             "terrains",
-            "no scenario to evaluate: name a terrain and a speed, or a push",
+            "no scenario to evaluate: name a terrain and a speed, a push or a perturbation",
         );
         need(
             p.seconds > 0.0 && p.seconds.is_finite(),
@@ -179,7 +193,8 @@ impl StageKind for EvaluateKind {
 impl EvaluateStage {
     fn terrain_names(&self) -> Vec<String> {
         let mut v = self.p.terrains.clone();
-        if !self.p.pushes.is_empty() && !v.contains(&self.p.push_terrain) {
+        let on_push_terrain = !self.p.pushes.is_empty() || !self.p.perturbations.is_empty();
+        if on_push_terrain && !v.contains(&self.p.push_terrain) {
             v.push(self.p.push_terrain.clone());
         }
         v
@@ -287,8 +302,8 @@ impl EvaluateStage {
         Ok(terrains)
     }
 
-    /// Each terrain at each speed (HWC-LoCo Table 2), then each push while standing on
-    /// the push terrain (Table 3).
+    /// Each terrain at each speed (HWC-LoCo Table 2), then each perturbation walking and
+    /// each push while standing on the push terrain (Table 3).
     fn scenarios(&self, terrains: &BTreeMap<String, Terrain>) -> Vec<Scenario> {
         let p = &self.p;
         let mut scenarios = Vec::new();
@@ -299,8 +314,18 @@ impl EvaluateStage {
                     terrain: terrains[t].clone(),
                     speed: *s,
                     push: None,
+                    perturbation: None,
                 });
             }
+        }
+        for d in &p.perturbations {
+            scenarios.push(Scenario {
+                name: format!("{}_forward_{}", p.push_terrain, d.name()),
+                terrain: terrains[&p.push_terrain].clone(),
+                speed: Speed::Forward,
+                push: None,
+                perturbation: Some(*d),
+            });
         }
         for k in &p.pushes {
             scenarios.push(Scenario {
@@ -308,6 +333,7 @@ impl EvaluateStage {
                 terrain: terrains[&p.push_terrain].clone(),
                 speed: Speed::Stand,
                 push: Some((*k, p.push.clone())),
+                perturbation: None,
             });
         }
         scenarios
@@ -369,6 +395,7 @@ impl EvaluateStage {
                 seed,
                 threads: ctx.threads,
                 record,
+                hold_heading: p.hold_heading,
             };
             let (r, rec) = eval::run_scenario(ep.robot, agent, sc, &opts, ep.expert)?;
             if let Some(rec) = rec {
