@@ -163,8 +163,29 @@ fn the_g1_pipelines_are_the_h1_ones_with_another_robot() {
         assert_eq!(r.code, 0, "{name}: {}", r.stderr);
         serde_json::from_str::<serde_json::Value>(&r.stdout).expect("json")
     };
+    // Besides the robot, the HWC-LoCo pipelines differ in the domain randomization the
+    // official code gives each robot (G1: Kp, Kd x [0.8, 1.2], motors [0.9, 1.1]).
+    fn without_randomization(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(m) => {
+                m.remove("randomization");
+                m.values_mut().for_each(without_randomization);
+            }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(without_randomization),
+            _ => {}
+        }
+    }
+    let g1_kp = dag("g1_hwcloco")["stages"]
+        .as_array()
+        .expect("stages")
+        .iter()
+        .find(|s| s["stage"] == "goal_tracking")
+        .map(|s| s["params"]["env"]["randomization"]["kp"].clone());
+    assert_eq!(g1_kp, Some(serde_json::json!([0.8, 1.2])));
     for (h1, g1) in [("h1_hwcloco", "g1_hwcloco"), ("retarget_h1", "retarget_g1")] {
-        let (a, b) = (dag(h1), dag(g1));
+        let (mut a, mut b) = (dag(h1), dag(g1));
+        without_randomization(&mut a);
+        without_randomization(&mut b);
         let a = a
             .to_string()
             .replace("\"h1\"", "\"ROBOT\"")

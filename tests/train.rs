@@ -107,6 +107,7 @@ speeds = ["stand", "forward"]
 pushes = ["front", "spin"]
 perturbations = ["latency", "weak_motors"]
 hold_heading = true
+dynamics = "nominal"
 
 [stages.eval.controllers]
 stand = "stand"

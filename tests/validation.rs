@@ -142,7 +142,7 @@ const BAD_SETTINGS: &[(&str, &str, &str)] = &[
         "is not a stage output",
     ),
     (
-        "stages.eval.terrains=[] stages.eval.pushes=[]",
+        "stages.eval.terrains=[] stages.eval.pushes=[] stages.eval.perturbations=[]",
         "stages.eval.terrains",
         "no scenario",
     ),

@@ -197,6 +197,22 @@ pub struct EvalOptions {
     pub record: bool,
     /// At a straight command, steer as heading mode does (`HOLD_WZ`).
     pub hold_heading: bool,
+    /// The robot's dynamics in every scenario.
+    pub dynamics: Dynamics,
+}
+
+/// Which robot the scenarios run on.
+#[derive(
+    Clone, Copy, Debug, Default, Deserialize, Serialize, PartialEq, Eq, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Dynamics {
+    /// The policy's own domain randomization, drawn per episode as in training.
+    #[default]
+    AsTrained,
+    /// The robot as its description has it: randomization off (a perturbation then
+    /// changes only its own part).
+    Nominal,
 }
 
 /// The heading hold's largest w_z command (rad/s): the low-speed range's.
@@ -235,8 +251,14 @@ pub struct Recording {
 
 /// The env the controller runs in for a scenario: its own settings, with the scenario's
 /// commands, no curriculum (envs spread over the terrain's levels by index), no random
-/// disturbances or malicious commands, normal starts, one episode per env.
-pub fn scenario_env(base: &EnvConfig, sc: &Scenario, seconds: f64) -> EnvConfig {
+/// disturbances or malicious commands, normal starts, one episode per env, on the
+/// `dynamics` asked for and the scenario's perturbation.
+pub fn scenario_env(
+    base: &EnvConfig,
+    sc: &Scenario,
+    seconds: f64,
+    dynamics: Dynamics,
+) -> EnvConfig {
     let mut cfg = base.clone();
     let [vx, vy, wz] = sc.speed.ranges();
     cfg.commands.vx = vx;
@@ -252,6 +274,9 @@ pub fn scenario_env(base: &EnvConfig, sc: &Scenario, seconds: f64) -> EnvConfig 
     cfg.kicks.interval_s = 0.0;
     cfg.commands.heading = false;
     cfg.episode_s = seconds + 1.0;
+    if dynamics == Dynamics::Nominal {
+        cfg.randomization.enabled = false;
+    }
     if let Some(p) = sc.perturbation {
         p.apply(&mut cfg);
     }
@@ -327,7 +352,7 @@ fn scenario_batch(
     if opts.envs == 0 || opts.seconds.is_nan() || opts.seconds <= 0.0 {
         bail!("an evaluation needs envs and a positive duration");
     }
-    let cfg = scenario_env(agent.env_config(), sc, opts.seconds);
+    let cfg = scenario_env(agent.env_config(), sc, opts.seconds, opts.dynamics);
     let (drive, gains) = agent.drive(ctl);
     let shared = EnvShared::new(
         robot.clone(),
@@ -575,6 +600,25 @@ mod tests {
         );
         Perturbation::WeakMotors.apply(&mut off);
         assert_eq!(off.randomization.motor_strength, [0.8, 0.8]);
+        // On the nominal robot a perturbation is the only change.
+        let sc = Scenario {
+            name: "flat_forward_heavy".into(),
+            terrain: Terrain::flat(),
+            speed: Speed::Forward,
+            push: None,
+            perturbation: Some(Perturbation::Heavy),
+        };
+        let trained = scenario_env(&cfg, &sc, 12.0, Dynamics::AsTrained).randomization;
+        assert_eq!(
+            (trained.friction, trained.link_mass),
+            ([0.1, 1.25], [1.15, 1.15])
+        );
+        let nominal = scenario_env(&cfg, &sc, 12.0, Dynamics::Nominal).randomization;
+        assert_eq!(
+            (nominal.friction, nominal.link_mass),
+            ([1.0, 1.0], [1.15, 1.15])
+        );
+        assert_eq!((nominal.base_mass, nominal.base_com), ([0.0, 0.0], 0.0));
         assert!(Speed::Forward.is_straight() && !Speed::Low.is_straight());
     }
 }

@@ -64,6 +64,11 @@ struct EvalParams {
     /// within +- 0.5 rad/s, so that a straight command stays straight.
     #[serde(default)]
     hold_heading: bool,
+    /// `as_trained`: each controller's own domain randomization, drawn per episode;
+    /// `nominal`: the robot as described (randomization off), so that the perturbed walks
+    /// change one thing each.
+    #[serde(default)]
+    dynamics: eval::Dynamics,
     /// Where the pushes and the perturbed walks happen.
     #[serde(default = "default_push_terrain")]
     push_terrain: String,
@@ -396,6 +401,7 @@ impl EvaluateStage {
                 threads: ctx.threads,
                 record,
                 hold_heading: p.hold_heading,
+                dynamics: p.dynamics,
             };
             let (r, rec) = eval::run_scenario(ep.robot, agent, sc, &opts, ep.expert)?;
             if let Some(rec) = rec {
