@@ -244,23 +244,22 @@ fn verdicts(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut 
 /// evaluation): per controller and change, success, v_x error and lateral drift, beside
 /// the unchanged walk.
 fn transfer(label: &str, ctls: &Map<String, Value>, html: &mut String, md: &mut String) {
+    // The perturbations in their own order, each where some controller has it.
     let mut rows: Vec<(&str, String)> = Vec::new();
-    for ctl in ctls.values() {
-        for sc in ctl.as_object().into_iter().flat_map(|m| m.keys()) {
-            let what = Perturbation::ALL
-                .into_iter()
-                .find(|p| sc.ends_with(&format!("_forward_{}", p.name())));
-            if let Some(p) = what
-                && !rows.iter().any(|(_, s)| s == sc)
-            {
-                rows.push((p.describe(), sc.clone()));
-            }
+    for p in Perturbation::ALL {
+        let suffix = format!("_forward_{}", p.name());
+        let found = ctls
+            .values()
+            .flat_map(|ctl| ctl.as_object().into_iter().flat_map(|m| m.keys()))
+            .find(|sc| sc.ends_with(&suffix));
+        if let Some(sc) = found {
+            rows.push((p.describe(), sc.clone()));
         }
     }
     if rows.is_empty() {
         return;
     }
-    rows.insert(0, ("as trained", STRIP_SCENARIO.to_string()));
+    rows.insert(0, ("unchanged", STRIP_SCENARIO.to_string()));
     let _ = write!(
         html,
         "<h3>{}: transfer</h3><p class=\"note\">The forward walk (0.5-1.0 m/s, flat) on a \
@@ -365,5 +364,51 @@ fn paper_tables(label: &str, eval: &Value, html: &mut String, md: &mut String) {
             esc(label)
         );
         let _ = write!(md, "### {label}: Table 3 (retention %)\n\n{t3md}\n");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_transfer_table_lists_each_perturbed_walk_beside_the_unchanged_one() {
+        let eval = serde_json::json!({
+            "walker": {
+                "flat_forward": {"success_rate": 1.0, "vx_abs_error": 0.2, "lateral_drift_per_10m": 0.4},
+                "flat_forward_weak_motors": {"success_rate": 0.5, "vx_abs_error": 0.3},
+                "flat_forward_latency": {"success_rate": 0.9, "vx_abs_error": 0.25},
+            }
+        });
+        let (mut html, mut md) = (String::new(), String::new());
+        transfer(
+            "eval",
+            eval.as_object().expect("object"),
+            &mut html,
+            &mut md,
+        );
+        // Columns in the perturbations' own order, whatever the metrics' key order.
+        let header = md
+            .lines()
+            .find(|l| l.starts_with("| controller"))
+            .expect("header");
+        assert_eq!(
+            header,
+            "| controller | unchanged | one control step of action latency | PD torque x 0.8 |"
+        );
+        assert!(
+            md.contains("| walker | 100 / 0.20 / 0.40 | 90 / 0.25 / — | 50 / 0.30 / — |"),
+            "{md}"
+        );
+        assert!(html.contains("<th>PD torque x 0.8</th>"));
+        let (mut none, mut none_md) = (String::new(), String::new());
+        let plain = serde_json::json!({"walker": {"flat_forward": {"success_rate": 1.0}}});
+        transfer(
+            "eval",
+            plain.as_object().expect("object"),
+            &mut none,
+            &mut none_md,
+        );
+        assert!(none.is_empty() && none_md.is_empty());
     }
 }
