@@ -92,6 +92,15 @@ class Robot:
             self.qadr.append(int(model.jnt_qposadr[jid]))
             self.vadr.append(int(model.jnt_dofadr[jid]))
             self.act.append(by_joint[jid])
+        # Per leg: the hip pitch, knee, ankle (pitch), hip roll and hip yaw dofs the
+        # reference gait moves.
+        self.legs = []
+        for side in ("left", "right"):
+            idx = lambda part: next(i for i, n in enumerate(self.names)
+                                    if n.startswith(side) and part in n)
+            pitch = [i for i, n in enumerate(self.names) if n.startswith(side) and "ankle_pitch" in n]
+            self.legs.append((idx("hip_pitch"), idx("knee"), pitch[0] if pitch else idx("ankle"),
+                              idx("hip_roll"), idx("hip_yaw")))
         self.servo = [int(model.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_AFFINE)
                       for a in self.act]
         for i, a in enumerate(self.act):
@@ -123,11 +132,7 @@ def reference_offsets(env, robot, phase, cmd):
     theta = rg["stride"] * cmd[0]
     phi = rg.get("side_stride", 0.0) * cmd[1]
     psi = rg.get("turn", 0.0) * cmd[2]
-    for leg, side in enumerate(("left", "right")):
-        idx = lambda part: next(i for i, n in enumerate(robot.names)
-                                if n.startswith(side) and part in n)
-        pitch = [i for i, n in enumerate(robot.names) if n.startswith(side) and "ankle_pitch" in n]
-        hip, knee, ank = idx("hip_pitch"), idx("knee"), pitch[0] if pitch else idx("ankle")
+    for leg, (hip, knee, ank, roll, yaw) in enumerate(robot.legs):
         p = (phase + 0.5 * leg) % 1.0
         if p < rg["stance"]:
             sweep = 1 - 2 * p / rg["stance"]
@@ -140,8 +145,8 @@ def reference_offsets(env, robot, phase, cmd):
             sweep = -math.cos(math.pi * s)
         out[hip] += -theta * sweep
         out[ank] -= -theta * sweep
-        out[idx("hip_roll")] += phi * sweep
-        out[idx("hip_yaw")] += psi * sweep
+        out[roll] += phi * sweep
+        out[yaw] += psi * sweep
     return out
 
 
@@ -160,8 +165,15 @@ def main():
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
 
-    with open(os.path.join(a.policy, "env.toml"), "rb") as f:
-        env = tomllib.load(f)
+    for f in ("env.toml", "actor.onnx"):
+        if not os.path.isfile(os.path.join(a.policy, f)):
+            sys.exit(f"{a.policy}: no {f} (a train_policy output or an exported policy has both)")
+    env_file = os.path.join(a.policy, "env.toml")
+    try:
+        with open(env_file, "rb") as f:
+            env = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        sys.exit(f"{env_file}: {e}")
     if env.get("profile") != "urg":
         sys.exit("this script runs URG-profile policies (env.toml profile = \"urg\")")
     info = hwcpipe_json(a.hwcpipe, "robot", "show", a.robot, "--json")
@@ -171,7 +183,10 @@ def main():
         xml = os.path.join(tempfile.mkdtemp(), f"{a.robot}.xml")
         subprocess.run([a.hwcpipe, "robot", "export", a.robot, "--mjcf", xml], check=True,
                        stdout=subprocess.DEVNULL)
-    model = mujoco.MjModel.from_xml_path(xml)
+    try:
+        model = mujoco.MjModel.from_xml_path(xml)
+    except ValueError as e:
+        sys.exit(f"{xml}: MuJoCo cannot load it: {e}")
     robot = Robot(model, info["joints"], env)
     hz = env.get("control_hz") or ctl["control_hz"]
     substeps = round(1.0 / hz / model.opt.timestep)

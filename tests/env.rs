@@ -466,18 +466,23 @@ fn the_reference_gait_lifts_each_foot_in_turn_with_zero_actions() {
     );
 }
 
+/// Eight h1_lower robots of `cfg` after `steps` control steps of zero actions.
+fn after_zero_actions(cfg: EnvConfig, steps: usize) -> VecEnv {
+    let mut b = VecEnv::new(shared("h1_lower", Terrain::flat(), cfg), 8, 5, 1).expect("batch");
+    let zero = vec![0.0f32; 8 * 10];
+    for _ in 0..steps {
+        b.step(&zero).expect("step");
+    }
+    b
+}
+
 #[test]
 fn kicks_set_the_base_velocity_and_are_off_by_default() {
     let speed_after = |interval: f64| {
         let mut cfg = quiet_urg();
         cfg.kicks.interval_s = interval;
-        let s = shared("h1_lower", Terrain::flat(), cfg);
-        let mut b = VecEnv::new(s, 8, 5, 1).expect("batch");
-        let zero = vec![0.0f32; 8 * 10];
         // A kick at step 10 (0.2 s); the speed two steps later.
-        for _ in 0..12 {
-            b.step(&zero).expect("step");
-        }
+        let b = after_zero_actions(cfg, 12);
         b.infos.iter().map(|i| i.speed).sum::<f64>() / 8.0
     };
     let calm = speed_after(0.0);
@@ -498,13 +503,8 @@ fn angular_kicks_spin_the_base_and_are_off_by_default() {
         cfg.kicks.interval_s = 0.2;
         cfg.kicks.max_speed = 0.0;
         cfg.kicks.max_ang_speed = max_ang_speed;
-        let s = shared("h1_lower", Terrain::flat(), cfg);
-        let mut b = VecEnv::new(s, 8, 5, 1).expect("batch");
-        let zero = vec![0.0f32; 8 * 10];
-        for _ in 0..11 {
-            b.step(&zero).expect("step");
-        }
-        b.envs
+        after_zero_actions(cfg, 11)
+            .envs
             .iter()
             .map(|e| e.world().base_velocity().1.z.abs())
             .sum::<f64>()

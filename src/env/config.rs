@@ -406,21 +406,14 @@ impl EnvConfig {
     /// The tracking terms' widths.
     fn tracking_problems(&self) -> Vec<Problem> {
         let mut c = Checks::default();
-        c.need(
-            pos(self.rewards.sigma_lin),
-            &["rewards", "sigma_lin"],
-            "must be positive",
-        );
-        c.need(
-            pos(self.rewards.sigma_ang),
-            &["rewards", "sigma_ang"],
-            "must be positive",
-        );
-        c.need(
-            pos(self.rewards.sigma_drift),
-            &["rewards", "sigma_drift"],
-            "must be positive",
-        );
+        let r = &self.rewards;
+        for (k, sigma) in [
+            ("sigma_lin", r.sigma_lin),
+            ("sigma_ang", r.sigma_ang),
+            ("sigma_drift", r.sigma_drift),
+        ] {
+            c.need(pos(sigma), &["rewards", k], "must be positive");
+        }
         c.need(
             pos(self.rewards.drift_window_s),
             &["rewards", "drift_window_s"],

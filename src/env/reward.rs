@@ -411,40 +411,49 @@ impl RewardSet {
 mod tests {
     use super::*;
 
-    fn eval_term(name: &str, command: [f64; 3], feet: &[FootState], q: [f64; 2]) -> f64 {
-        let z = [0.0; 2];
-        let input = RewardInput {
+    const Z: [f64; 2] = [0.0; 2];
+
+    /// A standing robot with two dofs at zero and no motion: what each test changes.
+    fn still<'a>(command: [f64; 3], feet: &'a [FootState], q: &'a [f64; 2]) -> RewardInput<'a> {
+        RewardInput {
             command,
             lin_vel: Vector3::zeros(),
             ang_vel: Vector3::zeros(),
             projected_gravity: Vector3::new(0.0, 0.0, -1.0),
+            mean_lateral: [0.0; 2],
+            sigma_drift: SIGMA_DRIFT,
             base_height: 1.0,
             base_height_target: 1.0,
-            q: &q,
-            q_default: &z,
-            qd: &z,
-            qd_prev: &z,
+            q,
+            q_default: &Z,
+            qd: &Z,
+            qd_prev: &Z,
             q_lower: &[-1.0; 2],
             q_upper: &[1.0; 2],
             dt: 0.02,
-            action: &z,
-            action_prev: &z,
-            torque: &z,
+            action: &Z,
+            action_prev: &Z,
+            torque: &Z,
             collisions: 0,
             feet,
             leg_phase: &[0.0, 0.5],
             hip_dofs: &[],
             sigma_lin: 0.25,
             sigma_ang: 0.25,
-            mean_lateral: [0.0; 2],
-            sigma_drift: 0.02,
             swing_height: 0.08,
             swing_height_of: SwingPoint::Link,
             air_time_target: 0.5,
             terminated: false,
-        };
+        }
+    }
+
+    fn term(name: &str, input: &RewardInput) -> f64 {
         let (_, f) = TERMS.iter().find(|(n, _)| *n == name).expect("term");
-        f(&input)
+        f(input)
+    }
+
+    fn eval_term(name: &str, command: [f64; 3], feet: &[FootState], q: [f64; 2]) -> f64 {
+        term(name, &still(command, feet, &q))
     }
 
     #[test]
@@ -475,41 +484,13 @@ mod tests {
     fn a_steady_turn_costs_tracking_drift_what_tracking_ang_vel_forgives() {
         // Walking straight ahead while the base turns at a steady 0.06 rad/s.
         let feet = [FootState::default(); 2];
-        let at = |name: &str| {
-            let z = [0.0; 2];
-            let input = RewardInput {
-                command: [0.8, 0.0, 0.0],
-                lin_vel: Vector3::new(0.8, 0.0, 0.0),
-                ang_vel: Vector3::new(0.0, 0.0, 0.06),
-                projected_gravity: Vector3::new(0.0, 0.0, -1.0),
-                mean_lateral: [0.0, 0.06],
-                sigma_drift: SIGMA_DRIFT,
-                base_height: 1.0,
-                base_height_target: 1.0,
-                q: &z,
-                q_default: &z,
-                qd: &z,
-                qd_prev: &z,
-                q_lower: &[-1.0; 2],
-                q_upper: &[1.0; 2],
-                dt: 0.02,
-                action: &z,
-                action_prev: &z,
-                torque: &z,
-                collisions: 0,
-                feet: &feet,
-                leg_phase: &[0.0, 0.5],
-                hip_dofs: &[],
-                sigma_lin: 0.25,
-                sigma_ang: 0.25,
-                swing_height: 0.08,
-                swing_height_of: SwingPoint::Link,
-                air_time_target: 0.5,
-                terminated: false,
-            };
-            let (_, f) = TERMS.iter().find(|(n, _)| *n == name).expect("term");
-            f(&input)
+        let input = RewardInput {
+            lin_vel: Vector3::new(0.8, 0.0, 0.0),
+            ang_vel: Vector3::new(0.0, 0.0, 0.06),
+            mean_lateral: [0.0, 0.06],
+            ..still([0.8, 0.0, 0.0], &feet, &Z)
         };
+        let at = |name: &str| term(name, &input);
         let ang = at("tracking_ang_vel");
         let drift = at("tracking_drift");
         assert!(ang > 0.98, "tracking_ang_vel {ang}");
