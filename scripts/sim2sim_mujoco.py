@@ -1,7 +1,11 @@
 #!/usr/bin/env python3
 """Sim2sim in MuJoCo: a URG-profile policy (a train_policy output or an exported one under
 models/: its actor.onnx and env.toml) walking a robot in MuJoCo, as unitree_rl_gym's
-deploy/deploy_mujoco/deploy_mujoco.py checks a policy before it goes on the robot.
+deploy/deploy_mujoco/deploy_mujoco.py checks a policy before it goes on the robot. Given
+an HWC-LoCo controller (a train_selector output or models/quickstart/hwcloco: its
+selector.onnx and the two policies' folders), the selector picks the acting policy at
+every control step from the observation and its previous choice, and the share of steps
+the recovery policy acted is printed too.
 
     python3 scripts/sim2sim_mujoco.py POLICY_DIR --robot h1_lower [--mjcf scene.xml]
         [--envs 20] [--seconds 12] [--delay 0] [--hold-heading] [--json]
@@ -152,7 +156,8 @@ def reference_offsets(env, robot, phase, cmd):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("policy", help="a train_policy output or exported policy (actor.onnx, env.toml)")
+    ap.add_argument("policy", help="a train_policy output or exported policy (actor.onnx, env.toml), "
+                                   "or an HWC-LoCo controller (selector.onnx and both policies)")
     ap.add_argument("--robot", required=True, help="the robot the policy was trained on")
     ap.add_argument("--mjcf", help="the MJCF to walk (default: the robot, exported)")
     ap.add_argument("--hwcpipe", default="target/release/hwcpipe")
@@ -165,10 +170,19 @@ def main():
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
 
-    for f in ("env.toml", "actor.onnx"):
-        if not os.path.isfile(os.path.join(a.policy, f)):
-            sys.exit(f"{a.policy}: no {f} (a train_policy output or an exported policy has both)")
-    env_file = os.path.join(a.policy, "env.toml")
+    selector = None
+    actors_dir = [a.policy]
+    if os.path.isfile(os.path.join(a.policy, "controller.json")):
+        sel = os.path.join(a.policy, "selector.onnx")
+        if not os.path.isfile(sel):
+            sys.exit(f"{a.policy}: no selector.onnx (a controller trained before it was exported)")
+        selector = ort.InferenceSession(sel)
+        actors_dir = [os.path.join(a.policy, "goal_tracking"), os.path.join(a.policy, "recovery")]
+    for d in actors_dir:
+        for f in ("env.toml", "actor.onnx"):
+            if not os.path.isfile(os.path.join(d, f)):
+                sys.exit(f"{d}: no {f} (a train_policy output or an exported policy has both)")
+    env_file = os.path.join(actors_dir[0], "env.toml")
     try:
         with open(env_file, "rb") as f:
             env = tomllib.load(f)
@@ -192,11 +206,12 @@ def main():
     substeps = round(1.0 / hz / model.opt.timestep)
     sc = env["obs_scales"]
     period = env["rewards"]["gait_period"]
-    policy = ort.InferenceSession(os.path.join(a.policy, "actor.onnx"))
+    actors = [ort.InferenceSession(os.path.join(d, "actor.onnx")) for d in actors_dir]
     nominal = ctl["nominal_base_height"]
     key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "stand")
 
     up, err, n_err, off, along, turns = 0, np.zeros(2), 0, 0.0, 0.0, []
+    choices = [0, 0]
     for e in range(a.envs):
         vx = 0.5 + 0.5 * (e + 0.5) / a.envs
         d = mujoco.MjData(model)
@@ -212,6 +227,7 @@ def main():
         action = np.zeros(len(robot.names))
         pending = deque()
         fell = False
+        previous = -1.0
         for k in range(round(a.seconds * hz)):
             t = k / hz
             phase = (t % period) / period
@@ -220,15 +236,24 @@ def main():
             g = quat_rotate_inverse(quat, np.array([0.0, 0.0, -1.0]))
             wz = 0.0
             if a.hold_heading:
-                off = yaw0 - roll_pitch_yaw(quat)[2]
-                wz = float(np.clip(0.5 * math.atan2(math.sin(off), math.cos(off)), -0.5, 0.5))
+                # (its own name: `off` sums the lateral offsets over the robots)
+                yaw_err = yaw0 - roll_pitch_yaw(quat)[2]
+                wz = float(np.clip(0.5 * math.atan2(math.sin(yaw_err), math.cos(yaw_err)),
+                                   -0.5, 0.5))
             command = np.array([vx, 0.0, wz])
             cmd = command * np.array(sc["command"])
             obs = np.concatenate([w * sc["ang_vel"], g, cmd,
                                   (robot.q(d) - robot.q0) * sc["dof_pos"],
                                   robot.qd(d) * sc["dof_vel"], action,
                                   [math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase)]])
-            action = policy.run(None, {"obs": obs[None].astype(np.float32)})[0][0].astype(np.float64)
+            o = obs[None].astype(np.float32)
+            pick = 0
+            if selector is not None:
+                q = selector.run(None, {"obs": o, "previous": np.array([[previous]], np.float32)})[0][0]
+                pick = int(np.argmax(q))
+                previous = float(pick)
+                choices[pick] += 1
+            action = actors[pick].run(None, {"obs": o})[0][0].astype(np.float64)
             action = np.clip(action, -env["action_clip"], env["action_clip"])
             # The env's delay line: the oldest of the last `delay + 1` actions.
             pending.append(action)
@@ -263,6 +288,7 @@ def main():
         "vy_mae": err[1] / max(n_err, 1),
         "lateral_drift_per_10m": 10.0 * off / along if along > 0 else None,
         "heading_change_deg": float(np.mean(turns)) if turns else None,
+        "recovery_fraction": choices[1] / max(sum(choices), 1) if selector is not None else None,
         "delay_steps": a.delay,
         "hold_heading": a.hold_heading,
         "mjcf": xml,
@@ -274,7 +300,8 @@ def main():
         print(f"MuJoCo {mujoco.__version__}: {up}/{a.envs} up after {a.seconds} s, "
               f"v_x MAE {out['vx_mae']:.3f} m/s, v_y MAE {out['vy_mae']:.3f} m/s "
               f"(after 2 s, while up), drift {drift} m per 10 m, heading change "
-              f"{out['heading_change_deg'] or 0:.0f} deg")
+              f"{out['heading_change_deg'] or 0:.0f} deg"
+              + ("" if selector is None else f", recovery {100 * out['recovery_fraction']:.1f} % of steps"))
 
 
 if __name__ == "__main__":
