@@ -177,3 +177,66 @@ fn exported_actors_give_the_rust_actions_in_tract_and_onnxruntime() {
         }
     }
 }
+
+/// The selector's Q-values from its ONNX export (the raw observation and the previous
+/// choice in, the goal-tracking normalizer folded in) in tract.
+fn tract_q(model: &std::path::Path, obs: &[f32], previous: &[f32], cols: usize) -> Vec<f32> {
+    let rows = previous.len();
+    let run = || -> TractResult<Vec<f32>> {
+        let plan = tract_onnx::onnx()
+            .model_for_path(model)?
+            .with_input_fact(0, f32::fact([rows, cols]).into())?
+            .with_input_fact(1, f32::fact([rows, 1]).into())?
+            .into_optimized()?
+            .into_runnable()?;
+        let o: Tensor = tract_ndarray::Array2::from_shape_vec((rows, cols), obs.to_vec())?.into();
+        let p: Tensor = tract_ndarray::Array2::from_shape_vec((rows, 1), previous.to_vec())?.into();
+        let out = plan.run(tvec!(o.into(), p.into()))?;
+        Ok(out[0]
+            .to_plain_array_view::<f32>()?
+            .iter()
+            .copied()
+            .collect())
+    };
+    run().unwrap_or_else(|e| panic!("tract cannot run {}: {e:?}", model.display()))
+}
+
+#[test]
+fn the_exported_selector_gives_the_rust_q_values() {
+    use hwcpipe::learn::dqn::{Dqn, DqnConfig};
+    use hwcpipe::train::selector::{selector_dim, selector_obs};
+    let (od, rows) = (7, 4);
+    let mut goal = Ppo::new(
+        PpoConfig {
+            critic_hidden: vec![8],
+            ..PpoConfig::default()
+        },
+        od,
+        od,
+        3,
+        1,
+    )
+    .expect("ppo");
+    let obs: Vec<f32> = (0..rows * od)
+        .map(|i| ((i * 7919 % 97) as f32 - 48.0) / 10.0)
+        .collect();
+    goal.obs_norm.update(&obs);
+    let dqn = Dqn::new(
+        DqnConfig {
+            actions: 2,
+            ..DqnConfig::default()
+        },
+        selector_dim(od),
+        3,
+    );
+    let previous = [None, Some(0), Some(1), Some(1)];
+    let rust = dqn.q_values(&selector_obs(&goal, &obs, &previous));
+    let dir = tempfile::tempdir().expect("tmp");
+    let path = dir.path().join("selector.onnx");
+    hwcpipe::learn::onnx::export_selector(&dqn, &goal, &path).expect("export");
+    let prev: Vec<f32> = previous
+        .iter()
+        .map(|p| p.map_or(-1.0, |c| c as f32))
+        .collect();
+    assert_close("selector", "tract", &rust, &tract_q(&path, &obs, &prev, od));
+}

@@ -36,6 +36,10 @@ pub fn write(
     selector.save(&out.join("selector"))?;
     policy::copy_runtime(goal_dir, &out.join("goal_tracking"))?;
     policy::copy_runtime(recovery_dir, &out.join("recovery"))?;
+    // The selector for deployment beside the two actors' ONNX files: it reads the raw
+    // observation (the goal-tracking policy's normalizer folded in) and the last choice.
+    let goal = policy::read(goal_dir)?.ppo;
+    crate::learn::onnx::export_selector(selector, &goal, &out.join("selector.onnx"))?;
     let info = ControllerInfo {
         alpha,
         kind: "hwcloco".into(),
@@ -76,6 +80,7 @@ pub fn load(spec: &str, path: Option<&Path>) -> Result<Agent> {
             recovery: Box::new(recovery.ppo),
             env: goal.env,
             dofs: 0,
+            previous: Vec::new(),
         });
     }
     if policy::is_trained_policy(dir) {

@@ -19,10 +19,13 @@ pub struct TrainedPolicy {
 }
 
 /// The files an acting policy needs, the ones [`copy_runtime`] copies.
-const RUNTIME_FILES: [&str; 3] = [
+/// What acting needs, in Rust (the first three) and outside it (the ONNX actor, which a
+/// controller's copies carry too, for the MuJoCo check of the whole controller).
+const RUNTIME_FILES: [&str; 4] = [
     "policy/state.json",
     "policy/weights.safetensors",
     "env.toml",
+    "actor.onnx",
 ];
 
 pub fn write(

@@ -134,10 +134,17 @@ impl QNet {
         }
     }
 
+    /// ReLU after each hidden layer, as the official SelectorNetwork.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let x = relu(self.l1.forward(x));
-        let x = self.l3.forward(self.l2.forward(x));
-        self.l4.forward(relu(x))
+        let x = relu(self.l2.forward(x));
+        let x = relu(self.l3.forward(x));
+        self.l4.forward(x)
+    }
+
+    /// The layers in order (for the ONNX export).
+    pub fn layers(&self) -> [&Linear; 4] {
+        [&self.l1, &self.l2, &self.l3, &self.l4]
     }
 }
 

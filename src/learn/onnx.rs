@@ -8,8 +8,10 @@ use std::path::Path;
 
 use anyhow::{Result, bail};
 use burn::module::Module;
+use burn::nn::Linear;
 use prost::Message;
 
+use super::dqn::Dqn;
 use super::estimator::{EstimatorConfig, EstimatorNet, EstimatorTargets, band_frequency};
 use super::nn::{Mlp, values};
 use super::policy::{Actor, FlowActor, ScaleBound};
@@ -177,20 +179,25 @@ impl Builder {
         out
     }
 
+    /// One linear layer (x W + b) as a Gemm.
+    fn linear(&mut self, l: &Linear, x: &str) -> String {
+        let w = l.weight.val();
+        let dims = w.dims();
+        let wn = self.constant("w", &dims, values(w));
+        let b = l
+            .bias
+            .as_ref()
+            .map(|b| values(b.val()))
+            .unwrap_or_else(|| vec![0.0; dims[1]]);
+        let bn = self.constant("b", &[dims[1]], b);
+        self.op("Gemm", &[x, &wn, &bn], vec![])
+    }
+
     fn mlp(&mut self, net: &Mlp, x: &str) -> String {
         let n = net.layers.len();
         let mut h = x.to_string();
         for (i, l) in net.layers.iter().enumerate() {
-            let w = l.weight.val();
-            let dims = w.dims();
-            let wn = self.constant("w", &dims, values(w));
-            let b = l
-                .bias
-                .as_ref()
-                .map(|b| values(b.val()))
-                .unwrap_or_else(|| vec![0.0; dims[1]]);
-            let bn = self.constant("b", &[dims[1]], b);
-            h = self.op("Gemm", &[&h, &wn, &bn], vec![]);
+            h = self.linear(l, &h);
             if i + 1 < n {
                 h = self.op(
                     "Elu",
@@ -271,6 +278,34 @@ pub fn export_actor(ppo: &Ppo, path: &Path) -> Result<()> {
     }
     let _ = last;
     crate::core::files::write(path, actor_model(g, od, ad).encode_to_vec())
+}
+
+/// Writes `path`: the selector's Q-values for inputs `obs` [batch, obs_dim] (the raw actor
+/// observation, normalized inside by the goal-tracking policy's normalizer, as
+/// `selector_obs` does) and `previous` [batch, 1] (the previous choice, -1 at an
+/// episode's start); output `q` [batch, options], equal to the selector's Q-network.
+pub fn export_selector(dqn: &Dqn, goal: &Ppo, path: &Path) -> Result<()> {
+    let od = goal.obs_norm.dim();
+    let mut g = Builder::default();
+    let x = normalizer_nodes(&mut g, goal, od);
+    let mut h = g.op("Concat", &[&x, "previous"], concat_columns());
+    let layers = dqn.online.layers();
+    for (i, l) in layers.iter().enumerate() {
+        h = g.linear(l, &h);
+        if i + 1 < layers.len() {
+            h = g.op("Relu", &[&h], vec![]);
+        }
+    }
+    if let Some(n) = g.nodes.last_mut() {
+        n.output = vec!["q".into()];
+    }
+    let model = model_of(
+        g,
+        "selector",
+        vec![value_info("obs", od), value_info("previous", 1)],
+        value_info("q", dqn.cfg.actions),
+    );
+    crate::core::files::write(path, model.encode_to_vec())
 }
 
 /// The running normalizer, folded in: clip((x - mean) / std, -5, 5), when the actor
@@ -413,17 +448,32 @@ fn concat_columns() -> Vec<AttributeProto> {
     }]
 }
 
-/// The finished graph as a model: opset 17, IR version 8.
+/// The finished actor graph as a model.
 fn actor_model(g: Builder, od: usize, ad: usize) -> ModelProto {
+    model_of(
+        g,
+        "actor",
+        vec![value_info("obs", od)],
+        value_info("action", ad),
+    )
+}
+
+/// A finished graph as a model: opset 17, IR version 8.
+fn model_of(
+    g: Builder,
+    name: &str,
+    input: Vec<ValueInfoProto>,
+    output: ValueInfoProto,
+) -> ModelProto {
     ModelProto {
         ir_version: 8,
         producer_name: "hwcpipe".into(),
         graph: Some(GraphProto {
             node: g.nodes,
-            name: "actor".into(),
+            name: name.into(),
             initializer: g.inits,
-            input: vec![value_info("obs", od)],
-            output: vec![value_info("action", ad)],
+            input,
+            output: vec![output],
         }),
         opset_import: vec![OperatorSetIdProto {
             domain: String::new(),
