@@ -4,12 +4,12 @@
 use anyhow::{Result, bail};
 
 use crate::env::config::EnvConfig;
-use crate::env::locomotion::EnvShared;
+use crate::env::locomotion::{EnvShared, StepInfo};
 use crate::learn::dqn::Dqn;
 use crate::learn::ppo::Ppo;
 use crate::robot::spec::{Control, PdGains};
 use crate::sim::world::Drive;
-use crate::train::selector::{RECOVERY, pick_actions, selector_obs};
+use crate::train::selector::{RECOVERY, pick_actions, selector_dim, selector_obs};
 
 pub enum Agent {
     /// PD to the standing pose with the robot's stand gains.
@@ -21,13 +21,14 @@ pub enum Agent {
     /// A trained policy, acting deterministically, in the env it was trained in.
     Policy { ppo: Box<Ppo>, env: EnvConfig },
     /// HWC-LoCo: the selector picks, every step, which policy acts (in the
-    /// goal-tracking policy's env).
+    /// goal-tracking policy's env), seeing its own previous choice per env.
     Hierarchical {
         selector: Box<Dqn>,
         goal: Box<Ppo>,
         recovery: Box<Ppo>,
         env: EnvConfig,
         dofs: usize,
+        previous: Vec<Option<usize>>,
     },
 }
 
@@ -96,15 +97,21 @@ impl Agent {
                 goal,
                 recovery,
                 dofs,
+                previous,
                 ..
             } => {
+                // A new batch: no env has a previous choice yet.
+                previous.clear();
                 fits(goal, shared)?;
                 fits(recovery, shared)?;
-                if selector.obs_dim() != shared.actor_dim {
+                if selector.obs_dim() != selector_dim(shared.actor_dim) {
                     bail!(
-                        "the selector takes {} observations; this env gives {}",
+                        "the selector takes {} values; this env gives {} observations and \
+                         the previous choice, {} (a selector trained before it saw its \
+                         previous choice must be retrained)",
                         selector.obs_dim(),
-                        shared.actor_dim
+                        shared.actor_dim,
+                        selector_dim(shared.actor_dim)
                     );
                 }
                 *dofs = shared.dofs();
@@ -130,11 +137,28 @@ impl Agent {
                 goal,
                 recovery,
                 dofs,
+                previous,
                 ..
             } => {
-                let choice = selector.select(&selector_obs(goal, actor_obs), false);
+                previous.resize(envs, None);
+                let choice = selector.select(&selector_obs(goal, actor_obs, previous), false);
                 let actions = pick_actions(goal, recovery, actor_obs, &choice, *dofs);
+                for (p, c) in previous.iter_mut().zip(&choice) {
+                    *p = Some(*c);
+                }
                 Ok((actions, choice.iter().map(|c| *c == RECOVERY).collect()))
+            }
+        }
+    }
+
+    /// After a batch step: an env whose episode ended starts the next with no previous
+    /// choice, as in the selector's training.
+    pub fn observe_step(&mut self, infos: &[StepInfo]) {
+        if let Agent::Hierarchical { previous, .. } = self {
+            for (p, info) in previous.iter_mut().zip(infos) {
+                if info.done {
+                    *p = None;
+                }
             }
         }
     }

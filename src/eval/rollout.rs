@@ -60,16 +60,11 @@ pub struct RolloutReport {
 }
 
 /// Runs a controller on `opts.envs` envs for `opts.seconds`.
-pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result<RolloutReport> {
-    let Some(ctl) = &robot.control else {
-        bail!(
-            "robot {} has no control settings (robot.toml) to roll out",
-            robot.name
-        );
-    };
-    if !(opts.seconds > 0.0 && opts.seconds.is_finite()) || opts.envs == 0 {
-        bail!("need at least one env and a positive duration");
-    }
+/// The env a rollout runs in: the one given, or the agent's own made quiet (no noise,
+/// randomization, disturbances, kicks or random episode starts); scripted controllers
+/// get zero commands (a policy follows the env's), no timeout falls inside the run, and
+/// `push_n` adds a base disturbance redrawn at 1 Hz.
+fn rollout_env(agent: &Agent, opts: &RolloutOptions) -> EnvConfig {
     let mut cfg = match &opts.env {
         Some(env) => env.clone(),
         None => {
@@ -82,8 +77,6 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
             env
         }
     };
-    // Scripted controllers stand: zero commands; a policy follows the env's commands.
-    // No timeout inside the run either way.
     if agent.is_scripted() {
         cfg.commands.vx = [0.0, 0.0];
         cfg.commands.vy = [0.0, 0.0];
@@ -100,6 +93,20 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
             bodies: DisturbedBodies::Base,
         };
     }
+    cfg
+}
+
+pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result<RolloutReport> {
+    let Some(ctl) = &robot.control else {
+        bail!(
+            "robot {} has no control settings (robot.toml) to roll out",
+            robot.name
+        );
+    };
+    if !(opts.seconds > 0.0 && opts.seconds.is_finite()) || opts.envs == 0 {
+        bail!("need at least one env and a positive duration");
+    }
+    let cfg = rollout_env(&agent, opts);
     let (drive, gains) = agent.drive(ctl);
     let shared = EnvShared::new(
         robot.clone(),
@@ -121,6 +128,7 @@ pub fn rollout(robot: &Robot, mut agent: Agent, opts: &RolloutOptions) -> Result
     for t in 0..steps {
         let (actions, _) = agent.act(opts.envs, &batch.actor_obs, &batch.critic_obs)?;
         batch.step(&actions)?;
+        agent.observe_step(&batch.infos);
         for (k, info) in batch.infos.iter().enumerate() {
             if info.nan {
                 fell[k] = true;

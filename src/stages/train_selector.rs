@@ -1,6 +1,8 @@
 //! `kind = "train_selector"`: the Double-DQN selector over a frozen goal-tracking and a
-//! frozen recovery policy (HWC-LoCo Algorithm 1, Table 4, eq. 13), trained in the
-//! recovery policy's env (the uncertainty set of 4.2).
+//! frozen recovery policy (HWC-LoCo Algorithm 1, Table 4, eq. 13), trained in the env of
+//! one of the two (`env_of`: the goal-tracking policy's by default, or the recovery
+//! policy's, the uncertainty set of 4.2) with the stage's own `env` keys over it (the
+//! official selector trains under its own kicks: fragment `selector_kicks`).
 //!
 //! Outputs a controller that `evaluate` and `hwcpipe rollout --controller` load:
 //! `controller.json`, `selector/` (Q-network and settings), `goal_tracking/` and
@@ -16,6 +18,7 @@ use serde_json::json;
 use crate::artifacts::{controller, policy};
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
+use crate::env::config::EnvConfig;
 use crate::learn::dqn::DqnConfig;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
 use crate::record::tfevents::{Clock, EventWriter, LiveEvents};
@@ -28,7 +31,10 @@ pub struct TrainSelectorKind;
 #[serde(deny_unknown_fields)]
 struct SelectorParams {
     robot: String,
+    /// `@stage` of a train_policy output, or the path of an exported policy (e.g.
+    /// `models/quickstart/goal_tracking`).
     goal_tracking: String,
+    /// As `goal_tracking`.
     recovery: String,
     #[serde(default = "default_terrain")]
     terrain: String,
@@ -49,6 +55,26 @@ struct SelectorParams {
     #[allow(dead_code)] // decoded against Table 4 by `decode_over`
     #[schemars(with = "Option<DqnConfig>")]
     dqn: Option<toml::Value>,
+    /// Whose env the selector trains in.
+    #[serde(default)]
+    env_of: EnvOf,
+    /// Env keys over that policy's env (checked at load against the env's schema).
+    #[serde(default)]
+    #[schemars(with = "Option<EnvConfig>")]
+    env: Option<toml::Value>,
+}
+
+/// The goal-tracking policy's env by default: in the recovery policy's (the uncertainty
+/// set's perturbations, half the starts extreme) both policies fare alike on ordinary
+/// states, and the quickstart's selector handed the robot to recovery for 44 % of the
+/// steps on flat ground; in the goal-tracking env under the official selector's kicks,
+/// for 0.5 %.
+#[derive(Clone, Copy, Debug, Default, Deserialize, JsonSchema, PartialEq)]
+#[serde(rename_all = "snake_case")]
+enum EnvOf {
+    #[default]
+    GoalTracking,
+    Recovery,
 }
 
 fn default_terrain() -> String {
@@ -88,6 +114,9 @@ impl StageKind for TrainSelectorKind {
     fn prepare(&self, params: &Params<'_>) -> Result<Box<dyn Stage>, Vec<Diagnostic>> {
         let p: SelectorParams = params.decode()?;
         let dqn = params.decode_over("dqn", &DqnConfig::default(), &[])?;
+        // The env keys are applied at run time, over the chosen policy's env; decoding
+        // them over the defaults here reports a bad key with its file and line.
+        params.decode_over("env", &EnvConfig::default(), &[])?;
         let mut errors = Vec::new();
         let mut need = |ok: bool, key: &str, msg: &str| {
             if !ok {
@@ -101,11 +130,6 @@ impl StageKind for TrainSelectorKind {
             p.alpha.is_finite() && p.alpha >= 0.0,
             "alpha",
             "must be finite and non-negative",
-        );
-        need(
-            p.goal_tracking.starts_with('@') && p.recovery.starts_with('@'),
-            "goal_tracking",
-            "goal_tracking and recovery are `@stage` references to train_policy outputs",
         );
         for (key, msg) in dqn.problems() {
             errors.push(params.error(&["dqn", key].map(|s| Seg::Key(s.into())), &msg));
@@ -131,11 +155,19 @@ impl Stage for TrainSelectorStage {
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
         let (robot, terrain) = super::robot_and_terrain(ctx)?;
         let (goal_dir, rec_dir) = (ctx.input("goal_tracking")?, ctx.input("recovery")?);
-        let goal = policy::read(goal_dir)?.ppo;
+        let policy::TrainedPolicy {
+            ppo: goal,
+            env: goal_env,
+        } = policy::read(goal_dir)?;
         let policy::TrainedPolicy {
             ppo: recovery,
             env: rec_env,
         } = policy::read(rec_dir)?;
+        let base = match self.p.env_of {
+            EnvOf::GoalTracking => goal_env,
+            EnvOf::Recovery => rec_env,
+        };
+        let env = env_over(&base, self.p.env.as_ref())?;
         if goal.obs_norm.dim() != recovery.obs_norm.dim() || goal.act_dim != recovery.act_dim {
             return Err(anyhow!(
                 "the goal-tracking policy ({} obs, {} actions) and the recovery policy ({} obs, {} \
@@ -149,7 +181,7 @@ impl Stage for TrainSelectorStage {
         let shared = crate::env::locomotion::EnvShared::new(
             robot.clone(),
             terrain,
-            rec_env,
+            env,
             SimOptions::default(),
             Drive::Pd,
             None,
@@ -221,5 +253,55 @@ impl Stage for TrainSelectorStage {
             }))?,
         )?;
         Ok(())
+    }
+}
+
+/// `over` (a TOML table of env keys) merged into `base`, tables key by key.
+fn env_over(base: &EnvConfig, over: Option<&toml::Value>) -> Result<EnvConfig> {
+    let Some(over) = over else {
+        return Ok(base.clone());
+    };
+    let mut v = toml::Value::try_from(base)?;
+    merge(&mut v, over);
+    v.try_into()
+        .map_err(|e| anyhow!("the selector's env keys over the policy's env: {e}"))
+}
+
+fn merge(into: &mut toml::Value, over: &toml::Value) {
+    match (into, over) {
+        (toml::Value::Table(a), toml::Value::Table(b)) => {
+            for (k, v) in b {
+                match a.get_mut(k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        a.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn env_keys_go_over_the_policys_env_table_by_table() {
+        let mut base = EnvConfig::default();
+        base.kicks.max_speed = 0.7;
+        base.episode_s = 20.0;
+        let over: toml::Value =
+            toml::from_str("episode_s = 50.0\n[kicks]\ninterval_s = 6.0\n").expect("toml");
+        let env = env_over(&base, Some(&over)).expect("merge");
+        assert_eq!(env.episode_s, 50.0);
+        assert_eq!(env.kicks.interval_s, 6.0);
+        assert_eq!(
+            env.kicks.max_speed, 0.7,
+            "a key not given keeps the policy's value"
+        );
+        let bad: toml::Value = toml::from_str("episode_s = \"long\"").expect("toml");
+        assert!(env_over(&base, Some(&bad)).is_err());
     }
 }

@@ -318,6 +318,7 @@ fn collect(
         }
         let (actions, _) = agent.act(n, &batch.actor_obs, &batch.critic_obs)?;
         batch.step(&actions)?;
+        agent.observe_step(&batch.infos);
         for (e, info) in batch.infos.iter().enumerate() {
             if !info.done {
                 continue;

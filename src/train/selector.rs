@@ -76,12 +76,26 @@ impl SelectorRow {
     }
 }
 
-/// The selector's input: the actor observation as the goal-tracking policy normalizes it
-/// (raw joint velocities after a hard push reach the hundreds and blew up the Q-values).
-pub fn selector_obs(goal: &Ppo, obs: &[f32]) -> Vec<f32> {
+/// Values the selector reads per env: the actor observation and the previous choice.
+pub fn selector_dim(actor_dim: usize) -> usize {
+    actor_dim + 1
+}
+
+/// The selector's input per env, as the official selector builds it: the actor
+/// observation as the goal-tracking policy normalizes it (raw joint velocities after a
+/// hard push reach the hundreds and blew up the Q-values), then the previous choice
+/// (-1 at an episode's start, else the option's index). With the previous choice in the
+/// state, the switch penalty is a function of the state and staying can be learned.
+pub fn selector_obs(goal: &Ppo, obs: &[f32], previous: &[Option<usize>]) -> Vec<f32> {
     let mut v = obs.to_vec();
     goal.obs_norm.apply(&mut v);
-    v
+    let a_dim = v.len() / previous.len().max(1);
+    let mut out = Vec::with_capacity(previous.len() * selector_dim(a_dim));
+    for (row, p) in v.chunks_exact(a_dim.max(1)).zip(previous) {
+        out.extend_from_slice(row);
+        out.push(p.map_or(-1.0, |c| c as f32));
+    }
+    out
 }
 
 /// Both low-level actions for a batch, and the per-env pick.
@@ -140,7 +154,7 @@ pub fn train_selector(
             let mut cfg = spec.dqn.clone();
             cfg.actions = 2;
             let seed = crate::core::seed::derive_seed(spec.seed, "selector");
-            (Dqn::new(cfg, a_dim, seed), Vec::new(), 0)
+            (Dqn::new(cfg, selector_dim(a_dim), seed), Vec::new(), 0)
         }
     };
     let mut previous: Vec<Option<usize>> = vec![None; n];
@@ -172,28 +186,26 @@ pub fn train_selector(
             restart_due = false;
         }
         let obs = vec.actor_obs.clone();
-        let sobs = selector_obs(goal, &obs);
+        let sobs = selector_obs(goal, &obs, &previous);
         let choice = dqn.select(&sobs, true);
         let actions = pick_actions(goal, recovery, &obs, &choice, dofs);
         vec.step(&actions)?;
-        let next = selector_obs(goal, &vec.actor_obs);
-        for e in 0..n {
-            let info = &vec.infos[e];
-            let fell = info.fell || info.nan;
-            let r = info.task_reward - if fell { spec.alpha } else { 0.0 };
-            let s = &sobs[e * a_dim..(e + 1) * a_dim];
-            let s2 = bootstrap_state(info, s, &next[e * a_dim..(e + 1) * a_dim]);
-            dqn.push(s, choice[e], r, previous[e], s2, fell);
-            previous[e] = if info.done { None } else { Some(choice[e]) };
-            if info.done {
-                dqn.end_episode();
-            }
-            row.reward += r;
-            row.task_reward += info.task_reward;
-            row.recovery_fraction += (choice[e] == RECOVERY) as u64 as f64;
-            row.fall_rate += fell as u64 as f64;
-            count += 1;
-        }
+        let before = std::mem::take(&mut previous);
+        previous = vec
+            .infos
+            .iter()
+            .zip(&choice)
+            .map(|(info, c)| (!info.done).then_some(*c))
+            .collect();
+        let next = selector_obs(goal, &vec.actor_obs, &previous);
+        let step = BatchStep {
+            infos: &vec.infos,
+            sobs: &sobs,
+            next: &next,
+            choice: &choice,
+            before: &before,
+        };
+        count += store_transitions(&mut dqn, &step, spec.alpha, &mut row);
         for _ in 0..spec.updates_per_step.max(1) {
             if let Some(l) = dqn.learn()? {
                 loss_sum += l;
@@ -215,6 +227,37 @@ pub fn train_selector(
         }
     }
     Ok((dqn, rows))
+}
+
+/// One batch step of the selector's MDP: what the envs reported, the selector inputs
+/// before and after, the choices made and the choices before them.
+struct BatchStep<'a> {
+    infos: &'a [StepInfo],
+    sobs: &'a [f32],
+    next: &'a [f32],
+    choice: &'a [usize],
+    before: &'a [Option<usize>],
+}
+
+/// Stores each env's transition with eq. (13)'s reward (r_T, less alpha at a fall; the
+/// replay adds the switch penalty) and adds it to the curve row; returns the env steps.
+fn store_transitions(dqn: &mut Dqn, b: &BatchStep<'_>, alpha: f64, row: &mut SelectorRow) -> u64 {
+    let d = b.sobs.len() / b.infos.len().max(1);
+    for (e, info) in b.infos.iter().enumerate() {
+        let fell = info.fell || info.nan;
+        let r = info.task_reward - if fell { alpha } else { 0.0 };
+        let s = &b.sobs[e * d..(e + 1) * d];
+        let s2 = bootstrap_state(info, s, &b.next[e * d..(e + 1) * d]);
+        dqn.push(s, b.choice[e], r, b.before[e], s2, fell);
+        if info.done {
+            dqn.end_episode();
+        }
+        row.reward += r;
+        row.task_reward += info.task_reward;
+        row.recovery_fraction += (b.choice[e] == RECOVERY) as u64 as f64;
+        row.fall_rate += fell as u64 as f64;
+    }
+    b.infos.len() as u64
 }
 
 /// The state a transition bootstraps from. After a timeout the env has already reset, so
