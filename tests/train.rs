@@ -318,9 +318,19 @@ fn training_killed_mid_stage_resumes_to_the_same_lock_and_evaluation_reports_the
         .as_f64()
         .expect("recovery fraction");
     assert!((0.0..=1.0).contains(&rf), "{rf}");
+    // ... and in the second after each push; a walk without pushes has no such share.
+    let after = e["hwcloco"]["push_front"]["recovery_fraction_after_push"]
+        .as_f64()
+        .expect("recovery share after the push");
+    assert!((0.0..=1.0).contains(&after), "{after}");
+    assert!(
+        e["hwcloco"]["flat_forward"]["recovery_fraction_after_push"].is_null(),
+        "{e}"
+    );
     let sel = output(&ws, "selector");
     for f in [
         "controller.json",
+        "selector.onnx",
         "selector/weights.safetensors",
         "goal_tracking/policy/weights.safetensors",
         "recovery/env.toml",

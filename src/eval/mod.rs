@@ -235,6 +235,9 @@ pub struct ScenarioResult {
     pub zmp_phi: f64,
     /// Fraction of steps (while up) the recovery policy acted; none for flat controllers.
     pub recovery_fraction: Option<f64>,
+    /// The same over the second after each push began (push scenarios only): whether the
+    /// selector hands the robot to the recovery policy when it is pushed.
+    pub recovery_fraction_after_push: Option<f64>,
     /// At a straight command (no v_y or w_z): metres off the start heading's line per
     /// 10 m walked along it, over the envs that stayed up and walked 1 m or more.
     pub lateral_drift_per_10m: Option<f64>,
@@ -305,13 +308,18 @@ pub fn run_scenario(
         frames: Vec::new(),
         active: Vec::new(),
     });
+    let mut last_push: Option<u64> = None;
     for t in 0..steps {
-        if let Some((kind, p)) = &sc.push {
-            push_if_due(&mut batch, *kind, p, t, hz);
+        if let Some((kind, p)) = &sc.push
+            && push_if_due(&mut batch, *kind, p, t, hz)
+        {
+            last_push = Some(t);
         }
+        let after_push = last_push.is_some_and(|p0| ((t - p0) as f64) < hz);
         let (actions, active) = agent.act(n, &batch.actor_obs, &batch.critic_obs)?;
         batch.step(&actions)?;
-        tally.add(&batch.infos, &active);
+        agent.observe_step(&batch.infos);
+        tally.add(&batch.infos, &active, after_push);
         if let Some(d) = drift.as_mut() {
             d.track(&batch, &tally.up);
         }
@@ -334,6 +342,9 @@ pub fn run_scenario(
         agent.is_hierarchical(),
         expert.map(|e| nearest_mse(&feats, e)),
     );
+    if sc.push.is_none() {
+        result.recovery_fraction_after_push = None;
+    }
     result.lateral_drift_per_10m = drift.and_then(|d| d.per_10m(&tally.up));
     Ok((result, rec))
 }
@@ -370,13 +381,14 @@ fn scenario_batch(
 
 /// The scenario's pushes: the first at `first_s`, then one every `every_s` (when
 /// positive), each along the env's own heading (or about its vertical, for a spin).
-fn push_if_due(batch: &mut VecEnv, kind: PushKind, p: &PushSpec, t: u64, hz: f64) {
+/// Returns whether one began at step `t`.
+fn push_if_due(batch: &mut VecEnv, kind: PushKind, p: &PushSpec, t: u64, hz: f64) -> bool {
     let push_steps = |s: f64| (s * hz).round().max(1.0) as u64;
     let since = t as i64 - push_steps(p.first_s) as i64;
     let due = since == 0
         || (since > 0 && p.every_s > 0.0 && (since as u64).is_multiple_of(push_steps(p.every_s)));
     if !due {
-        return;
+        return false;
     }
     for e in batch.envs.iter_mut() {
         let yaw = e.world().base_pose().rotation.euler_angles().2;
@@ -392,6 +404,7 @@ fn push_if_due(batch: &mut VecEnv, kind: PushKind, p: &PushSpec, t: u64, hz: f64
         };
         e.push(f, tq, push_steps(p.duration_s));
     }
+    true
 }
 
 /// The scenario's running sums over the envs still up (an env that falls stops
@@ -403,6 +416,8 @@ struct Tally {
     phi: f64,
     count: u64,
     recovery_steps: u64,
+    /// Steps (while up) in the second after a push, and the recovery policy's among them.
+    after_push: (u64, u64),
     nan: u64,
 }
 
@@ -415,12 +430,14 @@ impl Tally {
             phi: 0.0,
             count: 0,
             recovery_steps: 0,
+            after_push: (0, 0),
             nan: 0,
         }
     }
 
-    /// One step of every env; `active` says, per env, whether the recovery policy acted.
-    fn add(&mut self, infos: &[StepInfo], active: &[bool]) {
+    /// One step of every env; `active` says, per env, whether the recovery policy acted,
+    /// and `after_push` whether the step is within a second of a push.
+    fn add(&mut self, infos: &[StepInfo], active: &[bool], after_push: bool) {
         for (k, info) in infos.iter().enumerate() {
             if !self.up[k] {
                 continue;
@@ -436,7 +453,12 @@ impl Tally {
             }
             self.phi += info.phi;
             self.count += 1;
-            self.recovery_steps += active.get(k).is_some_and(|a| *a) as u64;
+            let recovery = active.get(k).is_some_and(|a| *a) as u64;
+            self.recovery_steps += recovery;
+            if after_push {
+                self.after_push.0 += 1;
+                self.after_push.1 += recovery;
+            }
         }
     }
 
@@ -453,6 +475,8 @@ impl Tally {
             human_likeness_mse,
             zmp_phi: self.phi / c,
             recovery_fraction: hierarchical.then(|| self.recovery_steps as f64 / c),
+            recovery_fraction_after_push: (hierarchical && self.after_push.0 > 0)
+                .then(|| self.after_push.1 as f64 / self.after_push.0 as f64),
             lateral_drift_per_10m: None,
             nan_resets: self.nan,
         }

@@ -37,6 +37,9 @@ fn summarize(seeds: &[ScenarioResult]) -> Vec<(&'static str, f64, f64)> {
     add("human_likeness_mse", &|r| r.human_likeness_mse);
     add("zmp_phi", &|r| Some(r.zmp_phi));
     add("recovery_fraction", &|r| r.recovery_fraction);
+    add("recovery_fraction_after_push", &|r| {
+        r.recovery_fraction_after_push
+    });
     add("lateral_drift_per_10m", &|r| r.lateral_drift_per_10m);
     add("nan_resets", &|r| Some(r.nan_resets as f64));
     out
@@ -95,46 +98,57 @@ pub fn markdown(cells: &[Cell]) -> String {
     }
     let pushes: Vec<&Cell> = cells.iter().filter(|c| c.is_push).collect();
     if !pushes.is_empty() {
-        let mut dirs: Vec<&str> = pushes.iter().map(|c| c.scenario.as_str()).collect();
-        dirs.dedup();
-        let mut uniq = Vec::new();
-        for d in dirs {
-            if !uniq.contains(&d) {
-                uniq.push(d);
-            }
-        }
-        s.push_str(
-            "\n## Stability retention under impulse pushes while standing (%)\n\n| controller |",
-        );
-        for d in &uniq {
-            s.push_str(&format!(" {} |", d.trim_start_matches("push_")));
-        }
-        s.push_str("\n|---|");
-        s.push_str(&"---|".repeat(uniq.len()));
-        s.push('\n');
-        let mut ctls: Vec<&str> = Vec::new();
-        for c in &pushes {
-            if !ctls.contains(&c.controller.as_str()) {
-                ctls.push(&c.controller);
-            }
-        }
-        for ctl in ctls {
-            s.push_str(&format!("| {ctl} |"));
-            for d in &uniq {
-                let cell = pushes
-                    .iter()
-                    .find(|c| c.controller == ctl && c.scenario == *d);
-                let v = cell.map_or("—".to_string(), |c| {
-                    let v: Vec<f64> = c.seeds.iter().map(|r| r.success_rate).collect();
-                    let (m, sd) = mean_std(&v);
-                    pm(m, sd, true)
-                });
-                s.push_str(&format!(" {v} |"));
-            }
-            s.push('\n');
+        let success = |c: &Cell| Some(c.seeds.iter().map(|r| r.success_rate).collect());
+        s.push_str("\n## Stability retention under impulse pushes while standing (%)\n\n");
+        push_table(&mut s, &pushes, &success);
+        let after = |c: &Cell| {
+            c.seeds
+                .iter()
+                .map(|r| r.recovery_fraction_after_push)
+                .collect::<Option<Vec<f64>>>()
+        };
+        if pushes.iter().any(|c| after(c).is_some()) {
+            s.push_str("\n## Recovery policy share in the second after each push (%)\n\n");
+            push_table(&mut s, &pushes, &after);
         }
     }
     s
+}
+
+/// One row per controller that has `value` (per seed), one column per push direction.
+fn push_table(s: &mut String, pushes: &[&Cell], value: &dyn Fn(&Cell) -> Option<Vec<f64>>) {
+    let mut dirs: Vec<&str> = Vec::new();
+    let mut ctls: Vec<&str> = Vec::new();
+    for c in pushes {
+        if !dirs.contains(&c.scenario.as_str()) {
+            dirs.push(&c.scenario);
+        }
+        if !ctls.contains(&c.controller.as_str()) && value(c).is_some() {
+            ctls.push(&c.controller);
+        }
+    }
+    s.push_str("| controller |");
+    for d in &dirs {
+        s.push_str(&format!(" {} |", d.trim_start_matches("push_")));
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(dirs.len()));
+    s.push('\n');
+    for ctl in ctls {
+        s.push_str(&format!("| {ctl} |"));
+        for d in &dirs {
+            let v = pushes
+                .iter()
+                .find(|c| c.controller == ctl && c.scenario == *d)
+                .and_then(|c| value(c))
+                .map_or("—".to_string(), |v| {
+                    let (m, sd) = mean_std(&v);
+                    pm(m, sd, true)
+                });
+            s.push_str(&format!(" {v} |"));
+        }
+        s.push('\n');
+    }
 }
 
 /// Long format: controller, scenario, metric, mean, std.

@@ -34,7 +34,9 @@ pub struct EvaluateKind;
 #[serde(deny_unknown_fields)]
 struct EvalParams {
     robot: String,
-    /// Label -> `stand`, `zero` or `@stage` (a trained policy or controller).
+    /// Label -> `stand`, `hold`, `zero`, `@stage` (a trained policy or controller) or
+    /// the path of one exported with `hwcpipe export` (e.g. `models/quickstart/hwcloco`),
+    /// so that a new evaluation scores a committed controller without retraining it.
     controllers: BTreeMap<String, String>,
     /// A `retarget` output, for human-likeness.
     #[serde(default)]
@@ -168,12 +170,12 @@ impl StageKind for EvaluateKind {
             "push magnitudes and times must be finite and non-negative, the duration positive",
         );
         for (label, spec) in &p.controllers {
-            if !spec.starts_with('@') && !controller::SCRIPTED.contains(&spec.as_str()) {
+            if spec.is_empty() {
                 errors.push(params.error(
                     &[Seg::Key("controllers".into()), Seg::Key(label.clone())],
                     format!(
-                        "unknown controller `{spec}` ({}, or @stage of a trained policy or \
-                         controller)",
+                        "empty controller ({}, @stage of a trained policy or controller, or \
+                         the path of an exported one)",
                         controller::SCRIPTED.join(", ")
                     ),
                 ));
@@ -193,6 +195,11 @@ impl StageKind for EvaluateKind {
         }
         Ok(Box::new(EvaluateStage { p }))
     }
+}
+
+/// A scripted controller (no input); anything else is a stage output or a path.
+fn is_scripted(spec: &str) -> bool {
+    controller::SCRIPTED.contains(&spec)
 }
 
 impl EvaluateStage {
@@ -224,7 +231,7 @@ impl Stage for EvaluateStage {
             });
         }
         for (label, spec) in &self.p.controllers {
-            if spec.starts_with('@') {
+            if !is_scripted(spec) {
                 v.push(InputDecl {
                     name: format!("controller_{label}"),
                     spec: spec.clone(),
@@ -353,7 +360,7 @@ impl EvaluateStage {
         };
         let mut cells = Vec::new();
         for (label, spec) in &p.controllers {
-            let path = if spec.starts_with('@') {
+            let path = if !is_scripted(spec) {
                 Some(ctx.input(&format!("controller_{label}"))?)
             } else {
                 None
@@ -429,7 +436,7 @@ impl EvaluateStage {
         metrics: &mut serde_json::Value,
     ) -> Result<()> {
         for (label, spec) in &self.p.controllers {
-            if !spec.starts_with('@') {
+            if is_scripted(spec) {
                 continue;
             }
             let file = ctx
