@@ -165,9 +165,8 @@ impl PpoConfig {
             ("gamma", unit(self.gamma), "a discount lies in [0, 1]"),
             (
                 "mirror_loss",
-                non_negative(self.mirror_loss)
-                    && (self.mirror_loss == 0.0 || self.estimator.is_none()),
-                "must be >= 0, and 0 with an estimator (its features have no mirror)",
+                non_negative(self.mirror_loss),
+                "must be >= 0",
             ),
             ("lam", unit(self.lam), "GAE's lambda lies in [0, 1]"),
             ("clip", positive(self.clip), "must be a positive number"),
@@ -403,6 +402,9 @@ struct UpdateData<'a> {
     /// Normalized mirrored observations and the action mirror as a matrix (row-major
     /// [A x A]), when the mirror loss is on.
     mirror: Option<(Vec<f32>, Vec<f32>)>,
+    /// With an estimator too: its features for the mirrored observations (it reads the
+    /// mirrored history), so the loss compares the whole policy with its mirror image.
+    est_mirror: Option<Vec<f32>>,
 }
 
 /// A gradient and its losses (each already weighted by the slice's share).
@@ -472,12 +474,16 @@ fn slice_pass(
     }
     if let Some((mirrored, p)) = &d.mirror {
         let zero: Tensor<2> = Tensor::zeros([m, ad], dev);
-        let mu = model
-            .actor
-            .act(model.actor_features(obs.clone()), zero.clone(), 0.0);
+        let with_est = |f: Tensor<2>, est: Option<&Vec<f32>>| match est {
+            Some(e) => Tensor::cat(vec![f, matrix(gather(e, d.est_w), m, d.est_w, dev)], 1),
+            None => f,
+        };
+        let own = with_est(model.actor_features(obs.clone()), d.est.as_ref());
+        let mu = model.actor.act(own, zero.clone(), 0.0);
         let target = mu.detach().matmul(matrix(p.clone(), ad, ad, dev));
         let mobs = matrix(gather(mirrored, od), m, od, dev);
-        let mu_m = model.actor.act(model.actor_features(mobs), zero, 0.0);
+        let image = with_est(model.actor_features(mobs), d.est_mirror.as_ref());
+        let mu_m = model.actor.act(image, zero, 0.0);
         loss = loss + (mu_m - target).square().mean() * cfg.mirror_loss;
     }
     if w != 1.0 {
@@ -908,6 +914,13 @@ impl Ppo {
         let est_w = est_all.as_ref().map_or(0, |e| e.len() / b.max(1));
         let est_batch = self.estimator_batch(r, &obs_all);
         let mirror = self.mirror_data(r, od, ad)?;
+        let est_mirror = mirror.as_ref().and_then(|(mirrored, _)| {
+            self.estimator_features(
+                est_net.as_ref(),
+                matrix(mirrored.clone(), b, od, &self.device),
+            )
+            .map(values)
+        });
         Ok(UpdateData {
             r,
             obs: obs_all,
@@ -919,6 +932,7 @@ impl Ppo {
             est_batch,
             dims: (od, cd, ad),
             mirror,
+            est_mirror,
         })
     }
 
