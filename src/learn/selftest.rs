@@ -486,7 +486,7 @@ fn dqn_chain() -> Result<Outcome> {
         target_update: 50,
         // The chain needs exploration; the selector's defaults (Table 4) start at 0.1.
         epsilon: 1.0,
-        epsilon_decay: 0.97,
+        epsilon_decay: 0.99,
         epsilon_min: 0.01,
         switch_penalty: 0.0,
         ..DqnConfig::default()
@@ -503,7 +503,9 @@ fn dqn_chain() -> Result<Outcome> {
             (s, _) => (s + 1, 0.0, false),
         }
     };
-    for _episode in 0..200 {
+    // Long enough for the official selector network (a ReLU after every hidden layer),
+    // which needs more of the chain's rare full-length episodes than a shallower one.
+    for _episode in 0..600 {
         let mut s = 0;
         for _ in 0..3 * n {
             let a = dqn.select(&onehot(s), true)[0];
