@@ -64,11 +64,12 @@ struct SelectorParams {
     env: Option<toml::Value>,
 }
 
-/// The goal-tracking policy's env by default: in the recovery policy's (the uncertainty
-/// set's perturbations, half the starts extreme) both policies fare alike on ordinary
-/// states, and the quickstart's selector handed the robot to recovery for 44 % of the
-/// steps on flat ground; in the goal-tracking env under the official selector's kicks,
-/// for 0.5 %.
+/// The goal-tracking policy's env by default, as the official selector trains in a
+/// walking env with its own kicks. In the recovery policy's (the uncertainty set's
+/// perturbations, half the starts extreme) both policies fare alike on ordinary states;
+/// the quickstart's selector trained there used recovery for 44 % of the flat-ground
+/// steps. In the goal-tracking env the share depends on the seed (0-100 %:
+/// docs/results.md, The selector).
 #[derive(Clone, Copy, Debug, Default, Deserialize, JsonSchema, PartialEq)]
 #[serde(rename_all = "snake_case")]
 enum EnvOf {
