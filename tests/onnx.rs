@@ -10,15 +10,24 @@ use hwcpipe::learn::ppo::{HistorySpec, Ppo, PpoConfig};
 use tract_onnx::prelude::*;
 
 fn tract_actions(model: &std::path::Path, obs: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    tract_run(model, &[(obs, rows, cols)])
+}
+
+/// The model's first output, flattened, for its inputs in order (each [rows, cols]).
+fn tract_run(model: &std::path::Path, inputs: &[(&[f32], usize, usize)]) -> Vec<f32> {
     let run = || -> TractResult<Vec<f32>> {
-        let plan = tract_onnx::onnx()
-            .model_for_path(model)?
-            .with_input_fact(0, f32::fact([rows, cols]).into())?
-            .into_optimized()?
-            .into_runnable()?;
-        let input: Tensor =
-            tract_ndarray::Array2::from_shape_vec((rows, cols), obs.to_vec())?.into();
-        let out = plan.run(tvec!(input.into()))?;
+        let mut m = tract_onnx::onnx().model_for_path(model)?;
+        for (i, (_, rows, cols)) in inputs.iter().enumerate() {
+            m = m.with_input_fact(i, f32::fact([*rows, *cols]).into())?;
+        }
+        let plan = m.into_optimized()?.into_runnable()?;
+        let mut values = tvec!();
+        for (data, rows, cols) in inputs {
+            let t: Tensor =
+                tract_ndarray::Array2::from_shape_vec((*rows, *cols), data.to_vec())?.into();
+            values.push(t.into());
+        }
+        let out = plan.run(values)?;
         Ok(out[0]
             .to_plain_array_view::<f32>()?
             .iter()
@@ -178,29 +187,6 @@ fn exported_actors_give_the_rust_actions_in_tract_and_onnxruntime() {
     }
 }
 
-/// The selector's Q-values from its ONNX export (the raw observation and the previous
-/// choice in, the goal-tracking normalizer folded in) in tract.
-fn tract_q(model: &std::path::Path, obs: &[f32], previous: &[f32], cols: usize) -> Vec<f32> {
-    let rows = previous.len();
-    let run = || -> TractResult<Vec<f32>> {
-        let plan = tract_onnx::onnx()
-            .model_for_path(model)?
-            .with_input_fact(0, f32::fact([rows, cols]).into())?
-            .with_input_fact(1, f32::fact([rows, 1]).into())?
-            .into_optimized()?
-            .into_runnable()?;
-        let o: Tensor = tract_ndarray::Array2::from_shape_vec((rows, cols), obs.to_vec())?.into();
-        let p: Tensor = tract_ndarray::Array2::from_shape_vec((rows, 1), previous.to_vec())?.into();
-        let out = plan.run(tvec!(o.into(), p.into()))?;
-        Ok(out[0]
-            .to_plain_array_view::<f32>()?
-            .iter()
-            .copied()
-            .collect())
-    };
-    run().unwrap_or_else(|e| panic!("tract cannot run {}: {e:?}", model.display()))
-}
-
 #[test]
 fn the_exported_selector_gives_the_rust_q_values() {
     use hwcpipe::learn::dqn::{Dqn, DqnConfig};
@@ -238,5 +224,7 @@ fn the_exported_selector_gives_the_rust_q_values() {
         .iter()
         .map(|p| p.map_or(-1.0, |c| c as f32))
         .collect();
-    assert_close("selector", "tract", &rust, &tract_q(&path, &obs, &prev, od));
+    // The raw observation and the previous choice in, the normalizer folded in.
+    let q = tract_run(&path, &[(&obs, rows, od), (&prev, rows, 1)]);
+    assert_close("selector", "tract", &rust, &q);
 }
