@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use hwcpipe::env::config::{EnvConfig, Profile};
+use hwcpipe::env::config::{CurriculumRule, EnvConfig, Profile};
 use hwcpipe::env::locomotion::EnvShared;
 use hwcpipe::env::vec_env::VecEnv;
 use hwcpipe::robot::spec;
@@ -317,6 +317,45 @@ fn the_curriculum_moves_robots_that_do_not_follow_their_commands_down() {
     assert!(episodes >= 8, "{episodes} episodes ended");
     assert!(after < before, "levels {before} -> {after}");
     assert!(b.curriculum_progress() < 0.5);
+}
+
+/// Under the distance rule (the official code's), a robot that stands still where its
+/// command asks it to walk moves down, and one with a standing command moves up; under
+/// the tracking rule a standing command leaves the level alone.
+#[test]
+fn the_distance_curriculum_moves_standing_robots_by_what_their_command_asked() {
+    let levels_after = |vx: [f64; 2], rule: CurriculumRule| {
+        let mut cfg = EnvConfig::nominal();
+        cfg.episode_s = 0.5;
+        cfg.commands.vx = vx;
+        cfg.commands.vy = [0.0, 0.0];
+        cfg.commands.wz = [0.0, 0.0];
+        cfg.commands.min_speed = 0.0;
+        cfg.curriculum.max_init_level = 5;
+        cfg.curriculum.rule = rule;
+        cfg.curriculum.up = 0.5;
+        cfg.curriculum.down = 0.2;
+        let t = terrain::load(&root(), "curriculum", 1).expect("terrain");
+        let mut b = VecEnv::new(shared("h1", t, cfg), 8, 3, 2).expect("batch");
+        let before: usize = b.envs.iter().map(|e| e.level).sum();
+        let zero = vec![0.0f32; 8 * 19];
+        for _ in 0..60 {
+            b.step(&zero).expect("step");
+        }
+        (before, b.envs.iter().map(|e| e.level).sum::<usize>())
+    };
+    let (before, after) = levels_after([1.0, 1.5], CurriculumRule::Distance);
+    assert!(
+        after < before,
+        "asked to walk, stood: levels {before} -> {after}"
+    );
+    let (before, after) = levels_after([0.0, 0.0], CurriculumRule::Distance);
+    assert!(
+        after > before,
+        "asked to stand, stood: levels {before} -> {after}"
+    );
+    let (before, after) = levels_after([0.0, 0.0], CurriculumRule::Tracking);
+    assert_eq!(after, before, "the tracking rule has nothing to judge");
 }
 
 #[test]

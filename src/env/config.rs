@@ -873,8 +873,8 @@ impl Default for Terminations {
     }
 }
 
-/// Terrain curriculum (HWC-LoCo A.2): a level up when the episode tracked `up` of the
-/// commanded velocity, down below `down`; beyond the last level, a random one.
+/// Terrain curriculum (HWC-LoCo A.2): a level up when the episode reached `up` of what
+/// its command asked (see `rule`), down below `down`; beyond the last level, a random one.
 #[derive(Clone, Debug, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Curriculum {
@@ -885,6 +885,32 @@ pub struct Curriculum {
     pub down: f64,
     /// Envs start on a level in [0, this].
     pub max_init_level: usize,
+    /// What `up` and `down` are fractions of. Left out of a written env.toml at its
+    /// default.
+    #[serde(skip_serializing_if = "CurriculumRule::is_tracking")]
+    pub rule: CurriculumRule,
+}
+
+/// How the curriculum judges an episode.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum CurriculumRule {
+    /// The episode's mean (v . v_cmd) / |v_cmd|^2 over the steps it lived: an early fall
+    /// after a few good steps can still move up.
+    #[default]
+    Tracking,
+    /// The official code's: the distance from the spawn point at the episode's end, as a
+    /// fraction of |v_cmd| times the full episode length (legged_gym's
+    /// `_update_terrain_curriculum`, up 0.5 and down 0.2 there), so a fall moves down.
+    Distance,
+}
+
+impl CurriculumRule {
+    fn is_tracking(&self) -> bool {
+        *self == CurriculumRule::Tracking
+    }
 }
 
 impl Default for Curriculum {
@@ -894,6 +920,7 @@ impl Default for Curriculum {
             up: 0.7,
             down: 0.4,
             max_init_level: 5,
+            rule: CurriculumRule::Tracking,
         }
     }
 }

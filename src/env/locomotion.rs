@@ -14,7 +14,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 
-use super::config::{DisturbedBodies, EnvConfig, Profile, ReferenceGait};
+use super::config::{CurriculumRule, DisturbedBodies, EnvConfig, Profile, ReferenceGait};
 use super::reward::{FootState, RewardInput, RewardSet};
 use super::start_states::{self, StartState, StateTable};
 use crate::core::permutation::SignedPermutation;
@@ -443,6 +443,10 @@ pub struct LocoEnv {
     /// Per foot: time since lift-off (s), and contact at the last step.
     air_time: Vec<f64>,
     last_contact: Vec<bool>,
+    /// Per foot: the sole's height (world z) when it last stood.
+    stood_z: Vec<Option<f64>>,
+    /// Where the episode's base started (world x, y), for the distance curriculum.
+    spawn_xy: [f64; 2],
     /// Heading-mode target (rad); w_z follows it unless a command was set from outside.
     heading: f64,
     command_set: bool,
@@ -524,6 +528,8 @@ impl LocoEnv {
             phase_t: 0.0,
             air_time: Vec::new(),
             last_contact: Vec::new(),
+            stood_z: Vec::new(),
+            spawn_xy: [0.0; 2],
             heading: 0.0,
             command_set: false,
             hold_wz: None,
@@ -588,6 +594,8 @@ impl LocoEnv {
         self.randomize_dynamics(shared);
         let start = self.draw_start(shared);
         self.world = self.spawn_world(shared, &start)?;
+        let p = self.world.base_pose().translation;
+        self.spawn_xy = [p.x, p.y];
         self.clear_episode(shared, start.qd);
         self.resample_command(shared);
         Ok(())
@@ -809,6 +817,7 @@ impl LocoEnv {
         let feet = shared.robot.control.as_ref().map_or(0, |c| c.feet.len());
         self.air_time = vec![0.0; feet];
         self.last_contact = vec![true; feet];
+        self.stood_z = vec![None; feet];
         self.command_set = false;
         self.mean_lateral = [0.0; 2];
         self.episode = EpisodeStats {
@@ -1114,6 +1123,7 @@ impl LocoEnv {
         let foot_states = self.world.foot_states();
         let mut feet = foot_contacts(shared, &forces, &foot_bodies, &foot_states);
         self.track_air_time(shared, &mut feet);
+        self.track_lift(&foot_states, &mut feet);
         let collisions = count_collisions(&forces, &foot_bodies, cfg.rewards.collision_force);
         let terminal_contact = self.terminal_contact(shared, &forces);
         let torque = motors.pd_torque(shared.dofs(), &q, &qd);
@@ -1176,6 +1186,7 @@ impl LocoEnv {
             }
             let filtered = f.contact || self.last_contact[k];
             self.last_contact[k] = f.contact;
+            f.contact_filtered = filtered;
             self.air_time[k] += shared.control_dt;
             if filtered {
                 if self.air_time[k] > shared.control_dt {
@@ -1183,6 +1194,17 @@ impl LocoEnv {
                 }
                 self.air_time[k] = 0.0;
             }
+        }
+    }
+
+    /// The official clearance measure: a foot's lift is its sole's height above where it
+    /// last stood, so a step onto a stair counts as on flat ground.
+    fn track_lift(&mut self, foot_states: &[(Vector3<f64>, Vector3<f64>)], feet: &mut [FootState]) {
+        for ((f, (p, _)), stood) in feet.iter_mut().zip(foot_states).zip(&mut self.stood_z) {
+            if f.contact || stood.is_none() {
+                *stood = Some(p.z);
+            }
+            f.lift = stood.map_or(0.0, |z| p.z - z);
         }
     }
 
@@ -1257,6 +1279,8 @@ impl LocoEnv {
             collisions: s.collisions,
             feet: &s.feet,
             leg_phase: &s.leg_phase,
+            stance: cfg.reference_gait.stance,
+            clearance_target: cfg.rewards.clearance_target,
             hip_dofs: &shared.hip_dofs,
             sigma_lin: cfg.rewards.sigma_lin,
             sigma_ang: cfg.rewards.sigma_ang,
@@ -1312,21 +1336,41 @@ impl LocoEnv {
         if cur.enabled
             && levels > 1
             && !nan
-            && let Some(r) = stats.tracking_ratio
+            && let Some(r) = self.curriculum_score(shared, &stats)
         {
-            {
-                if r >= cur.up {
-                    self.level += 1;
-                    if self.level >= levels {
-                        self.level = (self.rng.next_u64() as usize) % levels;
-                    }
-                } else if r < cur.down {
-                    self.level = self.level.saturating_sub(1);
+            if r >= cur.up {
+                self.level += 1;
+                if self.level >= levels {
+                    self.level = (self.rng.next_u64() as usize) % levels;
                 }
+            } else if r < cur.down {
+                self.level = self.level.saturating_sub(1);
             }
         }
         self.last_episode = Some(stats);
         self.reset(shared)
+    }
+
+    /// What the curriculum compares with `up` and `down`: the tracking ratio, or the
+    /// distance walked from the spawn point over |v_cmd| times the full episode length
+    /// (the command in force at the end, as legged_gym reads it); none for a standing
+    /// command under the tracking rule, always a move up under the distance rule.
+    fn curriculum_score(&self, shared: &EnvShared, stats: &EpisodeStats) -> Option<f64> {
+        match shared.cfg.curriculum.rule {
+            CurriculumRule::Tracking => stats.tracking_ratio,
+            CurriculumRule::Distance => {
+                let p = self.world.base_pose().translation;
+                let walked = (p.x - self.spawn_xy[0]).hypot(p.y - self.spawn_xy[1]);
+                let asked = self.command[0].hypot(self.command[1])
+                    * shared.episode_steps as f64
+                    * shared.control_dt;
+                Some(if asked > 0.0 {
+                    walked / asked
+                } else {
+                    f64::INFINITY
+                })
+            }
+        }
     }
 
     /// Writes the actor observation (history, current frame first, noisy) and the critic
@@ -1539,6 +1583,9 @@ fn foot_contacts(
                 link_height: height + shared.foot_link_height,
                 velocity: *v,
                 touchdown_air_time: 0.0,
+                force: forces[*b],
+                contact_filtered: false,
+                lift: 0.0,
             }
         })
         .collect()

@@ -41,6 +41,11 @@ pub struct Rewards {
     /// legged_gym's `feet_air_time`: each touchdown pays its air time minus this (s),
     /// while the command moves.
     pub air_time_target: f64,
+    /// `feet_clearance` pays a swing foot lifted this high (m) above where it last stood
+    /// (HWC-LoCo's official `target_feet_height`). Left out of a written env.toml at its
+    /// default.
+    #[serde(skip_serializing_if = "is_default_clearance")]
+    pub clearance_target: f64,
     /// Gait period (s) of the URG phase; the two legs are half a period apart.
     pub gait_period: f64,
     /// A joint counts as at its limit beyond this fraction of its range.
@@ -55,6 +60,11 @@ pub struct Rewards {
 
 const SIGMA_DRIFT: f64 = 0.02;
 const DRIFT_WINDOW_S: f64 = 1.6;
+const CLEARANCE_TARGET: f64 = 0.06;
+
+fn is_default_clearance(v: &f64) -> bool {
+    *v == CLEARANCE_TARGET
+}
 
 fn is_default_sigma_drift(v: &f64) -> bool {
     *v == SIGMA_DRIFT
@@ -113,6 +123,7 @@ impl Rewards {
             swing_height_of: SwingPoint::Sole,
             foot_contact_force: crate::sim::zmp::CONTACT_FORCE_N,
             air_time_target: 0.5,
+            clearance_target: CLEARANCE_TARGET,
             gait_period: 0.8,
             soft_dof_limit: 1.0,
             collision_force: 1.0,
@@ -158,6 +169,13 @@ pub struct FootState {
     pub velocity: Vector3<f64>,
     /// At a touchdown, the time the foot was in the air (s); 0 otherwise.
     pub touchdown_air_time: f64,
+    /// The ground force on the foot (N, world frame).
+    pub force: Vector3<f64>,
+    /// In contact now or at the last step (legged_gym's `contact_filt`).
+    pub contact_filtered: bool,
+    /// The sole's height above where it last stood (m): 0 in contact, the step's
+    /// clearance in the air, on a stair as on flat ground.
+    pub lift: f64,
 }
 
 /// Everything a term may read.
@@ -186,6 +204,10 @@ pub struct RewardInput<'a> {
     pub feet: &'a [FootState],
     /// Per foot: the gait phase in [0, 1) (stance below 0.55).
     pub leg_phase: &'a [f64],
+    /// Share of the gait period a leg stands (`reference_gait.stance`).
+    pub stance: f64,
+    /// The swing foot's lift that `feet_clearance` pays for (m).
+    pub clearance_target: f64,
     /// Hip roll and yaw dofs (`hip_pos`).
     pub hip_dofs: &'a [usize],
     pub sigma_lin: f64,
@@ -304,7 +326,60 @@ pub const TERMS: &[(&str, Term)] = &[
             .filter(|(f, p)| f.contact == (**p < 0.55))
             .count() as f64
     }),
+    // The terrain terms of HWC-LoCo's official H1 walking task (h1_command.py).
+    // feet_clearance: a swing foot whose lift is within 1 cm of the target counts once
+    // per step; nothing for a standing command.
+    ("feet_clearance", |r| {
+        if standing(r) {
+            return 0.0;
+        }
+        r.feet
+            .iter()
+            .zip(r.leg_phase)
+            .filter(|(f, p)| **p >= r.stance && (f.lift - r.clearance_target).abs() < 0.01)
+            .count() as f64
+    }),
+    // feet_contact_number: per foot +1 where contact agrees with the gait's stance (both
+    // feet stand for a standing command), -0.3 where not; the mean over the feet.
+    ("feet_contact_number", |r| {
+        if r.feet.is_empty() {
+            return 0.0;
+        }
+        let all_stand = standing(r);
+        let sum: f64 = r
+            .feet
+            .iter()
+            .zip(r.leg_phase)
+            .map(|(f, p)| {
+                let stance = all_stand || *p < r.stance;
+                if f.contact == stance { 1.0 } else { -0.3 }
+            })
+            .sum();
+        sum / r.feet.len() as f64
+    }),
+    // feet_stumble: a foot pushed sideways four times harder than it is pushed up, as by
+    // a stair's riser.
+    ("feet_stumble", |r| {
+        let stumbles = r
+            .feet
+            .iter()
+            .any(|f| f.force.xy().norm() > 4.0 * f.force.z.abs());
+        if stumbles { 1.0 } else { 0.0 }
+    }),
+    // feet_drag: horizontal speed (|v_x| + |v_y|) of the feet on the ground.
+    ("feet_drag", |r| {
+        r.feet
+            .iter()
+            .filter(|f| f.contact_filtered)
+            .map(|f| f.velocity.x.abs() + f.velocity.y.abs())
+            .sum()
+    }),
 ];
+
+/// A command the official terrain terms treat as standing: |(v_x, v_y)| below 0.1 m/s.
+fn standing(r: &RewardInput) -> bool {
+    r.command[0].hypot(r.command[1]) < 0.1
+}
 
 /// The configured terms, resolved once.
 #[derive(Clone, Debug)]
@@ -437,6 +512,8 @@ mod tests {
             collisions: 0,
             feet,
             leg_phase: &[0.0, 0.5],
+            stance: 0.55,
+            clearance_target: 0.06,
             hip_dofs: &[],
             sigma_lin: 0.25,
             sigma_ang: 0.25,
@@ -495,6 +572,63 @@ mod tests {
         let drift = at("tracking_drift");
         assert!(ang > 0.98, "tracking_ang_vel {ang}");
         assert!(drift < 0.9, "tracking_drift {drift}");
+    }
+
+    #[test]
+    fn the_official_terrain_terms_pay_clearance_phase_agreement_and_cost_stumbles_and_drag() {
+        let walk = [0.8, 0.0, 0.0];
+        // Leg 0 at phase 0.0 stands, leg 1 at 0.75 swings (stance share 0.55).
+        let at = |name: &str, command: [f64; 3], feet: &[FootState]| {
+            let input = RewardInput {
+                leg_phase: &[0.0, 0.75],
+                ..still(command, feet, &[0.0; 2])
+            };
+            term(name, &input)
+        };
+        let stand = FootState {
+            contact: true,
+            contact_filtered: true,
+            force: Vector3::new(0.0, 0.0, 400.0),
+            ..Default::default()
+        };
+        let swing = |lift: f64| FootState {
+            lift,
+            ..Default::default()
+        };
+        let clearance = |f: FootState, cmd| at("feet_clearance", cmd, &[stand, f]);
+        assert_eq!(clearance(swing(0.065), walk), 1.0);
+        assert_eq!(clearance(swing(0.03), walk), 0.0, "too low");
+        assert_eq!(
+            clearance(swing(0.065), [0.05, 0.0, 0.0]),
+            0.0,
+            "standing command"
+        );
+        // Agreement: both feet as the phase says, then the swing leg on the ground.
+        let agree = at("feet_contact_number", walk, &[stand, swing(0.0)]);
+        assert!((agree - 1.0).abs() < 1e-12, "{agree}");
+        let shuffle = at("feet_contact_number", walk, &[stand, stand]);
+        assert!((shuffle - 0.35).abs() < 1e-12, "(1 - 0.3) / 2: {shuffle}");
+        let idle = at("feet_contact_number", [0.0; 3], &[stand, stand]);
+        assert!(
+            (idle - 1.0).abs() < 1e-12,
+            "a standing command stands on both: {idle}"
+        );
+        // A riser: 300 N sideways on a foot carrying 50 N.
+        let riser = FootState {
+            force: Vector3::new(300.0, 0.0, 50.0),
+            ..stand
+        };
+        assert_eq!(at("feet_stumble", walk, &[stand, riser]), 1.0);
+        assert_eq!(at("feet_stumble", walk, &[stand, swing(0.1)]), 0.0);
+        let sliding = FootState {
+            velocity: Vector3::new(0.2, -0.1, 0.5),
+            ..stand
+        };
+        let drag = at("feet_drag", walk, &[sliding, swing(0.1)]);
+        assert!(
+            (drag - 0.3).abs() < 1e-12,
+            "|v_x| + |v_y| of the standing foot: {drag}"
+        );
     }
 
     #[test]
