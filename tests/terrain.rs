@@ -87,13 +87,13 @@ fn the_curriculum_grid_has_every_type_and_harder_levels_further_out() {
     }
 }
 
-/// The official grid: 20 levels x 12 columns of 16 m tiles, two columns per official type
+/// The official grid: 20 levels x 12 columns (of 8 m tiles here), two columns per official type
 /// (stairs raised and sunken), 0.10 m steps at level 0 and 0.20 m at level 19, slopes of
 /// 8.53 degrees (a rise over run of 0.15) at the top.
 #[test]
 fn the_hwcloco_grid_is_the_official_one_within_this_generator() {
     let t = build("hwcloco", 1);
-    assert_eq!((t.levels, t.columns, t.tile_size), (20, 12, 16.0));
+    assert_eq!((t.levels, t.columns, t.tile_size), (20, 12, 8.0));
     let columns = |kind: &str| {
         t.tiles
             .iter()
@@ -113,8 +113,8 @@ fn the_hwcloco_grid_is_the_official_one_within_this_generator() {
         .unwrap();
     let rise = |level: usize| {
         let o = t.tile_origin(level, stairs.column);
-        // The top riser: the platform's five steps end 8 - 5 x 0.45 = 5.75 m out.
-        t.height_at(o.x + 5.6, o.y) - t.height_at(o.x + 5.9, o.y)
+        // The top riser: five steps of 0.45 m down from the tile's edge, 4 - 2.25 m out.
+        t.height_at(o.x + 1.6, o.y) - t.height_at(o.x + 1.9, o.y)
     };
     assert!((rise(0) - 0.10).abs() < 0.011, "level 0 step {}", rise(0));
     assert!(
@@ -128,7 +128,7 @@ fn the_hwcloco_grid_is_the_official_one_within_this_generator() {
         .find(|x| x.kind == "slopes" && x.level == 19)
         .unwrap();
     let o = t.tile_origin(19, slope.column);
-    let grade = (t.height_at(o.x + 3.0, o.y) - t.height_at(o.x + 4.0, o.y)).abs();
+    let grade = (t.height_at(o.x + 1.5, o.y) - t.height_at(o.x + 2.5, o.y)).abs();
     assert!((grade - 0.15).abs() < 0.01, "grade {grade}");
 }
 
