@@ -163,14 +163,21 @@ impl Actor {
         matches!(self, Actor::Flow(_))
     }
 
-    /// Log-probability of `act` under the policy at `obs` ([N]), and the entropy ([N];
-    /// the Gaussian's closed form, zero for the flow, which has none in closed form).
-    pub fn log_prob(&self, obs: Tensor<2>, act: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
+    /// Log-probability of `act` under the policy at `obs` sampled at temperature `tau`
+    /// (the Gaussian's std times tau, the flow's base N(0, tau^2 I): the distribution `act`
+    /// draws from), and the entropy ([N]; the Gaussian's closed form, zero for the flow,
+    /// which has none in closed form). At tau = 1 no term is added, so the figures are
+    /// those of the untempered policy bit for bit.
+    pub fn log_prob(&self, obs: Tensor<2>, act: Tensor<2>, tau: f64) -> (Tensor<1>, Tensor<1>) {
+        let ln_tau = tau.ln();
         match self {
             Actor::Gaussian(g) => {
-                let [n, a] = act.dims();
+                let [n, _] = act.dims();
                 let mu = g.mean.forward(obs);
-                let log_std = g.log_std.val().unsqueeze_dim::<2>(0);
+                let mut log_std = g.log_std.val().unsqueeze_dim::<2>(0);
+                if tau != 1.0 {
+                    log_std = log_std + ln_tau;
+                }
                 let z = (act - mu) / log_std.clone().exp();
                 let lp = (z.square() * (-0.5) - log_std.clone() - 0.5 * LN_2PI)
                     .sum_dim(1)
@@ -178,13 +185,16 @@ impl Actor {
                 let ent = (log_std + 0.5 * (LN_2PI + 1.0))
                     .sum_dim(1)
                     .squeeze_dim::<1>(1);
-                let ent = ent.expand([n]);
-                let _ = a;
-                (lp, ent)
+                (lp, ent.expand([n]))
             }
             Actor::Flow(f) => {
-                let (z, log_det) = f.forward(obs, act);
-                let lp = (z.square() * (-0.5) - 0.5 * LN_2PI)
+                let (mut z, log_det) = f.forward(obs, act);
+                let mut per_dim = -0.5 * LN_2PI;
+                if tau != 1.0 {
+                    z = z / tau;
+                    per_dim -= ln_tau;
+                }
+                let lp = (z.square() * (-0.5) + per_dim)
                     .sum_dim(1)
                     .squeeze_dim::<1>(1)
                     + log_det;
@@ -275,4 +285,47 @@ impl Critic {
 /// Standard normal noise [rows, cols] from our stream.
 pub fn noise(rng: &mut ChaCha8Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     matrix(super::nn::normals(rng, rows * cols), rows, cols, device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::nn::{train_device, values};
+    use super::*;
+    use rand_chacha::rand_core::SeedableRng;
+
+    /// The tempered log-probability is that of the distribution the tempered sampler
+    /// draws from: over actions drawn at tau = 1, the mean of pi_tau / pi_1 is 1 (an
+    /// importance-sampling identity; its variance is finite for tau < sqrt 2). Leaving
+    /// out the base's -ln tau per dim would put it at tau^-A (7.7 for A = 4, tau = 0.6).
+    #[test]
+    fn tempered_log_probabilities_are_the_tempered_samplers() {
+        let device = train_device();
+        let (obs_dim, act, n, tau) = (3, 4, 20_000, 0.6);
+        let specs = [
+            PolicySpec::Gaussian {
+                hidden: vec![16],
+                init_std: 0.8,
+            },
+            PolicySpec::Flow {
+                layers: 4,
+                hidden: vec![16],
+                scale_limit: 0.5,
+                scale_bound: ScaleBound::Tanh,
+            },
+        ];
+        for spec in &specs {
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let actor = Actor::new(spec, obs_dim, act, &mut rng, &device);
+            let obs = noise(&mut rng, n, obs_dim, &device);
+            let a = actor.act(obs.clone(), noise(&mut rng, n, act, &device), 1.0);
+            let (lp1, _) = actor.log_prob(obs.clone(), a.clone(), 1.0);
+            let (lpt, _) = actor.log_prob(obs, a, tau);
+            let w: Vec<f32> = values((lpt - lp1).exp());
+            let mean = w.iter().map(|&x| x as f64).sum::<f64>() / n as f64;
+            assert!(
+                (mean - 1.0).abs() < 0.05,
+                "{spec:?}: E[pi_tau / pi_1] = {mean}"
+            );
+        }
+    }
 }

@@ -63,7 +63,8 @@ pub struct PpoConfig {
     /// Env steps per env per update.
     #[schemars(range(min = 1))]
     pub steps_per_env: usize,
-    /// Sampling temperature tau (z ~ N(0, tau^2 I), or tau * std).
+    /// Sampling temperature tau: the flow's base distribution is N(0, tau^2 I), the
+    /// Gaussian's std is tau * std (NFPO A.5), in sampling and in the log-probabilities.
     #[schemars(extend("exclusiveMinimum" = 0))]
     pub temperature: f64,
     /// Consecutive non-finite updates before training fails.
@@ -455,7 +456,7 @@ fn slice_pass(
     if let Some(e) = &d.est {
         feats = Tensor::cat(vec![feats, matrix(gather(e, d.est_w), m, d.est_w, dev)], 1);
     }
-    let (lp, ent) = model.actor.log_prob(feats, act);
+    let (lp, ent) = model.actor.log_prob(feats, act, cfg.temperature);
     let log_ratio = lp - old_lp;
     let ratio = log_ratio.clone().exp();
     let s1 = ratio.clone() * a_t.clone();
@@ -765,7 +766,7 @@ impl Ppo {
             let feats = self.actor_input(&model, obs);
             let act = model.actor.act(feats.clone(), z, self.cfg.temperature);
             let a_vals = values(act.clone());
-            let (lp, _) = model.actor.log_prob(feats, act);
+            let (lp, _) = model.actor.log_prob(feats, act, self.cfg.temperature);
             (a_vals, values(lp))
         });
         let (mut actions, mut log_probs) =
