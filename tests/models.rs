@@ -101,16 +101,17 @@ fn the_readme_picture_is_the_quickstart_reports_filmstrip() {
     assert!(readme.contains("docs/img/quickstart_walk.svg"));
 }
 
-#[test]
-fn the_committed_hwcloco_controller_walks() {
+/// Rolls a committed controller out for 12 s on 16 robots and asserts that at most 2
+/// fell and that they walked at 0.35 m/s or more (the stand controller: 0.03).
+fn assert_walks(robot: &str, controller: &str) {
     let ws = Ws::new();
     ws.copy_from_repo(&["robots", "terrains", "models"]);
     let r = ws.hw(&[
         "rollout",
         "--robot",
-        "h1_lower",
+        robot,
         "--controller",
-        "models/quickstart/hwcloco",
+        controller,
         "--seconds",
         "12",
         "--envs",
@@ -121,9 +122,20 @@ fn the_committed_hwcloco_controller_walks() {
     let v: serde_json::Value = serde_json::from_str(&r.stdout).expect("json");
     let fell = v["fell_fraction"].as_f64().expect("fell_fraction");
     let speed = v["mean_speed_mps"].as_f64().expect("mean_speed_mps");
-    // Measured when committed: none of 16 fell, 0.47 m/s (the stand controller: 0.03).
     assert!(
         fell <= 0.125 && speed >= 0.35,
-        "the committed controller: {fell} of the robots fell, mean speed {speed} m/s"
+        "{controller} on {robot}: {fell} of the robots fell, mean speed {speed} m/s"
     );
+}
+
+#[test]
+fn the_committed_hwcloco_controller_walks() {
+    // Measured when committed: none of 16 fell, 0.47 m/s.
+    assert_walks("h1_lower", "models/quickstart/hwcloco");
+}
+
+#[test]
+fn the_committed_g1_controller_walks() {
+    // Measured when committed: none of 16 fell, 0.54 m/s (the stand controller: 0.01).
+    assert_walks("g1_lower", "models/g1_quickstart/hwcloco");
 }
