@@ -118,6 +118,11 @@ hwcloco = "@selector"
 kind = "report"
 title = "tiny"
 sources = ["@expert", "@walk", "@uncertainty", "@recovery", "@selector", "@eval"]
+
+[[stages.report.compare]]
+title = "walker against recovery"
+groups.walker = ["@walk"]
+groups.recovery = ["@recovery"]
 "#;
 
 /// A workspace with this repository's robots, terrains and motion sets.
@@ -484,9 +489,6 @@ print(json.dumps(out))
     );
 }
 
-/// The report: every source has its section, plots have data, the tables hold the
-/// evaluation's numbers, `hwcpipe report` adds the run facts, and the page renders in
-/// headless Chromium (required where `HWCPIPE_REQUIRE_CHROMIUM` is set, as in CI).
 /// Headless Chromium's screenshot of `page` at `window` ("width,height") into `png`.
 fn screenshot(chromium: &str, page: &Path, png: &Path, window: &str) -> std::process::Output {
     Command::new(chromium)
@@ -503,6 +505,13 @@ fn screenshot(chromium: &str, page: &Path, png: &Path, window: &str) -> std::pro
         .expect("chromium")
 }
 
+fn summary_of(report: &Path) -> String {
+    std::fs::read_to_string(report.join("summary.md")).expect("summary")
+}
+
+/// The report: every source has its section, plots have data, the tables hold the
+/// evaluation's numbers, `hwcpipe report` adds the run facts, and the page renders in
+/// headless Chromium (required where `HWCPIPE_REQUIRE_CHROMIUM` is set, as in CI).
 fn check_report(ws: &Ws, eval: &serde_json::Value) {
     let dir = output(ws, "report");
     let html = std::fs::read_to_string(dir.join("report.html")).expect("report");
@@ -559,6 +568,15 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
         html.contains("walk_flat_stand: filmstrip"),
         "no episode filmstrip"
     );
+    // The families side by side: their curves as bands, their final figures as a table.
+    assert!(
+        html.contains("walker against recovery: families compared")
+            && html.contains("walker against recovery: velocity tracking ratio")
+            && html.contains("<td>walker</td><td>1</td>")
+            && html.contains("<td>recovery</td><td>1</td>"),
+        "no comparison section"
+    );
+    assert!(summary_of(&dir).contains("| walker | 1 |"));
     for section in [
         "expert: retargeting quality",
         "walk: training curves",
@@ -578,7 +596,7 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
         stand * 100.0
     );
     assert!(html.contains(&cell), "the table lacks {cell}");
-    let summary = std::fs::read_to_string(dir.join("summary.md")).expect("summary");
+    let summary = summary_of(&dir);
     assert!(summary.starts_with("# tiny") && summary.contains("| stand | flat_stand |"));
     assert!(
         !summary.contains("per_clip."),

@@ -142,6 +142,16 @@ const BAD_SETTINGS: &[(&str, &str, &str)] = &[
         "is not a stage output",
     ),
     (
+        "stages.report.compare=[{title=\"x\",groups={ppo=[]}}]",
+        "stages.report.compare[0].groups.ppo",
+        "name at least one run",
+    ),
+    (
+        "stages.report.compare=[{title=\"x\",groups={ppo=[\"README.md\"]}}]",
+        "stages.report.compare[0].groups.ppo[0]",
+        "is not a stage output",
+    ),
+    (
         "stages.eval.terrains=[] stages.eval.pushes=[] stages.eval.perturbations=[]",
         "stages.eval.terrains",
         "no scenario",

@@ -4,6 +4,7 @@
 //! an uncertainty set (`stats.json`), an evaluation (`tables.md`), a retargeting
 //! (`clips.json`); anything else shows its `metrics.json`.
 
+pub mod compare;
 pub mod filmstrip;
 pub mod headline;
 mod html;
@@ -12,6 +13,7 @@ pub mod plots;
 mod source;
 mod tables;
 
+pub use compare::Comparison;
 pub use html::esc;
 pub use source::Source;
 use source::read_json;
@@ -36,9 +38,10 @@ pub struct Built {
     pub filmstrip: Option<String>,
 }
 
-/// Builds the page; it ends in a marker where `hwcpipe report` puts the run facts (stage
-/// keys, cache status, run times) with `with_run_section`.
-pub fn build(title: &str, sources: &[Source]) -> Result<Built> {
+/// Builds the page: the headline, the comparisons of run families, then each source. It
+/// ends in a marker where `hwcpipe report` puts the run facts (stage keys, cache status,
+/// run times) with `with_run_section`.
+pub fn build(title: &str, sources: &[Source], comparisons: &[Comparison]) -> Result<Built> {
     let mut b = Builder::default();
     let mut filmstrip = None;
     if let Some(h) = headline::section(sources)? {
@@ -48,6 +51,10 @@ pub fn build(title: &str, sources: &[Source]) -> Result<Built> {
             b.plots += 1;
             filmstrip = Some(svg);
         }
+    }
+    for c in comparisons {
+        b.comparison(c)
+            .with_context(|| format!("report comparison {}", c.title))?;
     }
     for s in sources {
         b.source(s)

@@ -125,6 +125,56 @@ pub fn lines(title: &str, x_label: &str, series: &[Series]) -> Result<Option<Str
     Ok(Some(svg))
 }
 
+/// A mean line with a shaded band around it (a family's runs over seeds).
+pub struct Band {
+    pub name: String,
+    /// (x, mean, low, high).
+    pub points: Vec<(f64, f64, f64, f64)>,
+}
+
+/// Bands over a shared x axis, each a mean line over its low-high area; `None` when no
+/// band has a finite point.
+pub fn bands(title: &str, x_label: &str, bands: &[Band]) -> Result<Option<String>> {
+    let finite = |p: &&(f64, f64, f64, f64)| {
+        p.0.is_finite() && p.1.is_finite() && p.2.is_finite() && p.3.is_finite()
+    };
+    // The extent is the bands' edges: the low and high lines bound every mean.
+    let edges: Vec<Series> = bands
+        .iter()
+        .map(|b| Series {
+            name: b.name.clone(),
+            points: b
+                .points
+                .iter()
+                .filter(finite)
+                .flat_map(|p| [(p.0, p.2), (p.0, p.3)])
+                .collect(),
+        })
+        .collect();
+    let Some(range) = bounds(&edges) else {
+        return Ok(None);
+    };
+    let svg = chart(title, range, (x_label, ""), true, |c| {
+        for (k, b) in bands.iter().enumerate() {
+            let col = COLORS[k % COLORS.len()];
+            let pts: Vec<_> = b.points.iter().filter(finite).copied().collect();
+            let mut area: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.2)).collect();
+            area.extend(pts.iter().rev().map(|p| (p.0, p.3)));
+            c.draw_series(std::iter::once(Polygon::new(area, col.mix(0.2).filled())))
+                .map_err(err)?;
+            c.draw_series(LineSeries::new(
+                pts.iter().map(|p| (p.0, p.1)),
+                col.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(b.name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2)));
+        }
+        Ok(())
+    })?;
+    Ok(Some(svg))
+}
+
 /// Overlaid histograms on shared bin edges, each normalized to a density (A.4's
 /// extreme-against-normal state distributions).
 pub fn histograms(title: &str, edges: &[f64], sets: &[(&str, &[u64])]) -> Result<Option<String>> {

@@ -8,6 +8,8 @@
 //! (stage keys, cache status, run times), which are not content and so stay out of the
 //! artifact.
 
+use std::collections::BTreeMap;
+
 use anyhow::Result;
 use schemars::JsonSchema;
 use serde::Deserialize;
@@ -16,7 +18,7 @@ use serde_json::json;
 use crate::core::diag::Diagnostic;
 use crate::core::value::Seg;
 use crate::pipeline::stage::{InputDecl, InputKind, Params, Stage, StageCtx, StageKind};
-use crate::report::{self, Source};
+use crate::report::{self, Comparison, Source};
 
 pub struct ReportKind;
 
@@ -27,6 +29,20 @@ struct ReportParams {
     title: String,
     /// Stage outputs (`@stage`), in the order the page shows them.
     sources: Vec<String>,
+    /// Families of training runs drawn side by side (mean and spread over seeds), each
+    /// before the sources.
+    #[serde(default)]
+    compare: Vec<CompareParams>,
+}
+
+/// One comparison of training-run families (NFPO against PPO on one robot, say).
+#[derive(Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+struct CompareParams {
+    /// The section's heading (the task or robot).
+    title: String,
+    /// Family name -> its training stages (`@stage`, one per seed).
+    groups: BTreeMap<String, Vec<String>>,
 }
 
 fn default_title() -> String {
@@ -58,21 +74,38 @@ impl StageKind for ReportKind {
                 "name at least one stage output (`@stage`)",
             )]);
         }
+        let mut errors = Vec::new();
+        for (c, cmp) in p.compare.iter().enumerate() {
+            let at = [
+                Seg::Key("compare".into()),
+                Seg::Index(c),
+                Seg::Key("groups".into()),
+            ];
+            if cmp.groups.is_empty() {
+                errors.push(params.error(&at, "name at least one family of runs"));
+            }
+            for (name, runs) in &cmp.groups {
+                if runs.is_empty() {
+                    let mut key = at.to_vec();
+                    key.push(Seg::Key(name.clone()));
+                    errors.push(params.error(&key, "name at least one run (`@stage`)"));
+                }
+            }
+        }
         // A project file has none of the outputs a report reads (curves, metrics, tables).
-        let not_outputs: Vec<Diagnostic> = p
-            .sources
-            .iter()
-            .enumerate()
-            .filter(|(_, s)| !s.starts_with('@'))
-            .map(|(i, s)| {
-                params.error(
-                    &[Seg::Key("sources".into()), Seg::Index(i)],
-                    format!("`{s}` is not a stage output: a report shows stages, as `@stage`"),
-                )
-            })
-            .collect();
-        if !not_outputs.is_empty() {
-            return Err(not_outputs);
+        errors.extend(
+            named_outputs(&p)
+                .into_iter()
+                .filter(|(_, _, s)| !s.starts_with('@'))
+                .map(|(_, key, s)| {
+                    params.error(
+                        &key,
+                        format!("`{s}` is not a stage output: a report shows stages, as `@stage`"),
+                    )
+                }),
+        );
+        if !errors.is_empty() {
+            return Err(errors);
         }
         Ok(Box::new(ReportStage { p }))
     }
@@ -84,16 +117,46 @@ fn label(spec: &str) -> String {
     s.split('/').next().unwrap_or(s).to_string()
 }
 
-impl Stage for ReportStage {
-    fn inputs(&self) -> Vec<InputDecl> {
-        self.p
-            .sources
+/// Every stage output the report reads: its input name, the key that names it, and the
+/// spec; the sources, then each comparison's runs (`compare[c].groups.<family>[r]`).
+fn named_outputs(p: &ReportParams) -> Vec<(String, Vec<Seg>, &str)> {
+    let sources = p.sources.iter().enumerate().map(|(i, s)| {
+        let key = vec![Seg::Key("sources".into()), Seg::Index(i)];
+        (format!("source_{i}"), key, s.as_str())
+    });
+    let runs = p.compare.iter().enumerate().flat_map(|(c, cmp)| {
+        cmp.groups
             .iter()
             .enumerate()
-            .map(|(i, s)| InputDecl {
-                name: format!("source_{i}"),
-                spec: s.clone(),
-                key: vec![Seg::Key("sources".into()), Seg::Index(i)],
+            .flat_map(move |(g, (name, runs))| {
+                runs.iter().enumerate().map(move |(r, s)| {
+                    let key = vec![
+                        Seg::Key("compare".into()),
+                        Seg::Index(c),
+                        Seg::Key("groups".into()),
+                        Seg::Key(name.clone()),
+                        Seg::Index(r),
+                    ];
+                    (run_input(c, g, r), key, s.as_str())
+                })
+            })
+    });
+    sources.chain(runs).collect()
+}
+
+/// The input name of run `r` of family `g` (in name order) of comparison `c`.
+fn run_input(c: usize, g: usize, r: usize) -> String {
+    format!("compare_{c}_{g}_{r}")
+}
+
+impl Stage for ReportStage {
+    fn inputs(&self) -> Vec<InputDecl> {
+        named_outputs(&self.p)
+            .into_iter()
+            .map(|(name, key, spec)| InputDecl {
+                name,
+                spec: spec.to_string(),
+                key,
                 kind: InputKind::Path,
                 from: &[],
             })
@@ -108,7 +171,25 @@ impl Stage for ReportStage {
                 dir: ctx.input(&format!("source_{i}"))?.to_path_buf(),
             });
         }
-        let built = report::build(&self.p.title, &sources)?;
+        let mut comparisons = Vec::new();
+        for (c, cmp) in self.p.compare.iter().enumerate() {
+            let mut groups = Vec::new();
+            for (g, (name, runs)) in cmp.groups.iter().enumerate() {
+                let mut dirs = Vec::new();
+                for (r, s) in runs.iter().enumerate() {
+                    dirs.push(Source {
+                        label: label(s),
+                        dir: ctx.input(&run_input(c, g, r))?.to_path_buf(),
+                    });
+                }
+                groups.push((name.clone(), dirs));
+            }
+            comparisons.push(Comparison {
+                title: cmp.title.clone(),
+                groups,
+            });
+        }
+        let built = report::build(&self.p.title, &sources, &comparisons)?;
         let out = &ctx.out_dir;
         crate::core::files::write(out.join("report.html"), &built.html)?;
         crate::core::files::write(out.join("summary.md"), &built.markdown)?;

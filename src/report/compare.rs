@@ -1,0 +1,271 @@
+//! Families of training runs side by side (NFPO's flow against Gaussian PPO, say): per
+//! family, the mean of its runs' curves with the min-max band over seeds, and a table of
+//! the final figures with their spread and the samples each run took to start walking.
+
+use std::fmt::Write as _;
+
+use anyhow::{Context, Result};
+
+use super::plots::{self, Band};
+use super::{Builder, Source, esc, flat_metrics, read_csv};
+
+/// One comparison: named families, each the training runs (one per seed) of one recipe.
+pub struct Comparison {
+    pub title: String,
+    pub groups: Vec<(String, Vec<Source>)>,
+}
+
+/// A run counts as walking once its tracking ratio (the share of the commanded velocity it
+/// achieves, `curves.csv`) passes this, smoothed over `SMOOTH` iterations.
+pub const WALKING_TRACKING: f64 = 0.5;
+/// Iterations of the trailing mean that smooths the per-iteration curves (few episodes
+/// end in one iteration).
+pub const SMOOTH: usize = 10;
+
+/// The curves drawn per comparison (column, title).
+const CURVES: &[(&str, &str)] = &[
+    ("tracking_ratio", "velocity tracking ratio"),
+    ("task_reward", "task reward r_T (per step)"),
+    ("fall_rate", "fall rate"),
+    ("episode_s", "episode length (s)"),
+];
+
+/// The final figures in the table (metrics.json key, heading): means over the last tenth
+/// of each run's iterations.
+const FINALS: &[(&str, &str)] = &[
+    ("final_tracking_ratio", "final tracking ratio"),
+    ("final_fall_rate", "final fall rate"),
+    ("final_task_reward", "final task reward"),
+    ("final_reward", "final total reward"),
+    ("final_episode_s", "final episode (s)"),
+];
+
+/// One run's smoothed curves and its figures.
+struct Run {
+    samples: Vec<f64>,
+    smoothed: Vec<Vec<f64>>,
+    finals: Vec<f64>,
+    /// Samples until the smoothed tracking ratio first reached `WALKING_TRACKING`.
+    first_walking: Option<f64>,
+}
+
+impl Builder {
+    /// Adds one section per comparison.
+    pub(super) fn comparison(&mut self, cmp: &Comparison) -> Result<()> {
+        let mut groups = Vec::new();
+        for (name, sources) in &cmp.groups {
+            let runs = sources
+                .iter()
+                .map(|s| {
+                    read_run(s)
+                        .with_context(|| format!("compared run {} ({})", s.label, s.dir.display()))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            groups.push((name.as_str(), runs));
+        }
+        let mut body = format!(
+            "<p class=\"note\">Each line is the mean over a family's runs (one per seed), its \
+             band the lowest to the highest run, every curve a trailing mean over {SMOOTH} \
+             iterations. A run walks once its tracking ratio reaches {WALKING_TRACKING}.</p>\
+             <div class=\"plots\">"
+        );
+        for (c, (_, title)) in CURVES.iter().enumerate() {
+            let bands: Vec<Band> = groups
+                .iter()
+                .map(|(name, runs)| Band {
+                    name: name.to_string(),
+                    points: spread(runs, c),
+                })
+                .collect();
+            let full = format!("{}: {title}", cmp.title);
+            let svg = plots::bands(&full, "samples", &bands)?;
+            self.plot(&mut body, &full, svg);
+        }
+        body.push_str("</div>");
+        let table = finals_table(&groups);
+        body.push_str(&super::markdown_tables_to_html(&table));
+        let _ = writeln!(self.markdown, "## {}\n\n{table}\n", cmp.title);
+        self.sections
+            .push((format!("{}: families compared", cmp.title), body));
+        Ok(())
+    }
+}
+
+fn read_run(s: &Source) -> Result<Run> {
+    let table = read_csv(&s.dir.join("curves.csv"))?;
+    let samples = table
+        .get("samples")
+        .cloned()
+        .context("curves.csv has no `samples` column: not a training run")?;
+    let smoothed: Vec<Vec<f64>> = CURVES
+        .iter()
+        .map(|(col, _)| {
+            let ys = table.get(*col).cloned().unwrap_or_default();
+            trailing_mean(&ys, SMOOTH)
+        })
+        .collect();
+    let first_walking = smoothed[0]
+        .iter()
+        .zip(&samples)
+        .find(|(t, _)| **t >= WALKING_TRACKING)
+        .map(|(_, s)| *s);
+    let m = flat_metrics(&s.dir)?;
+    let finals = FINALS
+        .iter()
+        .map(|(k, _)| m.get(*k).copied().unwrap_or(f64::NAN))
+        .collect();
+    Ok(Run {
+        samples,
+        smoothed,
+        finals,
+        first_walking,
+    })
+}
+
+/// The mean of the finite values among the last `window` (NaN where there are none).
+fn trailing_mean(ys: &[f64], window: usize) -> Vec<f64> {
+    (0..ys.len())
+        .map(|i| {
+            let w: Vec<f64> = ys[i.saturating_sub(window - 1)..=i]
+                .iter()
+                .copied()
+                .filter(|y| y.is_finite())
+                .collect();
+            if w.is_empty() {
+                f64::NAN
+            } else {
+                w.iter().sum::<f64>() / w.len() as f64
+            }
+        })
+        .collect()
+}
+
+/// Per iteration of the shortest run: (samples, mean, min, max) of curve `c` over the runs
+/// with a finite value there.
+fn spread(runs: &[Run], c: usize) -> Vec<(f64, f64, f64, f64)> {
+    let n = runs.iter().map(|r| r.samples.len()).min().unwrap_or(0);
+    (0..n)
+        .map(|i| {
+            let v: Vec<f64> = runs
+                .iter()
+                .map(|r| r.smoothed[c][i])
+                .filter(|y| y.is_finite())
+                .collect();
+            let x = runs[0].samples[i];
+            if v.is_empty() {
+                return (x, f64::NAN, f64::NAN, f64::NAN);
+            }
+            let (mean, _) = mean_sd(&v);
+            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (x, mean, lo, hi)
+        })
+        .collect()
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
+}
+
+/// The families' final figures (mean +- sd over runs) and samples to first walking.
+fn finals_table(groups: &[(&str, Vec<Run>)]) -> String {
+    let mut t = String::from("| family | runs | walking at the end |");
+    for (_, h) in FINALS {
+        let _ = write!(t, " {h} |");
+    }
+    t.push_str(" samples to first walking (mean of those that did) |\n|---|---:|---:|");
+    t.push_str(&"---:|".repeat(FINALS.len() + 1));
+    t.push('\n');
+    for (name, runs) in groups {
+        let walking = runs
+            .iter()
+            .filter(|r| r.finals[0] >= WALKING_TRACKING)
+            .count();
+        let _ = write!(t, "| {} | {} | {walking} |", esc(name), runs.len());
+        for f in 0..FINALS.len() {
+            let v: Vec<f64> = runs
+                .iter()
+                .map(|r| r.finals[f])
+                .filter(|v| v.is_finite())
+                .collect();
+            if v.is_empty() {
+                t.push_str(" — |");
+            } else {
+                let (m, sd) = mean_sd(&v);
+                let _ = write!(t, " {m:.3} ± {sd:.3} |");
+            }
+        }
+        let reached: Vec<f64> = runs.iter().filter_map(|r| r.first_walking).collect();
+        if reached.is_empty() {
+            let _ = writeln!(t, " none of {} |", runs.len());
+        } else {
+            let (m, _) = mean_sd(&reached);
+            let _ = writeln!(
+                t,
+                " {:.2} M ({} of {}) |",
+                m / 1e6,
+                reached.len(),
+                runs.len()
+            );
+        }
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_trailing_mean_skips_gaps_and_starts_short() {
+        let y = trailing_mean(&[1.0, f64::NAN, 3.0, 5.0], 2);
+        assert_eq!(y[0], 1.0);
+        assert_eq!(y[1], 1.0);
+        assert_eq!(y[2], 3.0);
+        assert_eq!(y[3], 4.0);
+    }
+
+    fn run(tracking: &[f64], last: f64) -> Run {
+        let samples: Vec<f64> = (1..=tracking.len()).map(|i| 1e6 * i as f64).collect();
+        let smoothed = CURVES
+            .iter()
+            .enumerate()
+            .map(|(c, _)| {
+                if c == 0 {
+                    tracking.to_vec()
+                } else {
+                    vec![f64::NAN; tracking.len()]
+                }
+            })
+            .collect();
+        let mut finals = vec![f64::NAN; FINALS.len()];
+        finals[0] = last;
+        let first_walking = tracking
+            .iter()
+            .zip(&samples)
+            .find(|(t, _)| **t >= WALKING_TRACKING)
+            .map(|(_, s)| *s);
+        Run {
+            samples,
+            smoothed,
+            finals,
+            first_walking,
+        }
+    }
+
+    #[test]
+    fn the_band_spans_the_runs_and_the_table_counts_walkers() {
+        let runs = vec![run(&[0.1, 0.6, 0.9], 0.9), run(&[0.0, 0.2, 0.3], 0.3)];
+        let s = spread(&runs, 0);
+        assert_eq!(s[1], (2e6, 0.4, 0.2, 0.6));
+        // A curve no run measured has no band there.
+        assert!(spread(&runs, 1)[0].1.is_nan());
+        let t = finals_table(&[("flow", runs)]);
+        let row = t.lines().nth(2).unwrap();
+        assert!(row.starts_with("| flow | 2 | 1 | 0.600 ± 0.424 |"), "{row}");
+        assert!(row.ends_with(" 2.00 M (1 of 2) |"), "{row}");
+    }
+}
