@@ -631,6 +631,36 @@ fn heading_mode_turns_towards_the_drawn_heading_until_a_command_is_set() {
 }
 
 #[test]
+fn the_heading_and_standing_shares_mix_their_commands_into_the_draw() {
+    let draw = |heading_share: f64, standing_share: f64| {
+        let mut cfg = quiet_urg();
+        cfg.commands.vx = [0.5, 1.0];
+        cfg.commands.wz = [-1.0, 1.0];
+        cfg.commands.heading_share = heading_share;
+        cfg.commands.standing_share = standing_share;
+        let s = shared("h1_lower", Terrain::flat(), cfg);
+        let b = VecEnv::new(s, 64, 9, 1).expect("batch");
+        b.envs.iter().map(|e| e.command).collect::<Vec<_>>()
+    };
+    // A drawn w_z is never exactly at the range's end; half a heading error in +-pi is
+    // clipped there whenever the error passes 2 rad, (pi - 2) / pi = 36 % of headings.
+    let clipped = |cmds: Vec<[f64; 3]>| cmds.iter().filter(|c| c[2].abs() == 1.0).count();
+    let plain = draw(0.0, 0.0);
+    assert!(plain.iter().all(|c| c[0] >= 0.5));
+    assert_eq!(clipped(plain), 0);
+    let all = clipped(draw(1.0, 0.0));
+    let half = clipped(draw(0.5, 0.0));
+    assert!((12..=36).contains(&all), "{all} of 64 clipped");
+    assert!(
+        (3..all).contains(&half),
+        "{half} of 64 clipped at half the share"
+    );
+    // Standing: about half the commands are zero, the rest walk.
+    let standing = draw(0.0, 0.5).iter().filter(|c| **c == [0.0; 3]).count();
+    assert!((16..=48).contains(&standing), "{standing} of 64 stand");
+}
+
+#[test]
 fn the_gait_clock_adds_the_phase_to_the_hwcloco_frame() {
     let mut cfg = EnvConfig::nominal();
     cfg.gait_clock = true;

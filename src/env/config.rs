@@ -400,6 +400,16 @@ impl EnvConfig {
             &["commands", "malicious_hz"],
             "must be positive (Hz)",
         );
+        for (k, v) in [
+            ("heading_share", self.commands.heading_share),
+            ("standing_share", self.commands.standing_share),
+        ] {
+            c.need(
+                (0.0..=1.0).contains(&v),
+                &["commands", k],
+                "a share is within [0, 1]",
+            );
+        }
         c.0
     }
 
@@ -576,6 +586,14 @@ pub struct Commands {
     /// legged_gym's heading mode: a heading in +-pi is drawn instead of w_z, and w_z is
     /// 0.5 x the heading error, clipped to `wz`.
     pub heading: bool,
+    /// The share of drawn commands in heading mode, the rest keeping their drawn w_z
+    /// (Isaac Lab's `rel_heading_envs`): both a steady heading and turning on the spot.
+    #[schemars(range(min = 0, max = 1))]
+    pub heading_share: f64,
+    /// The share of drawn commands that are zero, standing still (Isaac Lab's
+    /// `rel_standing_envs`).
+    #[schemars(range(min = 0, max = 1))]
+    pub standing_share: f64,
     /// "Malicious" commands (HWC-LoCo A.4): resampled at `hz` once the terrain curriculum
     /// has passed `after_progress` of its levels.
     pub malicious: bool,
@@ -592,6 +610,8 @@ impl Default for Commands {
             resample_s: 10.0,
             min_speed: 0.2,
             heading: false,
+            heading_share: 0.0,
+            standing_share: 0.0,
             malicious: false,
             malicious_hz: 5.0,
             malicious_after_progress: 0.5,

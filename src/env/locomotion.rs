@@ -449,6 +449,9 @@ pub struct LocoEnv {
     spawn_xy: [f64; 2],
     /// Heading-mode target (rad); w_z follows it unless a command was set from outside.
     heading: f64,
+    /// Whether the current command is in heading mode (`commands.heading`, or drawn so
+    /// with `commands.heading_share`).
+    heading_mode: bool,
     command_set: bool,
     /// Heading hold (evaluation): w_z steers to `heading` within +- this, in heading
     /// mode or not.
@@ -531,6 +534,7 @@ impl LocoEnv {
             stood_z: Vec::new(),
             spawn_xy: [0.0; 2],
             heading: 0.0,
+            heading_mode: false,
             command_set: false,
             hold_wz: None,
             mean_lateral: [0.0; 2],
@@ -839,7 +843,15 @@ impl LocoEnv {
             cmd[0] = 0.0;
             cmd[1] = 0.0;
         }
-        if c.heading {
+        // The shares draw only where set, so a config without them keeps its stream.
+        let standing = c.standing_share > 0.0 && uniform(&mut self.rng) < c.standing_share;
+        if standing {
+            cmd = [0.0; 3];
+        }
+        let drawn_heading =
+            !c.heading && c.heading_share > 0.0 && uniform(&mut self.rng) < c.heading_share;
+        self.heading_mode = (c.heading || drawn_heading) && !standing;
+        if self.heading_mode {
             self.heading = sym(&mut self.rng, std::f64::consts::PI);
         }
         self.command = cmd;
@@ -852,7 +864,7 @@ impl LocoEnv {
         let c = &shared.cfg.commands;
         let limits = match self.hold_wz {
             Some(m) => [-m, m],
-            None if c.heading => c.wz,
+            None if self.heading_mode => c.wz,
             None => return,
         };
         if !self.command_set {
