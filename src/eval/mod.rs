@@ -123,7 +123,8 @@ impl Default for PushSpec {
 )]
 #[serde(rename_all = "snake_case")]
 pub enum Perturbation {
-    /// One control step between an action and its effect (20 ms at 50 Hz).
+    /// One control step more between an action and its effect than the policy trained
+    /// with (20 ms at 50 Hz): the latency it has never seen.
     Latency,
     /// Every body 15 % lighter.
     Light,
@@ -144,7 +145,7 @@ impl Perturbation {
     /// In words, for tables.
     pub fn describe(self) -> &'static str {
         match self {
-            Perturbation::Latency => "one control step of action latency",
+            Perturbation::Latency => "one control step more latency than trained",
             Perturbation::Light => "every body 15 % lighter",
             Perturbation::Heavy => "every body 15 % heavier",
             Perturbation::WeakMotors => "PD torque x 0.8",
@@ -162,13 +163,14 @@ impl Perturbation {
 
     /// The env under this perturbation: the policy's own randomization with this one
     /// part fixed (nominal dynamics where the policy trained without randomization).
-    pub fn apply(self, cfg: &mut EnvConfig) {
+    /// `trained_delay` is the most action delay (control steps) the policy trained with.
+    pub fn apply(self, cfg: &mut EnvConfig, trained_delay: usize) {
         let dr = &mut cfg.randomization;
         if !dr.enabled {
             *dr = Randomization::nominal();
         }
         match self {
-            Perturbation::Latency => dr.action_delay = [1, 1],
+            Perturbation::Latency => dr.action_delay = [trained_delay + 1; 2],
             Perturbation::Light => dr.link_mass = [0.85, 0.85],
             Perturbation::Heavy => dr.link_mass = [1.15, 1.15],
             Perturbation::WeakMotors => dr.motor_strength = [0.8, 0.8],
@@ -263,6 +265,8 @@ pub fn scenario_env(
     dynamics: Dynamics,
 ) -> EnvConfig {
     let mut cfg = base.clone();
+    let dr = &base.randomization;
+    let trained_delay = if dr.enabled { dr.action_delay[1] } else { 0 };
     let [vx, vy, wz] = sc.speed.ranges();
     cfg.commands.vx = vx;
     cfg.commands.vy = vy;
@@ -281,7 +285,7 @@ pub fn scenario_env(
         cfg.randomization.enabled = false;
     }
     if let Some(p) = sc.perturbation {
-        p.apply(&mut cfg);
+        p.apply(&mut cfg, trained_delay);
     }
     cfg
 }
@@ -609,12 +613,12 @@ mod tests {
     fn a_perturbation_fixes_its_own_part_and_keeps_the_policys_randomization() {
         let mut cfg = EnvConfig::default();
         cfg.randomization.friction = [0.1, 1.25];
-        Perturbation::Latency.apply(&mut cfg);
+        Perturbation::Latency.apply(&mut cfg, 0);
         assert_eq!(cfg.randomization.action_delay, [1, 1]);
         assert_eq!(cfg.randomization.friction, [0.1, 1.25]);
         let mut off = EnvConfig::default();
         off.randomization.enabled = false;
-        Perturbation::Light.apply(&mut off);
+        Perturbation::Light.apply(&mut off, 0);
         let r = &off.randomization;
         assert!(r.enabled);
         assert_eq!(r.link_mass, [0.85, 0.85]);
@@ -622,7 +626,7 @@ mod tests {
             (r.friction, r.action_delay, r.base_mass),
             ([1.0, 1.0], [0, 0], [0.0, 0.0])
         );
-        Perturbation::WeakMotors.apply(&mut off);
+        Perturbation::WeakMotors.apply(&mut off, 0);
         assert_eq!(off.randomization.motor_strength, [0.8, 0.8]);
         // On the nominal robot a perturbation is the only change.
         let sc = Scenario {
@@ -643,6 +647,16 @@ mod tests {
             ([1.0, 1.0], [1.15, 1.15])
         );
         assert_eq!((nominal.base_mass, nominal.base_com), ([0.0, 0.0], 0.0));
+        // Latency is one step past the training's, on the nominal robot too.
+        cfg.randomization.action_delay = [1, 1];
+        let late = Scenario {
+            perturbation: Some(Perturbation::Latency),
+            ..sc
+        };
+        for dynamics in [Dynamics::AsTrained, Dynamics::Nominal] {
+            let r = scenario_env(&cfg, &late, 12.0, dynamics).randomization;
+            assert_eq!(r.action_delay, [2, 2], "{dynamics:?}");
+        }
         assert!(Speed::Forward.is_straight() && !Speed::Low.is_straight());
     }
 }

@@ -394,7 +394,7 @@ mod tests {
             .expect("header");
         assert_eq!(
             header,
-            "| controller | unchanged | one control step of action latency | PD torque x 0.8 |"
+            "| controller | unchanged | one control step more latency than trained | PD torque x 0.8 |"
         );
         assert!(
             md.contains("| walker | 100 / 0.20 / 0.40 | 90 / 0.25 / — | 50 / 0.30 / — |"),
