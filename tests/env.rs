@@ -661,6 +661,57 @@ fn the_heading_and_standing_shares_mix_their_commands_into_the_draw() {
 }
 
 #[test]
+fn the_command_curriculum_widens_vx_then_the_turns_as_the_policy_tracks() {
+    let mut cfg = quiet_urg();
+    cfg.commands.vx = [-0.6, 2.5];
+    cfg.commands.vy = [-0.6, 0.6];
+    cfg.commands.wz = [-1.0, 1.0];
+    cfg.commands.min_speed = 0.0;
+    let cc = &mut cfg.commands.curriculum;
+    cc.enabled = true;
+    cc.step = 0.5;
+    let cc = cc.clone();
+    // It moves only on iterations that tracked well enough, and stops at the end.
+    assert_eq!(cc.advance(0.0, Some(0.79)), 0.0);
+    assert_eq!(cc.advance(0.0, None), 0.0);
+    assert_eq!(cc.advance(0.0, Some(0.8)), 0.5);
+    assert_eq!(cc.advance(1.75, Some(0.9)), 2.0);
+    assert_eq!(
+        cc.ranges(&cfg.commands, 0.0),
+        [[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]
+    );
+    assert_eq!(
+        cc.ranges(&cfg.commands, 0.5),
+        [[-0.3, 1.75], [0.0, 0.0], [0.0, 0.0]]
+    );
+    assert_eq!(
+        cc.ranges(&cfg.commands, 1.5),
+        [[-0.6, 2.5], [-0.3, 0.3], [-0.5, 0.5]]
+    );
+    // A batch at the start draws every first command from the start ranges.
+    let s = shared("h1_lower", Terrain::flat(), cfg);
+    let mut b = VecEnv::new(s, 32, 9, 1).expect("batch");
+    b.set_command_progress(0.0);
+    b.restart(9, 0, None).expect("restart");
+    for e in &b.envs {
+        let [vx, vy, wz] = e.command;
+        assert!(
+            (0.0..=1.0).contains(&vx) && vy == 0.0 && wz == 0.0,
+            "{:?}",
+            e.command
+        );
+    }
+    b.set_command_progress(2.0);
+    b.restart(9, 1, None).expect("restart");
+    assert!(
+        b.envs
+            .iter()
+            .any(|e| e.command[0] > 1.0 || e.command[0] < 0.0)
+    );
+    assert!(b.envs.iter().all(|e| e.command[1] != 0.0));
+}
+
+#[test]
 fn the_gait_clock_adds_the_phase_to_the_hwcloco_frame() {
     let mut cfg = EnvConfig::nominal();
     cfg.gait_clock = true;

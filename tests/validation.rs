@@ -142,6 +142,11 @@ const BAD_SETTINGS: &[(&str, &str, &str)] = &[
         "is not a stage output",
     ),
     (
+        "stages.goal_tracking.env.commands.curriculum={enabled=true,start_vx=[0.0,3.0]}",
+        "env.commands.curriculum.start_vx",
+        "within the command's own range",
+    ),
+    (
         "stages.report.compare=[{title=\"x\",groups={ppo=[]}}]",
         "stages.report.compare[0].groups.ppo",
         "name at least one run",

@@ -400,6 +400,25 @@ impl EnvConfig {
             &["commands", "malicious_hz"],
             "must be positive (Hz)",
         );
+        let cc = &self.commands.curriculum;
+        if cc.enabled {
+            for (k, start, full) in [
+                ("start_vx", cc.start_vx, self.commands.vx),
+                ("start_vy", cc.start_vy, self.commands.vy),
+                ("start_wz", cc.start_wz, self.commands.wz),
+            ] {
+                c.need(
+                    ordered(start) && start[0] >= full[0] && start[1] <= full[1],
+                    &["commands", "curriculum", k],
+                    "a start range is [low, high] within the command's own range",
+                );
+            }
+            c.need(
+                cc.step > 0.0 && cc.step <= 1.0,
+                &["commands", "curriculum", "step"],
+                "must be in (0, 1]",
+            );
+        }
         for (k, v) in [
             ("heading_share", self.commands.heading_share),
             ("standing_share", self.commands.standing_share),
@@ -589,11 +608,17 @@ pub struct Commands {
     /// The share of drawn commands in heading mode, the rest keeping their drawn w_z
     /// (Isaac Lab's `rel_heading_envs`): both a steady heading and turning on the spot.
     #[schemars(range(min = 0, max = 1))]
+    #[serde(skip_serializing_if = "is_zero")]
     pub heading_share: f64,
     /// The share of drawn commands that are zero, standing still (Isaac Lab's
-    /// `rel_standing_envs`).
+    /// `rel_standing_envs`). Both shares are left out of a written env.toml at 0.
     #[schemars(range(min = 0, max = 1))]
+    #[serde(skip_serializing_if = "is_zero")]
     pub standing_share: f64,
+    /// legged_gym's command curriculum: the drawn ranges start narrow and widen while
+    /// the policy tracks them (training only). Left out of a written env.toml when off.
+    #[serde(skip_serializing_if = "CommandCurriculum::is_off")]
+    pub curriculum: CommandCurriculum,
     /// "Malicious" commands (HWC-LoCo A.4): resampled at `hz` once the terrain curriculum
     /// has passed `after_progress` of its levels.
     pub malicious: bool,
@@ -612,10 +637,73 @@ impl Default for Commands {
             heading: false,
             heading_share: 0.0,
             standing_share: 0.0,
+            curriculum: CommandCurriculum::default(),
             malicious: false,
             malicious_hz: 5.0,
             malicious_after_progress: 0.5,
         }
+    }
+}
+
+/// The command curriculum (legged_gym's `update_command_curriculum`, in two phases):
+/// training draws from the `start_*` ranges, and each iteration whose ended episodes
+/// tracked at least `threshold` of their command (mean (v . v_cmd) / |v_cmd|^2) moves
+/// `step` on. The first unit of progress widens v_x from `start_vx` to `commands.vx`, the
+/// second v_y and w_z from theirs to `commands.vy` and `commands.wz`. The progress is a
+/// function of the training curves, so a resumed run picks it up where it was.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommandCurriculum {
+    pub enabled: bool,
+    pub start_vx: [f64; 2],
+    pub start_vy: [f64; 2],
+    pub start_wz: [f64; 2],
+    /// Progress per iteration that passes (1 is a whole phase).
+    #[schemars(range(min = 0, max = 1))]
+    pub step: f64,
+    #[schemars(range(min = 0))]
+    pub threshold: f64,
+}
+
+impl Default for CommandCurriculum {
+    fn default() -> Self {
+        CommandCurriculum {
+            enabled: false,
+            start_vx: [0.0, 1.0],
+            start_vy: [0.0, 0.0],
+            start_wz: [0.0, 0.0],
+            step: 0.05,
+            threshold: 0.8,
+        }
+    }
+}
+
+impl CommandCurriculum {
+    fn is_off(&self) -> bool {
+        !self.enabled
+    }
+
+    /// The progress after one more iteration that tracked `tracking` (None: no episode
+    /// with a moving command ended), within [0, 2].
+    pub fn advance(&self, progress: f64, tracking: Option<f64>) -> f64 {
+        match tracking {
+            Some(t) if t >= self.threshold => (progress + self.step).min(2.0),
+            _ => progress,
+        }
+    }
+
+    /// The v_x, v_y and w_z ranges drawn at `progress`, between the start ranges and
+    /// the full ones of `full`.
+    pub fn ranges(&self, full: &Commands, progress: f64) -> [[f64; 2]; 3] {
+        let lerp = |a: [f64; 2], b: [f64; 2], f: f64| {
+            let f = f.clamp(0.0, 1.0);
+            [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f]
+        };
+        [
+            lerp(self.start_vx, full.vx, progress),
+            lerp(self.start_vy, full.vy, progress - 1.0),
+            lerp(self.start_wz, full.wz, progress - 1.0),
+        ]
     }
 }
 

@@ -452,6 +452,9 @@ pub struct LocoEnv {
     /// Whether the current command is in heading mode (`commands.heading`, or drawn so
     /// with `commands.heading_share`).
     heading_mode: bool,
+    /// The command curriculum's v_x, v_y, w_z ranges, set by the batch while training
+    /// (None: the config's).
+    pub command_ranges: Option<[[f64; 2]; 3]>,
     command_set: bool,
     /// Heading hold (evaluation): w_z steers to `heading` within +- this, in heading
     /// mode or not.
@@ -535,6 +538,7 @@ impl LocoEnv {
             spawn_xy: [0.0; 2],
             heading: 0.0,
             heading_mode: false,
+            command_ranges: None,
             command_set: false,
             hold_wz: None,
             mean_lateral: [0.0; 2],
@@ -834,10 +838,11 @@ impl LocoEnv {
 
     fn resample_command(&mut self, shared: &EnvShared) {
         let c = &shared.cfg.commands;
+        let [vx, vy, wz] = self.command_ranges.unwrap_or([c.vx, c.vy, c.wz]);
         let mut cmd = [
-            range(&mut self.rng, c.vx),
-            range(&mut self.rng, c.vy),
-            range(&mut self.rng, c.wz),
+            range(&mut self.rng, vx),
+            range(&mut self.rng, vy),
+            range(&mut self.rng, wz),
         ];
         if (cmd[0] * cmd[0] + cmd[1] * cmd[1]).sqrt() < c.min_speed {
             cmd[0] = 0.0;
@@ -864,7 +869,7 @@ impl LocoEnv {
         let c = &shared.cfg.commands;
         let limits = match self.hold_wz {
             Some(m) => [-m, m],
-            None if self.heading_mode => c.wz,
+            None if self.heading_mode => self.command_ranges.map_or(c.wz, |r| r[2]),
             None => return,
         };
         if !self.command_set {

@@ -156,6 +156,19 @@ impl VecEnv {
         sum as f64 / self.envs.len() as f64 / (levels - 1) as f64
     }
 
+    /// The command curriculum at `progress` (see `CommandCurriculum`): every env draws its
+    /// next commands from these ranges. Nothing changes where the curriculum is off.
+    pub fn set_command_progress(&mut self, progress: f64) {
+        let c = &self.shared.cfg.commands;
+        if !c.curriculum.enabled {
+            return;
+        }
+        let ranges = c.curriculum.ranges(c, progress);
+        for e in &mut self.envs {
+            e.command_ranges = Some(ranges);
+        }
+    }
+
     fn update_malicious(&mut self) {
         let c = &self.shared.cfg.commands;
         if !c.malicious {

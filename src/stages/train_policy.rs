@@ -564,7 +564,7 @@ fn metrics(
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
     let first = |f: &dyn Fn(&CurveRow) -> Option<f64>| rows.iter().find_map(f);
-    json!({
+    let mut m = json!({
         "role": stage.role,
         "robot": robot,
         "terrain": shared.terrain.name,
@@ -591,7 +591,12 @@ fn metrics(
         "final_estimator_mse": mean(&|r| r.estimator_mse),
         "nan_trips": trained.ppo.nan_trips_total,
         "nan_resets": rows.iter().map(|r| r.nan_resets).sum::<u64>(),
-    })
+    });
+    // Only where it is on, so that other stages' metrics stay as they were.
+    if shared.cfg.commands.curriculum.enabled {
+        m["final_command_progress"] = json!(train::command_progress(shared, rows));
+    }
+    m
 }
 
 /// Episodes that ended over the iterations since the log last printed them.

@@ -183,6 +183,8 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
             save_checkpoint(hooks.checkpoint_dir, &state, &ppo, disc.as_ref())?;
             restart_due = true;
         }
+        // Before a restart, which draws the episodes' first commands.
+        vec.set_command_progress(command_progress(shared, &state.curves));
         if restart_due {
             vec.restart(spec.seed, it / every, Some(&state.levels))?;
             restart_due = false;
@@ -236,6 +238,18 @@ pub fn train(spec: &TrainSpec, hooks: &Hooks<'_>) -> Result<Trained> {
             ..timing
         },
     })
+}
+
+/// The command curriculum's progress after the iterations in `curves` (0 where it is
+/// off): a function of the curves, so a resumed run continues it exactly.
+pub fn command_progress(shared: &EnvShared, curves: &[CurveRow]) -> f64 {
+    let cc = &shared.cfg.commands.curriculum;
+    if !cc.enabled {
+        return 0.0;
+    }
+    curves
+        .iter()
+        .fold(0.0, |p, row| cc.advance(p, row.tracking_ratio))
 }
 
 /// What training carries from iteration to iteration.
