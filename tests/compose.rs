@@ -197,10 +197,12 @@ fn the_g1_pipelines_are_the_h1_ones_with_another_robot() {
         let strip = |s: String| s.replace("retarget-h1", "R").replace("retarget-g1", "R");
         assert_eq!(strip(a), strip(b), "{h1} and {g1} differ beyond the robot");
     }
-    // nfpo_vs_ppo: robot x family x seed training stages, each seeded explicitly.
+    // nfpo_vs_ppo: robot x family x seed training stages, each seeded explicitly, an
+    // evaluation per robot and the report.
     let v = dag("nfpo_vs_ppo");
     let stages = v["stages"].as_array().expect("stages");
-    assert_eq!(stages.len(), 14);
+    assert_eq!(stages.len(), 15);
+    assert!(stages.iter().any(|s| s["stage"] == "report"));
     assert!(stages.iter().any(|s| s["stage"] == "train_g1_lower_nfpo_3"));
 }
 
