@@ -571,7 +571,7 @@ fn check_report(ws: &Ws, eval: &serde_json::Value) {
     // The families side by side: their curves as bands, their final figures as a table.
     assert!(
         html.contains("walker against recovery: families compared")
-            && html.contains("walker against recovery: velocity tracking ratio")
+            && html.contains("walker against recovery: task reward r_T (per step)")
             && html.contains("<td>walker</td><td>1</td>")
             && html.contains("<td>recovery</td><td>1</td>"),
         "no comparison section"

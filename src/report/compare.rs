@@ -6,8 +6,9 @@ use std::fmt::Write as _;
 
 use anyhow::{Context, Result};
 
+use super::html::esc;
 use super::plots::{self, Band};
-use super::{Builder, Source, esc, flat_metrics, read_csv};
+use super::source::{Source, flat_metrics, read_csv};
 
 /// One comparison: named families, each the training runs (one per seed) of one recipe.
 pub struct Comparison {
@@ -49,46 +50,57 @@ struct Run {
     first_walking: Option<f64>,
 }
 
-impl Builder {
-    /// Adds one section per comparison.
-    pub(super) fn comparison(&mut self, cmp: &Comparison) -> Result<()> {
-        let mut groups = Vec::new();
-        for (name, sources) in &cmp.groups {
-            let runs = sources
-                .iter()
-                .map(|s| {
-                    read_run(s)
-                        .with_context(|| format!("compared run {} ({})", s.label, s.dir.display()))
-                })
-                .collect::<Result<Vec<_>>>()?;
-            groups.push((name.as_str(), runs));
-        }
-        let mut body = format!(
-            "<p class=\"note\">Each line is the mean over a family's runs (one per seed), its \
-             band the lowest to the highest run, every curve a trailing mean over {SMOOTH} \
-             iterations. A run walks once its tracking ratio reaches {WALKING_TRACKING}.</p>\
-             <div class=\"plots\">"
-        );
-        for (c, (_, title)) in CURVES.iter().enumerate() {
-            let bands: Vec<Band> = groups
-                .iter()
-                .map(|(name, runs)| Band {
-                    name: name.to_string(),
-                    points: spread(runs, c),
-                })
-                .collect();
-            let full = format!("{}: {title}", cmp.title);
-            let svg = plots::bands(&full, "samples", &bands)?;
-            self.plot(&mut body, &full, svg);
-        }
-        body.push_str("</div>");
-        let table = finals_table(&groups);
-        body.push_str(&super::markdown_tables_to_html(&table));
-        let _ = writeln!(self.markdown, "## {}\n\n{table}\n", cmp.title);
-        self.sections
-            .push((format!("{}: families compared", cmp.title), body));
-        Ok(())
+/// A comparison's plots and table, for the page to lay out.
+pub struct Compared {
+    /// (title, SVG) per curve that some run measured.
+    pub plots: Vec<(String, Option<String>)>,
+    /// The families' final figures, as a Markdown table.
+    pub table: String,
+}
+
+/// What the plots show, for the line above them.
+pub fn note() -> String {
+    format!(
+        "Each line is the mean over a family's runs (one per seed), its band the lowest to \
+         the highest run, every curve a trailing mean over {SMOOTH} iterations. A run walks \
+         once its tracking ratio reaches {WALKING_TRACKING}."
+    )
+}
+
+/// Reads every run of `cmp` and draws its families side by side.
+pub fn section(cmp: &Comparison) -> Result<Compared> {
+    let mut groups = Vec::new();
+    for (name, sources) in &cmp.groups {
+        let runs = sources
+            .iter()
+            .map(|s| {
+                read_run(s)
+                    .with_context(|| format!("compared run {} ({})", s.label, s.dir.display()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        groups.push((name.as_str(), runs));
     }
+    let mut plots = Vec::new();
+    for (c, (_, title)) in CURVES.iter().enumerate() {
+        let bands: Vec<Band> = groups
+            .iter()
+            .map(|(name, runs)| Band {
+                name: name.to_string(),
+                points: spread(runs, c),
+            })
+            .collect();
+        // A curve no run measured (no episode ended, say) is not a plot.
+        if bands.iter().all(|b| b.points.iter().all(|p| p.1.is_nan())) {
+            continue;
+        }
+        let full = format!("{}: {title}", cmp.title);
+        let svg = plots::bands(&full, "samples", &bands)?;
+        plots.push((full, svg));
+    }
+    Ok(Compared {
+        plots,
+        table: finals_table(&groups),
+    })
 }
 
 fn read_run(s: &Source) -> Result<Run> {

@@ -16,7 +16,7 @@ mod tables;
 pub use compare::Comparison;
 pub use html::esc;
 pub use source::Source;
-use source::read_json;
+use source::{flat_metrics, read_csv, read_json};
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -147,6 +147,23 @@ impl Builder {
         let _ = writeln!(self.markdown, "## {}\n\n{md}\n", s.label);
         self.sections
             .push((format!("{}: {heading}", s.label), body));
+        Ok(())
+    }
+
+    fn comparison(&mut self, cmp: &Comparison) -> Result<()> {
+        let c = compare::section(cmp)?;
+        let mut body = format!(
+            "<p class=\"note\">{}</p><div class=\"plots\">",
+            esc(&compare::note())
+        );
+        for (title, svg) in c.plots {
+            self.plot(&mut body, &title, svg);
+        }
+        body.push_str("</div>");
+        body.push_str(&markdown_tables_to_html(&c.table));
+        let _ = writeln!(self.markdown, "## {}\n\n{}\n", cmp.title, c.table);
+        self.sections
+            .push((format!("{}: families compared", cmp.title), body));
         Ok(())
     }
 
@@ -414,22 +431,6 @@ fn counts(v: &serde_json::Value) -> Vec<u64> {
         .unwrap_or_default()
 }
 
-/// Numeric columns of a CSV by header (empty cells are NaN: "not measured").
-fn read_csv(p: &Path) -> Result<BTreeMap<String, Vec<f64>>> {
-    let mut r = csv::Reader::from_path(p).with_context(|| format!("reading {}", p.display()))?;
-    let headers: Vec<String> = r.headers()?.iter().map(str::to_string).collect();
-    let mut cols: BTreeMap<String, Vec<f64>> = BTreeMap::new();
-    for rec in r.records() {
-        let rec = rec?;
-        for (h, v) in headers.iter().zip(rec.iter()) {
-            cols.entry(h.clone())
-                .or_default()
-                .push(v.parse().unwrap_or(f64::NAN));
-        }
-    }
-    Ok(cols)
-}
-
 struct Timeline {
     active: Vec<(f64, f64)>,
     roll: Vec<(f64, f64)>,
@@ -458,13 +459,6 @@ fn read_timeline(p: &Path) -> Result<Timeline> {
         t.pitch.push((time, f(3)));
     }
     Ok(t)
-}
-
-fn flat_metrics(dir: &Path) -> Result<BTreeMap<String, f64>> {
-    if !dir.join("metrics.json").is_file() {
-        return Ok(BTreeMap::new());
-    }
-    crate::pipeline::store::read_metrics(dir)
 }
 
 fn fmt_num(v: f64) -> String {
