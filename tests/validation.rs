@@ -157,6 +157,11 @@ const BAD_SETTINGS: &[(&str, &str, &str)] = &[
         "is not a stage output",
     ),
     (
+        "stages.report.compare=[{title=\"x\",groups={ppo=[\"@expert\"]}}]",
+        "stages.report.compare[0].groups.ppo[0]",
+        "`expert` is a retarget stage",
+    ),
+    (
         "stages.eval.terrains=[] stages.eval.pushes=[] stages.eval.perturbations=[]",
         "stages.eval.terrains",
         "no scenario",

@@ -6,7 +6,6 @@ use std::fmt::Write as _;
 
 use anyhow::{Context, Result};
 
-use super::html::esc;
 use super::plots::{self, Band};
 use super::source::{Source, flat_metrics, read_csv};
 
@@ -116,11 +115,7 @@ fn read_run(s: &Source) -> Result<Run> {
             trailing_mean(&ys, SMOOTH)
         })
         .collect();
-    let first_walking = smoothed[0]
-        .iter()
-        .zip(&samples)
-        .find(|(t, _)| **t >= WALKING_TRACKING)
-        .map(|(_, s)| *s);
+    let first_walking = first_walking(&smoothed[0], &samples);
     let m = flat_metrics(&s.dir)?;
     let finals = FINALS
         .iter()
@@ -132,6 +127,15 @@ fn read_run(s: &Source) -> Result<Run> {
         finals,
         first_walking,
     })
+}
+
+/// The samples at which a smoothed tracking curve first reached `WALKING_TRACKING`.
+fn first_walking(tracking: &[f64], samples: &[f64]) -> Option<f64> {
+    tracking
+        .iter()
+        .zip(samples)
+        .find(|(t, _)| **t >= WALKING_TRACKING)
+        .map(|(_, s)| *s)
 }
 
 /// The mean of the finite values among the last `window` (NaN where there are none).
@@ -196,7 +200,7 @@ fn finals_table(groups: &[(&str, Vec<Run>)]) -> String {
             .iter()
             .filter(|r| r.finals[0] >= WALKING_TRACKING)
             .count();
-        let _ = write!(t, "| {} | {} | {walking} |", esc(name), runs.len());
+        let _ = write!(t, "| {name} | {} | {walking} |", runs.len());
         for f in 0..FINALS.len() {
             let v: Vec<f64> = runs
                 .iter()
@@ -255,11 +259,7 @@ mod tests {
             .collect();
         let mut finals = vec![f64::NAN; FINALS.len()];
         finals[0] = last;
-        let first_walking = tracking
-            .iter()
-            .zip(&samples)
-            .find(|(t, _)| **t >= WALKING_TRACKING)
-            .map(|(_, s)| *s);
+        let first_walking = first_walking(tracking, &samples);
         Run {
             samples,
             smoothed,

@@ -94,13 +94,16 @@ impl StageKind for ReportKind {
         }
         // A project file has none of the outputs a report reads (curves, metrics, tables).
         errors.extend(
-            named_outputs(&p)
+            input_decls(&p)
                 .into_iter()
-                .filter(|(_, _, s)| !s.starts_with('@'))
-                .map(|(_, key, s)| {
+                .filter(|d| !d.spec.starts_with('@'))
+                .map(|d| {
                     params.error(
-                        &key,
-                        format!("`{s}` is not a stage output: a report shows stages, as `@stage`"),
+                        &d.key,
+                        format!(
+                            "`{}` is not a stage output: a report shows stages, as `@stage`",
+                            d.spec
+                        ),
                     )
                 }),
         );
@@ -117,27 +120,34 @@ fn label(spec: &str) -> String {
     s.split('/').next().unwrap_or(s).to_string()
 }
 
-/// Every stage output the report reads: its input name, the key that names it, and the
-/// spec; the sources, then each comparison's runs (`compare[c].groups.<family>[r]`).
-fn named_outputs(p: &ReportParams) -> Vec<(String, Vec<Seg>, &str)> {
-    let sources = p.sources.iter().enumerate().map(|(i, s)| {
-        let key = vec![Seg::Key("sources".into()), Seg::Index(i)];
-        (format!("source_{i}"), key, s.as_str())
+/// Every stage output the report reads, as an input: the sources (any stage), then each
+/// comparison's runs (`compare[c].groups.<family>[r]`, training stages only, so a wrong
+/// one is refused where it is written rather than missing its curves after the run).
+fn input_decls(p: &ReportParams) -> Vec<InputDecl> {
+    let sources = p.sources.iter().enumerate().map(|(i, s)| InputDecl {
+        name: format!("source_{i}"),
+        spec: s.clone(),
+        key: vec![Seg::Key("sources".into()), Seg::Index(i)],
+        kind: InputKind::Path,
+        from: &[],
     });
     let runs = p.compare.iter().enumerate().flat_map(|(c, cmp)| {
         cmp.groups
             .iter()
             .enumerate()
             .flat_map(move |(g, (name, runs))| {
-                runs.iter().enumerate().map(move |(r, s)| {
-                    let key = vec![
+                runs.iter().enumerate().map(move |(r, s)| InputDecl {
+                    name: run_input(c, g, r),
+                    spec: s.clone(),
+                    key: vec![
                         Seg::Key("compare".into()),
                         Seg::Index(c),
                         Seg::Key("groups".into()),
                         Seg::Key(name.clone()),
                         Seg::Index(r),
-                    ];
-                    (run_input(c, g, r), key, s.as_str())
+                    ],
+                    kind: InputKind::Path,
+                    from: &["train_policy"],
                 })
             })
     });
@@ -151,16 +161,7 @@ fn run_input(c: usize, g: usize, r: usize) -> String {
 
 impl Stage for ReportStage {
     fn inputs(&self) -> Vec<InputDecl> {
-        named_outputs(&self.p)
-            .into_iter()
-            .map(|(name, key, spec)| InputDecl {
-                name,
-                spec: spec.to_string(),
-                key,
-                kind: InputKind::Path,
-                from: &[],
-            })
-            .collect()
+        input_decls(&self.p)
     }
 
     fn run(&self, ctx: &StageCtx<'_>) -> Result<()> {
