@@ -16,8 +16,12 @@ pub struct Comparison {
 }
 
 /// A run counts as walking once its tracking ratio (the share of the commanded velocity it
-/// achieves, `curves.csv`) passes this, smoothed over `SMOOTH` iterations.
+/// achieves, `curves.csv`) passes this, smoothed over `SMOOTH` iterations, ...
 pub const WALKING_TRACKING: f64 = 0.5;
+/// ... while at most this share of its episodes end in a fall: in the first iterations a
+/// policy that topples forward within a second "tracks" the command for that second
+/// (tracking ratio ~1.1 at a fall rate of 1.0).
+pub const WALKING_FALLS: f64 = 0.5;
 /// Iterations of the trailing mean that smooths the per-iteration curves (few episodes
 /// end in one iteration).
 pub const SMOOTH: usize = 10;
@@ -45,7 +49,7 @@ struct Run {
     samples: Vec<f64>,
     smoothed: Vec<Vec<f64>>,
     finals: Vec<f64>,
-    /// Samples until the smoothed tracking ratio first reached `WALKING_TRACKING`.
+    /// Samples until the run first walked (`walks`, on the smoothed curves).
     first_walking: Option<f64>,
 }
 
@@ -62,7 +66,8 @@ pub fn note() -> String {
     format!(
         "Each line is the mean over a family's runs (one per seed), its band the lowest to \
          the highest run, every curve a trailing mean over {SMOOTH} iterations. A run walks \
-         once its tracking ratio reaches {WALKING_TRACKING}."
+         once its tracking ratio reaches {WALKING_TRACKING} while at most {WALKING_FALLS} of \
+         its episodes end in a fall."
     )
 }
 
@@ -115,7 +120,7 @@ fn read_run(s: &Source) -> Result<Run> {
             trailing_mean(&ys, SMOOTH)
         })
         .collect();
-    let first_walking = first_walking(&smoothed[0], &samples);
+    let first_walking = first_walking(&smoothed[0], &smoothed[2], &samples);
     let m = flat_metrics(&s.dir)?;
     let finals = FINALS
         .iter()
@@ -129,13 +134,20 @@ fn read_run(s: &Source) -> Result<Run> {
     })
 }
 
-/// The samples at which a smoothed tracking curve first reached `WALKING_TRACKING`.
-fn first_walking(tracking: &[f64], samples: &[f64]) -> Option<f64> {
-    tracking
-        .iter()
-        .zip(samples)
-        .find(|(t, _)| **t >= WALKING_TRACKING)
-        .map(|(_, s)| *s)
+/// Whether a tracking ratio at a fall rate is walking (a fall rate not measured does not
+/// count against it).
+fn walks(tracking: f64, fall_rate: f64) -> bool {
+    tracking >= WALKING_TRACKING && !(fall_rate > WALKING_FALLS)
+}
+
+/// The samples at which the smoothed curves first show walking, judged from the first
+/// full window of `SMOOTH` iterations on (the first rows average a few episodes: in
+/// G1's first two, 8 that timed out and 416 falls).
+fn first_walking(tracking: &[f64], falls: &[f64], samples: &[f64]) -> Option<f64> {
+    let fall = |i: usize| falls.get(i).copied().unwrap_or(f64::NAN);
+    (SMOOTH - 1..tracking.len().min(samples.len()))
+        .find(|&i| walks(tracking[i], fall(i)))
+        .map(|i| samples[i])
 }
 
 /// The mean of the finite values among the last `window` (NaN where there are none).
@@ -198,7 +210,7 @@ fn finals_table(groups: &[(&str, Vec<Run>)]) -> String {
     for (name, runs) in groups {
         let walking = runs
             .iter()
-            .filter(|r| r.finals[0] >= WALKING_TRACKING)
+            .filter(|r| walks(r.finals[0], r.finals[1]))
             .count();
         let _ = write!(t, "| {name} | {} | {walking} |", runs.len());
         for f in 0..FINALS.len() {
@@ -259,7 +271,7 @@ mod tests {
             .collect();
         let mut finals = vec![f64::NAN; FINALS.len()];
         finals[0] = last;
-        let first_walking = first_walking(tracking, &samples);
+        let first_walking = first_walking(tracking, &[], &samples);
         Run {
             samples,
             smoothed,
@@ -275,9 +287,34 @@ mod tests {
         assert_eq!(s[1], (2e6, 0.4, 0.2, 0.6));
         // A curve no run measured has no band there.
         assert!(spread(&runs, 1)[0].1.is_nan());
-        let t = finals_table(&[("flow", runs)]);
+        // Walking is judged from the first full smoothing window on: runs of 12 rows,
+        // one walking from its 11th.
+        let mut walker = vec![0.1; SMOOTH];
+        walker.extend([0.6, 0.9]);
+        let long = vec![run(&walker, 0.9), run(&[0.2; SMOOTH + 2], 0.3)];
+        let t = finals_table(&[("flow", long)]);
         let row = t.lines().nth(2).unwrap();
         assert!(row.starts_with("| flow | 2 | 1 | 0.600 ± 0.424 |"), "{row}");
-        assert!(row.ends_with(" 2.00 M (1 of 2) |"), "{row}");
+        assert!(row.ends_with(" 11.00 M (1 of 2) |"), "{row}");
+    }
+
+    #[test]
+    fn toppling_forward_at_the_start_is_not_walking() {
+        // G1's Gaussian in its first iterations: every episode a fall within a second,
+        // tracking ratio above 1; then it walks.
+        let mut tracking = vec![1.1; SMOOTH];
+        tracking.extend([0.3, 0.6, 0.7]);
+        let mut falls = vec![1.0; SMOOTH];
+        falls.extend([0.2, 0.1, f64::NAN]);
+        let samples: Vec<f64> = (1..=tracking.len()).map(|i| i as f64).collect();
+        let walked = SMOOTH as f64 + 2.0;
+        assert_eq!(first_walking(&tracking, &falls, &samples), Some(walked));
+        assert!(!walks(0.9, 0.6));
+        assert!(walks(0.5, 0.5));
+        // Where no fall rate was measured, the tracking ratio decides, from the first
+        // full window on.
+        assert_eq!(first_walking(&tracking, &[], &samples), Some(SMOOTH as f64));
+        // A run shorter than one window is not judged.
+        assert_eq!(first_walking(&[0.9; 3], &[0.0; 3], &[1.0, 2.0, 3.0]), None);
     }
 }
