@@ -32,13 +32,6 @@ pub struct DqnConfig {
     /// Applied once per episode.
     pub epsilon_decay: f64,
     pub actions: usize,
-    /// Before the first update, add the mean stored reward over (1 - gamma) (the value of
-    /// a state where every step pays the average) to the Q head's biases. Exact: a
-    /// constant offset of the initial Q moves neither the fixed point nor the greedy
-    /// choice. Without it the network spends its updates growing into ~r/(1-gamma) at
-    /// Adam's pace (~90 here) while the two options differ by a fraction of a unit, and
-    /// the greedy choice stays with whichever option the initial weights favoured.
-    pub init_at_value_scale: bool,
 }
 
 impl DqnConfig {
@@ -117,7 +110,6 @@ impl Default for DqnConfig {
             epsilon_min: 0.001,
             epsilon_decay: 0.999,
             actions: 2,
-            init_at_value_scale: true,
         }
     }
 }
@@ -442,30 +434,11 @@ impl Dqn {
         self.epsilon = (self.epsilon * self.cfg.epsilon_decay).max(self.cfg.epsilon_min);
     }
 
-    /// Shifts both networks' Q heads to the value scale (`DqnConfig::init_at_value_scale`).
-    fn shift_q_to_value_scale(&mut self) {
-        let n = self.replay.len().max(1) as f64;
-        let mean = self.replay.iter().map(|t| t.r as f64).sum::<f64>() / n;
-        let offset = (mean / (1.0 - self.cfg.gamma).max(1e-6)) as f32;
-        let shift = |net: &mut QNet| {
-            if let Some(b) = net.l4.bias.take() {
-                let leaf = (b.val() + offset).detach().require_grad();
-                net.l4.bias = Some(burn::module::Param::initialized(b.id, leaf));
-            }
-        };
-        shift(&mut self.online);
-        shift(&mut self.target);
-        tracing::info!("selector: Q head shifted to the value scale {offset:.2}");
-    }
-
     /// One gradient step on a sampled batch; None until the buffer holds a batch.
     pub fn learn(&mut self) -> Result<Option<f64>> {
         let b = self.cfg.batch_size;
         if self.replay.len() < b {
             return Ok(None);
-        }
-        if self.updates == 0 && self.cfg.init_at_value_scale {
-            self.shift_q_to_value_scale();
         }
         let (d, k) = (self.obs_dim, self.cfg.actions);
         let idx: Vec<usize> = (0..b)
@@ -514,52 +487,5 @@ impl Dqn {
             self.target = self.online.clone();
         }
         Ok(Some(loss_v))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn filled(init_at_value_scale: bool) -> (Dqn, Vec<f32>) {
-        let cfg = DqnConfig {
-            batch_size: 4,
-            init_at_value_scale,
-            ..DqnConfig::default()
-        };
-        let mut dqn = Dqn::new(cfg, 3, 5);
-        let s: Vec<f32> = (0..12).map(|i| (i as f32 * 0.37).sin()).collect();
-        for row in s.chunks(3) {
-            dqn.push(row, 0, 1.0, None, row, false);
-        }
-        (dqn, s)
-    }
-
-    #[test]
-    fn the_first_update_moves_every_q_to_the_value_scale_keeping_the_choice() {
-        let (mut dqn, s) = filled(true);
-        let before = dqn.q_values(&s);
-        let greedy = dqn.select(&s, false);
-        dqn.learn().ok().flatten().expect("a batch is stored");
-        let after = dqn.q_values(&s);
-        // Mean reward 1 at gamma 0.99: every option of every state rises by ~100 (one
-        // Adam step at lr 1e-4 moves the rest by far less than the margin).
-        for (b, a) in before.iter().zip(&after) {
-            assert!((a - b - 100.0).abs() < 0.5, "{b} -> {a}");
-        }
-        assert_eq!(dqn.select(&s, false), greedy);
-        // Only once: the second update does not shift again.
-        dqn.learn().ok().flatten().expect("a batch is stored");
-        let again = dqn.q_values(&s);
-        assert!(again.iter().zip(&after).all(|(x, y)| (x - y).abs() < 0.5));
-    }
-
-    #[test]
-    fn without_the_shift_the_first_update_leaves_q_near_its_initial_values() {
-        let (mut dqn, s) = filled(false);
-        let before = dqn.q_values(&s);
-        dqn.learn().ok().flatten().expect("a batch is stored");
-        let after = dqn.q_values(&s);
-        assert!(before.iter().zip(&after).all(|(b, a)| (a - b).abs() < 0.5));
     }
 }
