@@ -137,7 +137,7 @@ fn read_run(s: &Source) -> Result<Run> {
 /// Whether a tracking ratio at a fall rate is walking (a fall rate not measured does not
 /// count against it).
 fn walks(tracking: f64, fall_rate: f64) -> bool {
-    tracking >= WALKING_TRACKING && !(fall_rate > WALKING_FALLS)
+    tracking >= WALKING_TRACKING && (fall_rate.is_nan() || fall_rate <= WALKING_FALLS)
 }
 
 /// The samples at which the smoothed curves first show walking, judged from the first
