@@ -34,6 +34,13 @@ const CURVES: &[(&str, &str)] = &[
     ("episode_s", "episode length (s)"),
 ];
 
+/// Where `walks` reads its figures: in `CURVES` ...
+const TRACKING_CURVE: usize = 0;
+const FALLS_CURVE: usize = 2;
+/// ... and in `FINALS`.
+const TRACKING_FINAL: usize = 0;
+const FALLS_FINAL: usize = 1;
+
 /// The final figures in the table (metrics.json key, heading): means over the last tenth
 /// of each run's iterations.
 const FINALS: &[(&str, &str)] = &[
@@ -120,7 +127,7 @@ fn read_run(s: &Source) -> Result<Run> {
             trailing_mean(&ys, SMOOTH)
         })
         .collect();
-    let first_walking = first_walking(&smoothed[0], &smoothed[2], &samples);
+    let first_walking = first_walking(&smoothed[TRACKING_CURVE], &smoothed[FALLS_CURVE], &samples);
     let m = flat_metrics(&s.dir)?;
     let finals = FINALS
         .iter()
@@ -210,7 +217,7 @@ fn finals_table(groups: &[(&str, Vec<Run>)]) -> String {
     for (name, runs) in groups {
         let walking = runs
             .iter()
-            .filter(|r| walks(r.finals[0], r.finals[1]))
+            .filter(|r| walks(r.finals[TRACKING_FINAL], r.finals[FALLS_FINAL]))
             .count();
         let _ = write!(t, "| {name} | {} | {walking} |", runs.len());
         for f in 0..FINALS.len() {
@@ -316,5 +323,13 @@ mod tests {
         assert_eq!(first_walking(&tracking, &[], &samples), Some(SMOOTH as f64));
         // A run shorter than one window is not judged.
         assert_eq!(first_walking(&[0.9; 3], &[0.0; 3], &[1.0, 2.0, 3.0]), None);
+    }
+
+    #[test]
+    fn walks_reads_the_tracking_and_fall_columns() {
+        assert_eq!(CURVES[TRACKING_CURVE].0, "tracking_ratio");
+        assert_eq!(CURVES[FALLS_CURVE].0, "fall_rate");
+        assert_eq!(FINALS[TRACKING_FINAL].0, "final_tracking_ratio");
+        assert_eq!(FINALS[FALLS_FINAL].0, "final_fall_rate");
     }
 }
