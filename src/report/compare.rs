@@ -74,7 +74,7 @@ pub fn note() -> String {
         "Each line is the mean over a family's runs (one per seed), its band the lowest to \
          the highest run, every curve a trailing mean over {SMOOTH} iterations. A run walks \
          once its tracking ratio reaches {WALKING_TRACKING} while at most {WALKING_FALLS} of \
-         its episodes end in a fall."
+         its episodes end in a fall, judged from its {SMOOTH}th iteration on."
     )
 }
 
